@@ -1,0 +1,24 @@
+# ACT on bimanual transfer cube from the top camera (120x160 pixels), for a machine with a GPU
+#   remac-ft data generate recipe=act_transfer_cube_pixels
+#   remac-ft pretrain recipe=act_transfer_cube_pixels
+#   remac-ft fit recipe=act_transfer_cube_pixels
+#   remac-ft eval recipe=act_transfer_cube_pixels ckpt=runs/act_transfer_cube_pixels methods=naive,te,remac
+#   (on a CPU: add trainer.accelerator=cpu; smoke=true for a quick pipeline check)
+task:
+  name: transfer_cube
+  obs: pixels
+  cameras: [top]
+  image_size: [120, 160]
+data:
+  episodes: 50
+policy:
+  type: act
+  chunk_size: 20  # h = 12 with d up to 8 needs P >= 20
+trainer:
+  accelerator: auto
+remac:
+  q_max: 8
+eval:
+  methods: [sync, naive, te, remac]
+  horizons: [12]
+  delays: [0, 2, 4, 6, 8]

@@ -1,0 +1,24 @@
+# Flow-matching policy on bimanual transfer cube from the top camera (120x160 pixels), for a machine with a GPU
+#   remac-ft data generate recipe=flow_transfer_cube_pixels
+#   remac-ft pretrain recipe=flow_transfer_cube_pixels
+#   remac-ft fit recipe=flow_transfer_cube_pixels
+#   remac-ft eval recipe=flow_transfer_cube_pixels ckpt=runs/flow_transfer_cube_pixels methods=naive,rtc,remac
+#   (on a CPU: add trainer.accelerator=cpu; smoke=true for a quick pipeline check)
+task:
+  name: transfer_cube
+  obs: pixels
+  cameras: [top]
+  image_size: [120, 160]
+data:
+  episodes: 50
+policy:
+  type: flow
+  chunk_size: 16
+trainer:
+  accelerator: auto
+remac:
+  q_max: 4
+eval:
+  methods: [sync, naive, bid, rtc, remac]
+  horizons: all
+  delays: [0, 1, 2, 3, 4]

@@ -1,0 +1,443 @@
+"""The ``remac-ft`` command line.
+
+``remac-ft COMMAND [key=value ...]``; every command takes ``recipe=NAME`` and dotted
+overrides (see ``remac_ft.config.loader`` for the merge order and the alias table).
+Exit codes: 0 ok, 2 configuration or usage error, 1 other known errors (bad dataset,
+bad checkpoint, ...). Known errors print ``error: <message>`` without a traceback;
+``REMAC_FT_DEBUG=1`` prints the traceback too.
+
+The training, merging and evaluation modules are imported inside their commands, so
+``ls``, ``validate`` and ``--help`` stay fast.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
+
+import sys  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from remac_ft import __version__  # noqa: E402
+from remac_ft.config.loader import (  # noqa: E402
+    COMMAND_ALIASES,
+    COMMON_ALIASES,
+    SCHEMA_KEYS,
+    SMOKE,
+    EVAL_METHODS,
+    ConfigError,
+    _type_name,
+    available_recipes,
+    load_config,
+    recipe_description,
+    recipe_dirs,
+    to_yaml,
+)
+
+
+class UsageError(ConfigError):
+    """A command line that names no valid command (exit code 2)."""
+
+
+class CommandError(ValueError):
+    """A known failure of a command (exit code 1)."""
+
+
+# ----------------------------------------------------------------------------- help texts
+
+def _alias_table() -> str:
+    rows = [(f"{a}=", k, "all commands") for a, k in COMMON_ALIASES.items()]
+    for cmd, table in COMMAND_ALIASES.items():
+        rows += [(f"{a}=", k, cmd) for a, k in table.items()]
+    w = max(len(r[0]) for r in rows) + 2
+    w2 = max(len(r[1]) for r in rows) + 2
+    return "\n".join(f"  {a:<{w}}-> {k:<{w2}}({c})" for a, k, c in rows)
+
+
+COMMON_KEYS = """\
+common keys:
+  recipe=NAME|FILE.yaml   start from recipes/NAME.yaml (`remac-ft ls` lists them)
+  smoke=true              shrink everything to a minutes-long CPU run (outputs *_smoke)
+  SECTION.KEY=VALUE       any schema key, e.g. pretrain.max_steps=100, eval.delays=0,2,4
+                          (lists: comma-separated or [0,2,4]; null for an unset optional)"""
+
+TOP_HELP = f"""\
+usage: remac-ft COMMAND [key=value ...]
+       remac-ft COMMAND --help
+
+REMAC finetuning and asynchronous evaluation of action-chunking robot policies.
+
+commands:
+  ls              list the recipes
+  validate        load and check a config, print it resolved (runs nothing)
+  data generate   record scripted demonstrations into a dataset directory
+  data info       describe a dataset directory
+  pretrain        train the base policy of a recipe        -> RUN/base
+  fit             pretrain if needed, REMAC-finetune, eval -> RUN/remac, RUN/eval_fit
+  merge           fold the LoRA adapter into a plain checkpoint
+  eval            evaluate execution methods under inference delay
+
+{COMMON_KEYS}
+
+aliases:
+{_alias_table()}
+
+examples:
+  remac-ft ls
+  remac-ft validate recipe=act_transfer_cube smoke=true
+  remac-ft data generate task=transfer_cube episodes=50 out=data/transfer_cube_state
+  remac-ft fit recipe=act_transfer_cube
+  remac-ft eval recipe=act_transfer_cube ckpt=runs/act_transfer_cube methods=naive,te,remac delays=0,4,8
+
+Exit codes: 0 ok, 2 configuration/usage error, 1 other errors. REMAC_FT_DEBUG=1 shows tracebacks.
+"""
+
+
+def _sections() -> str:
+    out = []
+    for key, t in SCHEMA_KEYS.items():
+        out.append(f"  {key:<34}{_type_name(t)}")
+    return "\n".join(out)
+
+
+HELP = {
+    "ls": """\
+usage: remac-ft ls
+
+List the recipes found (name and one-line description), searched in $REMAC_FT_RECIPES,
+./recipes and the package's recipes/ folder.
+
+example:
+  remac-ft ls
+""",
+    "validate": f"""\
+usage: remac-ft validate [COMMAND] recipe=NAME [key=value ...]
+
+Load the recipe with the overrides, run every check and print the resolved config as
+YAML. Runs nothing. COMMAND (e.g. `eval`, `data generate`) picks that command's aliases.
+
+{COMMON_KEYS}
+
+aliases:
+{_alias_table()}
+
+smoke=true sets (before your overrides, which win):
+""" + "\n".join(f"  {k}={v}" for k, v in SMOKE.items()) + """
+  policy widths -> 32, layers -> 1 (fields the policy config has)
+  data.dir -> data/<task>_<obs>_smoke, run_dir -> runs/<name>_smoke
+
+every key:
+""" + "{sections}" + """
+
+examples:
+  remac-ft validate recipe=act_transfer_cube
+  remac-ft validate recipe=flow_transfer_cube smoke=true pretrain.max_steps=50
+  remac-ft validate eval recipe=act_transfer_cube episodes=10 delays=0,4
+""",
+    "data generate": """\
+usage: remac-ft data generate [recipe=NAME] task=NAME episodes=N out=DIR [key=value ...]
+
+Roll out the scripted demonstrator, replay it in the joint-space task and keep the
+successful episodes (ACT's HDF5 layout, one file each). Resumes an interrupted run.
+
+main keys:
+  task=transfer_cube|insertion   (task.name)
+  episodes=N                     successful episodes to keep (data.episodes)
+  out=DIR                        default data.dir = data/<task>_<obs>
+  seed=N                         data seed (data.seed); env seeds are seed*100000 + k
+  obs=state|pixels               (task.obs)
+  cameras=top,angle              (task.cameras; pixels only)
+  image_size=120x160             (task.image_size)
+  workers=N                      worker processes (data.workers)
+  noise=X                        demonstrator xyz jitter (data.noise)
+  task.episode_len=400
+
+examples:
+  remac-ft data generate task=transfer_cube episodes=50 out=data/transfer_cube_state seed=0
+  remac-ft data generate task=transfer_cube obs=pixels cameras=top image_size=120x160 episodes=50
+  remac-ft data generate recipe=act_insertion
+""",
+    "data info": """\
+usage: remac-ft data info path=DIR
+       remac-ft data info recipe=NAME
+
+Print the episodes of a dataset directory: count, lengths, array shapes, attributes
+and the generation manifest (tried / kept / scripted successes).
+
+main keys:
+  path=DIR          the dataset directory (data.dir); default from the recipe
+
+examples:
+  remac-ft data info path=data/transfer_cube_state
+  remac-ft data info recipe=act_transfer_cube
+""",
+    "pretrain": f"""\
+usage: remac-ft pretrain recipe=NAME [key=value ...]
+
+Train the base policy on the recipe's dataset (generated first when missing) and write
+RUN/base (run_dir default runs/<recipe name>).
+
+main keys:
+  pretrain.max_steps, pretrain.batch_size, pretrain.val_every, pretrain.optim.lr
+  trainer.accelerator=cpu|gpu|auto, trainer.devices, trainer.strategy, trainer.num_nodes
+  policy.chunk_size, policy.*    (checked by the policy's config class)
+  run_dir=DIR, seed=N, resume=true, logger=csv|wandb|none
+
+{COMMON_KEYS}
+
+examples:
+  remac-ft pretrain recipe=act_transfer_cube
+  remac-ft pretrain recipe=flow_transfer_cube smoke=true
+  remac-ft pretrain recipe=flow_transfer_cube_pixels trainer.devices=2 trainer.strategy=ddp
+""",
+    "fit": f"""\
+usage: remac-ft fit recipe=NAME [key=value ...]
+
+The recipe's pipeline: pretrain the base if RUN/base is missing, REMAC-finetune it with
+LoRA (RUN/remac), then evaluate naive vs remac (RUN/eval_fit).
+
+main keys:
+  remac.lora_rank, remac.q_min, remac.q_max, remac.sigma_schedule, remac.prefix_input
+  remac.prefix_mask, remac.curriculum, remac.delta_loss  (all false = the +LoRA baseline)
+  remac.train.max_steps, remac.train.batch_size, remac.train.optim.lr
+  sampling.num_steps, sampling.init=prefix|noise
+
+{COMMON_KEYS}
+
+examples:
+  remac-ft fit recipe=act_transfer_cube
+  remac-ft fit recipe=flow_transfer_cube smoke=true
+  remac-ft fit recipe=flow_transfer_cube remac.curriculum=false run_dir=runs/flow_no_curriculum
+""",
+    "merge": """\
+usage: remac-ft merge ckpt=RUN [out=DIR]
+
+Fold the LoRA adapter of RUN (or RUN/remac) into the base weights and write a plain
+checkpoint of the original policy class (default RUN/merged); checks the outputs match.
+
+main keys:
+  ckpt=RUN     a run directory holding remac/ (or the adapter directory itself)
+  out=DIR      where the merged checkpoint goes
+
+examples:
+  remac-ft merge ckpt=runs/act_transfer_cube
+  remac-ft merge ckpt=runs/act_transfer_cube out=exports/act_tc_merged
+""",
+    "eval": f"""\
+usage: remac-ft eval ckpt=RUN [recipe=NAME] [key=value ...]
+
+Run the asynchronous execution protocol for every (method, d, h) and write success
+rates (95% Wilson intervals), returns and smoothness. Without recipe=, starts from the
+recipe saved in RUN.
+
+main keys:
+  ckpt=RUN                      run directory (base/, remac/, merged/) or checkpoint
+  methods=naive,te,remac        (eval.methods: {', '.join(EVAL_METHODS)})
+  delays=0,2,4                  (eval.delays)
+  horizons=all|12               (eval.horizons; all = every valid h, invalid pairs listed)
+  delay_model=fixed|noisy|spiky|window_max
+  episodes=N                    (eval.episodes)   seed=N (eval.seed)
+  eval.num_envs, workers=N (eval.workers), eval.action_noise_std, eval.displace_prob
+  out=DIR                       results directory
+
+{COMMON_KEYS}
+
+examples:
+  remac-ft eval ckpt=runs/act_transfer_cube methods=naive,te,remac delays=0,4,8 horizons=12
+  remac-ft eval recipe=flow_transfer_cube ckpt=runs/flow_transfer_cube methods=naive,rtc,remac
+  remac-ft eval ckpt=runs/act_transfer_cube smoke=true
+""",
+}
+HELP["validate"] = HELP["validate"].replace("{sections}", _sections())
+
+COMMANDS = ("ls", "validate", "data generate", "data info", "pretrain", "fit", "merge", "eval")
+
+
+# ----------------------------------------------------------------------------- commands
+
+def _lazy(module: str, name: str):
+    """Import ``module.name``; a module not written yet is a known error, not a traceback."""
+    import importlib
+
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name and (module == e.name or module.startswith(e.name + ".")):
+            raise CommandError(f"{module} is not available in this installation ({e})") from e
+        raise
+    return getattr(mod, name)
+
+
+def cmd_ls(args: list[str]) -> int:
+    if args:
+        raise UsageError(f"`remac-ft ls` takes no arguments, got {' '.join(args)}")
+    recipes = available_recipes()
+    if not recipes:
+        print(f"no recipes found (searched {', '.join(str(d) for d in recipe_dirs())})", file=sys.stderr)
+        return 0
+    w = max(len(n) for n in recipes) + 2
+    for name, path in recipes.items():
+        print(f"{name:<{w}}{recipe_description(path)}")
+    return 0
+
+
+def cmd_validate(args: list[str]) -> int:
+    command = None
+    for cmd in COMMANDS:  # `validate eval recipe=...`: that command's aliases
+        words = cmd.split()
+        if args[: len(words)] == words:
+            command, args = cmd, args[len(words):]
+            break
+    cfg = load_config(args, command=command)
+    sys.stdout.write(to_yaml(cfg))
+    print(f"# ok: {cfg.name}", file=sys.stderr)
+    return 0
+
+
+def cmd_data_generate(args: list[str]) -> int:
+    cfg = load_config(args, command="data generate")
+    from remac_ft.data.generate import GenerateSpec, generate
+
+    spec = GenerateSpec(
+        task=cfg.task.name, episodes=int(cfg.data.episodes), seed=int(cfg.data.seed),
+        obs_mode=cfg.task.obs, cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
+        episode_len=int(cfg.task.episode_len), noise=float(cfg.data.noise), workers=int(cfg.data.workers),
+    )
+    out = Path(cfg.out or cfg.data.dir)
+    t0 = time.time()
+    try:
+        m = generate(spec, out, progress=sys.stderr.isatty())
+    except RuntimeError as e:  # too few scripted successes: a known outcome
+        raise CommandError(str(e)) from e
+    wall = time.time() - t0
+    tried, kept = len(m["tried"]), len(m["kept"])
+    print(f"{spec.task} ({spec.obs_mode}): kept {kept} of {tried} tried episodes "
+          f"({len(m.get('scripted_success', []))} scripted successes) in {wall:.1f} s -> {out}")
+    return 0
+
+
+def cmd_data_info(args: list[str]) -> int:
+    cfg = load_config(args, command="data info")
+    import json
+
+    import numpy as np
+
+    from remac_ft.data.episodes import episode_files, read_episode
+
+    d = Path(cfg.data.dir)
+    files = episode_files(d)
+    lengths = [len(read_episode(f, load_images=False)) for f in files]
+    first = read_episode(files[0])
+    print(f"dataset:   {d}")
+    print(f"episodes:  {len(files)}")
+    print(f"lengths:   min {min(lengths)}, mean {np.mean(lengths):.1f}, max {max(lengths)} "
+          f"(total {sum(lengths)} steps)")
+    print(f"shapes ({files[0].name}):")
+    print(f"  action      {first.action.shape} {first.action.dtype}")
+    print(f"  qpos        {first.qpos.shape}")
+    print(f"  qvel        {first.qvel.shape}")
+    if first.env_state is not None:
+        print(f"  env_state   {first.env_state.shape}")
+    for cam, arr in first.images.items():
+        print(f"  images/{cam:<4} {arr.shape} {arr.dtype}")
+    if first.attrs:
+        print("attributes: " + ", ".join(f"{k}={v}" for k, v in sorted(first.attrs.items())))
+    mpath = d / "manifest.json"
+    if mpath.exists():
+        m = json.loads(mpath.read_text())
+        print(f"manifest:  tried {len(m.get('tried', []))}, kept {len(m.get('kept', []))}, "
+              f"scripted successes {len(m.get('scripted_success', []))}, "
+              f"wall time {m.get('wall_time_s', 0.0):.1f} s")
+    else:
+        print("manifest:  none (episodes not made by `remac-ft data generate`)")
+    return 0
+
+
+def _run(module: str, fn: str, command: str, require_ckpt: bool = False):
+    def cmd(args: list[str]) -> int:
+        cfg = load_config(args, command=command)
+        if require_ckpt and not cfg.ckpt:
+            raise UsageError(f"`remac-ft {command}` needs ckpt=RUN (see `remac-ft {command} --help`)")
+        result = _lazy(module, fn)(cfg)
+        if isinstance(result, (str, Path)):
+            print(result)
+        return result if isinstance(result, int) and not isinstance(result, bool) else 0
+    return cmd
+
+
+HANDLERS = {
+    "ls": cmd_ls,
+    "validate": cmd_validate,
+    "data generate": cmd_data_generate,
+    "data info": cmd_data_info,
+    "pretrain": _run("remac_ft.training.pretrain", "run_pretrain", "pretrain"),
+    "fit": _run("remac_ft.remac.fit", "run_fit", "fit"),
+    "merge": _run("remac_ft.remac.merge", "run_merge", "merge", require_ckpt=True),
+    "eval": _run("remac_ft.execution.evaluate", "run_eval", "eval", require_ckpt=True),
+}
+
+
+# ----------------------------------------------------------------------------- entry point
+
+def _split_command(argv: list[str]) -> tuple[str, list[str]]:
+    if argv[0] == "data":
+        if len(argv) < 2 or argv[1] in ("-h", "--help"):
+            return "data", argv[1:]
+        cmd = f"data {argv[1]}"
+        if cmd not in HANDLERS:
+            raise UsageError(f"unknown data command '{argv[1]}'; use `data generate` or `data info`")
+        return cmd, argv[2:]
+    if argv[0] not in HANDLERS:
+        import difflib
+
+        near = difflib.get_close_matches(argv[0], [c.split()[0] for c in COMMANDS], n=1)
+        hint = f"; did you mean {near[0]}?" if near else ""
+        raise UsageError(f"unknown command '{argv[0]}'{hint} (commands: {', '.join(COMMANDS)})")
+    return argv[0], argv[1:]
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = os.environ.get("REMAC_FT_DEBUG", "") not in ("", "0")
+    if not argv:
+        sys.stderr.write(TOP_HELP)
+        return 2
+    if argv[0] in ("-h", "--help", "help"):
+        rest = argv[1:]
+        if not rest:
+            sys.stdout.write(TOP_HELP)
+            return 0
+        argv = rest + ["--help"]
+    if argv[0] in ("-V", "--version"):
+        print(f"remac-ft {__version__}")
+        return 0
+    try:
+        command, args = _split_command(argv)
+        if command == "data":
+            sys.stdout.write(HELP["data generate"] + "\n" + HELP["data info"])
+            return 0 if args else 2
+        if any(a in ("-h", "--help") for a in args):
+            sys.stdout.write(HELP[command])
+            return 0
+        return HANDLERS[command](args)
+    except ConfigError as e:
+        if debug:
+            traceback.print_exc()
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError, CommandError, ...
+        if debug:
+            traceback.print_exc()
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""The recipe schema: every key a recipe or a ``key=value`` override may set.
+
+Recipes (``recipes/NAME.yaml``) are merged onto these defaults with OmegaConf in struct
+mode, so an unknown key or a value of the wrong type is an error at load time, before
+anything runs. The policy section is free-form here (each policy class has its own
+config dataclass) and is checked by that class's ``PolicyConfig.from_dict``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, List, Optional
+
+
+@dataclass
+class TaskConfig:
+    name: str = "transfer_cube"  # transfer_cube | insertion
+    obs: str = "state"  # state | pixels
+    cameras: List[str] = field(default_factory=lambda: ["top"])
+    image_size: List[int] = field(default_factory=lambda: [120, 160])
+    episode_len: int = 400
+
+
+@dataclass
+class DataConfig:
+    dir: Optional[str] = None  # default: data/<task>_<obs>
+    episodes: int = 50
+    seed: int = 0  # data-generation seed (remac_ft.seeds.data_seed)
+    noise: float = 0.0  # scripted demonstrator xyz jitter (ACT's inject_noise uses 0.01)
+    workers: int = 2
+    val_fraction: float = 0.1
+    split_seed: int = 0
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 500
+    schedule: str = "cosine"  # cosine | constant
+    grad_clip: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    max_steps: int = 20000
+    batch_size: int = 64
+    num_workers: int = 0
+    val_every: int = 1000  # validation and checkpoint interval (steps)
+    ema: bool = False
+    ema_decay: float = 0.999
+    optim: OptimConfig = field(default_factory=OptimConfig)
+
+
+@dataclass
+class TrainerConfig:
+    """Passed through to ``lightning.Trainer`` (multi-process / multi-node use the same recipe)."""
+
+    accelerator: str = "cpu"
+    devices: Any = 1
+    strategy: str = "auto"
+    num_nodes: int = 1
+    precision: str = "32-true"
+    log_every_n_steps: int = 50
+
+
+@dataclass
+class RemacConfig:
+    # LoRA
+    lora_rank: int = 4
+    lora_alpha: float = 8.0
+    lora_dropout: float = 0.0
+    target_modules: Optional[List[str]] = None  # default: the policy's default_lora_targets()
+    # method components (all on = full REMAC; all off = the paper's "+LoRA" baseline)
+    prefix_mask: bool = True
+    curriculum: bool = True
+    delta_loss: bool = True
+    lambda_m: float = 0.01
+    lambda_delta: float = 0.01
+    # delay sampling: d ~ U{q..q_max}, q annealed linearly from q_max to q_min
+    q_min: int = 0
+    q_max: int = 4
+    # sigma schedule of the self-conditioned curriculum
+    sigma_schedule: str = "piecewise_linear"  # piecewise_linear | linear | cosine | constant
+    sigma_warmup: float = 0.2  # piecewise_linear: sigma = 1 until this fraction of training
+    sigma_end: float = 0.8  # piecewise_linear: sigma reaches 0 at this fraction
+    sigma_value: float = 1.0  # constant: the fixed sigma
+    prefix_input: str = "clean"  # clean | noisy
+    mask_embedding: bool = False
+    cache_self_cond: bool = True  # keep one base sample A~ per training example (the base is frozen)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(max_steps=3000, val_every=500))
+
+
+@dataclass
+class SamplingConfig:
+    num_steps: int = 10  # flow integration / DDIM steps
+    init: str = "prefix"  # prefix | noise (start of prefix-preserved sampling)
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 50
+    seed: int = 0  # evaluation seed (remac_ft.seeds.eval_seeds; disjoint from data seeds)
+    methods: List[str] = field(default_factory=lambda: ["sync", "naive"])
+    delays: List[int] = field(default_factory=lambda: [0])
+    horizons: Any = "all"  # "all" or a list of h
+    delay_model: str = "fixed"  # fixed | noisy | spiky | window_max
+    window: int = 5  # window_max: how many measured delays the estimate looks back on
+    num_envs: int = 16  # episodes stepped in lockstep
+    workers: int = 2  # env worker processes
+    action_noise_std: float = 0.0  # perturbation: Gaussian noise on executed actions
+    displace_prob: float = 0.0  # perturbation: chance per episode of one object displacement
+    displace_max: float = 0.05  # metres
+    te_m: float = 0.01  # temporal ensembling weight exp(-m i)
+    bid_samples: int = 16
+    bid_rho: float = 0.9  # backward-cost decay
+    rtc_beta: float = 5.0
+    video: bool = False
+
+
+@dataclass
+class RecipeConfig:
+    name: str = "custom"
+    task: TaskConfig = field(default_factory=TaskConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    policy: Any = field(default_factory=lambda: {"type": "act"})
+    pretrain: TrainConfig = field(default_factory=TrainConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    remac: RemacConfig = field(default_factory=RemacConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    # common command keys
+    run_dir: Optional[str] = None  # default: runs/<recipe name>
+    ckpt: Optional[str] = None  # a run directory or checkpoint to read
+    out: Optional[str] = None  # output path for `data generate` and `merge`
+    seed: int = 0  # training seed
+    smoke: bool = False  # shrink everything so the whole pipeline runs in minutes on 2 CPUs
+    resume: bool = False
+    logger: str = "csv"  # csv | wandb | none (wandb runs offline unless WANDB_MODE says otherwise)
+    device: str = "cpu"

@@ -1,0 +1,98 @@
+"""Inference delays: which (d, h) pairs are valid, and the delay models of the evaluation.
+
+In the asynchronous protocol (SPEC section 5) every query has a *true* delay (how many
+steps pass before its chunk arrives) and an *estimate* (the delay the policy is told, used
+for prefix holding and RTC's weights). The paper's robustness study fixes the true delay
+and corrupts the estimate; a real robot measures the delay after the fact and feeds back
+the maximum over a recent window. The models here:
+
+* ``fixed``: true = estimate = d.
+* ``noisy``: true = d; estimate uniform in {d-1, d, d+1}, clipped to [0, P-h].
+* ``spiky``: true = d; with probability 0.1 the estimate is the largest valid delay P-h.
+* ``window_max``: a fixed true delay would make the window estimate trivially d, so the
+  true delay jitters uniformly in {d-1, d, d+1} (clipped to the valid range
+  [0, min(h, P-h)]); the estimate is the maximum of the last ``window`` *measured* (true)
+  delays of earlier queries, and the nominal d while nothing has been measured yet.
+
+The estimate never exceeds P - h: that is the longest prefix a query can carry.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
+SPIKE_PROB = 0.1
+
+
+def pair_error(delay: int, horizon: int, chunk_size: int) -> str | None:
+    """Why (d, h) is not a valid async setting for chunk size P, or None if it is."""
+    d, h, p = int(delay), int(horizon), int(chunk_size)
+    if d < 0:
+        return f"delay d={d} must be >= 0"
+    if h < 1:
+        return f"execution horizon h={h} must be >= 1"
+    if d > h:
+        return f"d={d} > h={h} violates d <= h (the next query would be due before this chunk arrives)"
+    if h + d > p:
+        return f"h + d = {h + d} > P = {p} violates h + d <= P (the chunk would run out during the delay)"
+    return None
+
+
+def check_pair(delay: int, horizon: int, chunk_size: int) -> None:
+    err = pair_error(delay, horizon, chunk_size)
+    if err:
+        raise ValueError(f"invalid async setting (valid: 1 <= h, d <= h, h + d <= P): {err}")
+
+
+def valid_horizons(delay: int, chunk_size: int) -> list[int]:
+    """All h with (d, h) valid: d <= h <= P - d (h >= 1; for d = 0 that is 1..P)."""
+    return [h for h in range(1, int(chunk_size) + 1) if pair_error(delay, h, chunk_size) is None]
+
+
+class WindowMax:
+    """Delay estimate = max of the last ``window`` measured delays (RTC's real-robot rule)."""
+
+    def __init__(self, window: int = 5, initial: int = 0):
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        self.history: deque[int] = deque(maxlen=int(window))
+        self.initial = int(initial)
+
+    def estimate(self) -> int:
+        return max(self.history) if self.history else self.initial
+
+    def observe(self, measured: int) -> None:
+        self.history.append(int(measured))
+
+
+class DelayModel:
+    """One episode's sequence of (true delay, estimate), one pair per query after the first."""
+
+    def __init__(self, kind: str, delay: int, chunk_size: int, horizon: int,
+                 rng: np.random.Generator, window: int = 5):
+        if kind not in DELAY_MODELS:
+            raise ValueError(f"unknown delay_model {kind!r}; valid: {', '.join(DELAY_MODELS)}")
+        check_pair(delay, horizon, chunk_size)
+        self.kind = kind
+        self.d = int(delay)
+        self.max_estimate = int(chunk_size) - int(horizon)
+        self.max_true = min(int(horizon), self.max_estimate)
+        self.rng = rng
+        self.window = WindowMax(window, initial=self.d)
+
+    def next(self) -> tuple[int, int]:
+        d = self.d
+        if self.kind == "fixed":
+            return d, d
+        if self.kind == "noisy":
+            est = d + int(self.rng.integers(-1, 2))
+            return d, int(np.clip(est, 0, self.max_estimate))
+        if self.kind == "spiky":
+            return d, (self.max_estimate if self.rng.random() < SPIKE_PROB else d)
+        true = int(np.clip(d + int(self.rng.integers(-1, 2)), 0, self.max_true))
+        est = min(self.window.estimate(), self.max_estimate)
+        self.window.observe(true)
+        return true, est

@@ -1,0 +1,212 @@
+"""Execution strategies: how a chunk is obtained at a query, and how chunks become actions.
+
+Every method of SPEC section 5 is one small object behind the same interface, so the
+executor (``remac_ft.execution.executor``) runs all of them on one harness:
+
+* ``propose(obs, prefix, delays, horizon)`` -> (B, P, D) raw chunks for the querying
+  episodes, in ONE batched policy call (BID: the N candidates of every episode in that
+  one call; RTC only splits the batch when the per-episode delay estimates differ,
+  because its guidance weights are one (P,) vector per call).
+* ``schedule``: ``"async"`` (query every h steps, execute through the delay) or ``"sync"``
+  (hold the last action during the delay, then execute entries 0..h-1).
+* ``ensemble``: ``True`` for temporal ensembling (every step averages all arrived chunks
+  covering it) instead of executing the latest chunk.
+
+``make_strategy(name, base, remac, ...)`` builds one by name. A method that cannot apply to
+a policy raises ``NotApplicable`` (BID on a deterministic policy, RTC on one without
+guided sampling); one that needs a policy the run lacks raises ``MissingPolicy``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from remac_ft.policies.runner import PolicyRunner
+
+
+class NotApplicable(Exception):
+    """The method is meaningless for this policy class (reported, never silently skipped)."""
+
+
+class MissingPolicy(ValueError):
+    """The method needs a policy (base or REMAC) that the run does not have."""
+
+
+def rtc_weights(chunk_size: int, horizon: int, delay: int) -> np.ndarray:
+    """RTC's soft guidance weights W (P,): 1 for i < d, c_i (e^c_i - 1)/(e - 1) with
+    c_i = (P - h - i)/(P - h - d + 1) for d <= i < P - h, 0 after (Black et al. 2025)."""
+    p, h, d = int(chunk_size), int(horizon), int(delay)
+    if not 0 <= d <= p - h:
+        raise ValueError(f"RTC needs 0 <= d <= P - h, got d={d}, P={p}, h={h}")
+    w = np.zeros(p, dtype=np.float32)
+    w[:d] = 1.0
+    i = np.arange(d, p - h)
+    c = (p - h - i) / (p - h - d + 1)
+    w[d:p - h] = c * np.expm1(c) / (math.e - 1)
+    return w
+
+
+def bid_costs(samples: np.ndarray, prefix: np.ndarray, overlap: int, rho: float,
+              scale: np.ndarray | None = None) -> np.ndarray:
+    """BID's backward cost (B, N): sum_{i < overlap} rho^i ||a_i - prev_{h+i}||.
+
+    ``samples`` (B, N, P, D); ``prefix`` (B, P, D) holds prev_{h+i} in row i. ``scale``
+    (D,) divides the difference (the action std: the distance is measured in the policy's
+    normalized units, so no joint dominates by its range)."""
+    diff = samples[:, :, :overlap] - prefix[:, None, :overlap]
+    if scale is not None:
+        diff = diff / scale
+    dist = np.linalg.norm(diff, axis=-1)
+    return (dist * rho ** np.arange(overlap)).sum(-1)
+
+
+class Strategy:
+    """Latest-chunk async execution with one sampling method of the policy.
+
+    ``method`` is the policy's: "none" (ignore the prefix: naive async), "hold"
+    (prefix-preserved sampling, REMAC) or "rtc" (guided inpainting)."""
+
+    schedule = "async"
+    ensemble = False
+
+    def __init__(self, name: str, runner: PolicyRunner, method: str = "none", *,
+                 num_steps: int | None = None, init: str = "prefix", rtc_beta: float = 5.0):
+        self.name = name
+        self.runner = runner
+        self.method = method
+        self.num_steps = num_steps
+        self.init = init
+        self.rtc_beta = float(rtc_beta)
+        self.generator: torch.Generator | None = None
+        if method not in runner.policy.supported_methods:
+            kind = runner.policy.policy_type or type(runner.policy).__name__
+            raise NotApplicable(
+                f"{name} is not applicable to the {kind} policy: it needs predict_chunk method "
+                f"{method!r} (supported: {', '.join(runner.policy.supported_methods)})"
+            )
+
+    @property
+    def chunk_size(self) -> int:
+        return self.runner.chunk_size
+
+    def reset(self, seed: int) -> None:
+        """Seed the policy's sampling noise for the next batch of episodes."""
+        self.generator = torch.Generator(device=self.runner.device).manual_seed(int(seed))
+
+    def propose(self, obs: dict, prefix: np.ndarray | None, delays: np.ndarray, horizon: int) -> np.ndarray:
+        return self._sample(obs, prefix, delays, horizon)
+
+    def _sample(self, obs, prefix, delays, horizon) -> np.ndarray:
+        kw = {"method": self.method, "num_steps": self.num_steps, "init": self.init,
+              "generator": self.generator}
+        if prefix is None or self.method == "none":
+            return self.runner.predict(obs, None, 0, **kw)
+        delays = np.asarray(delays, dtype=np.int64)
+        plen = self.chunk_size - int(horizon)
+        if self.method != "rtc":
+            return self.runner.predict(obs, prefix, self._delay_arg(delays), prefix_len=plen, **kw)
+        out = None
+        for d in np.unique(delays):
+            sel = np.flatnonzero(delays == d)
+            w = torch.as_tensor(rtc_weights(self.chunk_size, horizon, int(d)), device=self.runner.device)
+            part = self.runner.predict(_take(obs, sel), prefix[sel], int(d), prefix_len=plen,
+                                       rtc_weights=w, rtc_beta=self.rtc_beta, **kw)
+            if out is None:
+                out = np.empty((len(delays),) + part.shape[1:], dtype=part.dtype)
+            out[sel] = part
+        return out
+
+    def _delay_arg(self, delays: np.ndarray):
+        if np.all(delays == delays[0]):
+            return int(delays[0])
+        return torch.as_tensor(delays, dtype=torch.long, device=self.runner.device)
+
+
+class SyncStrategy(Strategy):
+    """Synchronous inference: query, hold the last commanded action for d steps, execute 0..h-1."""
+
+    schedule = "sync"
+
+
+class TemporalEnsemble(Strategy):
+    """ACT's temporal ensembling: each step averages all arrived chunks covering it with
+    weights exp(-m i), i = 0 the oldest (ACT's convention: the oldest weighs most)."""
+
+    ensemble = True
+
+    def __init__(self, name, runner, method="none", *, te_m: float = 0.01, **kw):
+        super().__init__(name, runner, method, **kw)
+        self.te_m = float(te_m)
+
+
+class BidirectionalDecoding(Strategy):
+    """BID (backward coherence only): N candidates per query in one batched call, keep the
+    one closest to the previous chunk's unexecuted actions (rho-discounted)."""
+
+    def __init__(self, name, runner, method="none", *, samples: int = 16, rho: float = 0.9, **kw):
+        super().__init__(name, runner, method, **kw)
+        if not getattr(runner.policy, "stochastic", True):
+            kind = runner.policy.policy_type or type(runner.policy).__name__
+            raise NotApplicable(
+                f"{name} is not applicable to the {kind} policy: it is deterministic "
+                f"(stochastic = False), so all {samples} candidates would be the same chunk"
+            )
+        self.samples = int(samples)
+        self.rho = float(rho)
+        self.scale = runner.norm.stats["action_std"].cpu().numpy()
+        self.last_costs: np.ndarray | None = None
+
+    def propose(self, obs, prefix, delays, horizon):
+        if prefix is None:  # first chunk: nothing to be coherent with
+            return self._sample(obs, None, delays, horizon)
+        n, b = self.samples, len(prefix)
+        rep = {k: np.repeat(np.asarray(v), n, axis=0) for k, v in obs.items()}
+        cand = self._sample(rep, np.repeat(prefix, n, axis=0), np.repeat(delays, n), horizon)
+        cand = cand.reshape(b, n, *cand.shape[1:])
+        costs = bid_costs(cand, prefix, self.chunk_size - int(horizon), self.rho, self.scale)
+        self.last_costs = costs
+        return cand[np.arange(b), costs.argmin(1)]
+
+
+def _take(obs: dict, idx) -> dict:
+    return {k: np.asarray(v)[idx] for k, v in obs.items()}
+
+
+# name -> (which policy, class, predict_chunk method)
+STRATEGIES: dict[str, tuple[str, type[Strategy], str]] = {
+    "sync": ("base", SyncStrategy, "none"),
+    "naive": ("base", Strategy, "none"),
+    "te": ("base", TemporalEnsemble, "none"),
+    "bid": ("base", BidirectionalDecoding, "none"),
+    "rtc": ("base", Strategy, "rtc"),
+    "hold": ("base", Strategy, "hold"),
+    "remac": ("remac", Strategy, "hold"),
+    "remac+rtc": ("remac", Strategy, "rtc"),
+    "remac+bid": ("remac", BidirectionalDecoding, "hold"),
+}
+
+
+def strategy_policy(name: str) -> str:
+    """Which policy a method runs on: "base" or "remac"."""
+    if name not in STRATEGIES:
+        raise ValueError(f"unknown method {name!r}; valid methods: {', '.join(STRATEGIES)}")
+    return STRATEGIES[name][0]
+
+
+def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunner | None = None, *,
+                  num_steps: int | None = None, init: str = "prefix", te_m: float = 0.01,
+                  bid_samples: int = 16, bid_rho: float = 0.9, rtc_beta: float = 5.0) -> Strategy:
+    role = strategy_policy(name)
+    _, cls, method = STRATEGIES[name]
+    runner = base if role == "base" else remac
+    if runner is None:
+        raise MissingPolicy(f"method {name!r} needs a {'REMAC' if role == 'remac' else 'base'} policy")
+    kw = {"num_steps": num_steps, "init": init, "rtc_beta": rtc_beta}
+    if cls is TemporalEnsemble:
+        kw["te_m"] = te_m
+    if cls is BidirectionalDecoding:
+        kw.update(samples=bid_samples, rho=bid_rho)
+    return cls(name, runner, method, **kw)

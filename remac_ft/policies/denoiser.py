@@ -1,0 +1,147 @@
+"""The network and plumbing shared by the flow and the diffusion policy.
+
+``DenoiserBackbone`` is a DiT-style transformer: the P action tokens (linear in-projection
+of the noisy chunk + a learned position embedding) and the observation tokens form one
+sequence; every block is modulated by the embedded time through adaLN-Zero; a linear
+head reads the action tokens out. Flow reads the output as a velocity, diffusion as the
+noise.
+
+``DenoiserPolicy`` holds what both policies do the same way: build the backbone, draw
+noise reproducibly, put the clean prefix into the training input, check the sampling
+arguments, and pick the LoRA targets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from remac_ft.policies.base import ChunkPolicy, PolicyConfig, ShapeMeta, check_method, delay_mask
+from remac_ft.policies.encoders import ObsEncoder
+from remac_ft.policies.layers import AdaLNBlock, TimestepEmbedding, modulate
+
+
+@dataclass
+class DenoiserConfig(PolicyConfig):
+    """Network size shared by flow and diffusion; CPU-sized defaults for state observations."""
+
+    chunk_size: int = 16
+    dim: int = 256
+    num_heads: int = 4
+    num_layers: int = 4
+    ffn_mult: int = 4
+    dropout: float = 0.0
+    #: conditioning tokens produced from the state vector
+    state_tokens: int = 2
+    #: image encoder (only built when shape_meta.cameras is non-empty)
+    image_channels: tuple[int, ...] = (32, 64, 128)
+    image_grid: tuple[int, int] = (3, 4)
+    #: default integration / sampling steps n
+    num_steps: int = 10
+
+
+class DenoiserBackbone(nn.Module):
+    def __init__(self, cfg: DenoiserConfig, shape_meta: ShapeMeta):
+        super().__init__()
+        dim, p = cfg.dim, cfg.chunk_size
+        self.obs_encoder = ObsEncoder(shape_meta, dim, cfg.state_tokens, cfg.image_channels, cfg.image_grid)
+        self.in_proj = nn.Linear(shape_meta.action_dim, dim)
+        self.pos_embed = nn.Parameter(torch.randn(1, p, dim) * 0.02)
+        self.time_embed = TimestepEmbedding(dim)
+        self.blocks = nn.ModuleList(AdaLNBlock(dim, cfg.num_heads, cfg.ffn_mult, cfg.dropout)
+                                    for _ in range(cfg.num_layers))
+        self.final_norm = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
+        self.final_adaLN_modulation = nn.Linear(dim, 2 * dim)
+        nn.init.zeros_(self.final_adaLN_modulation.weight)
+        nn.init.zeros_(self.final_adaLN_modulation.bias)
+        self.head = nn.Linear(dim, shape_meta.action_dim)
+
+    def forward(self, x: torch.Tensor, obs_tokens: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """x (B, P, D) noisy chunk, obs_tokens (B, N, dim), t (B,) time in [0, 1] -> (B, P, D)."""
+        p = x.shape[1]
+        c = self.time_embed(t)
+        h = torch.cat([obs_tokens, self.in_proj(x) + self.pos_embed[:, :p]], dim=1)
+        for blk in self.blocks:
+            h = blk(h, c)
+        shift, scale = self.final_adaLN_modulation(F.silu(c)).chunk(2, dim=-1)
+        return self.head(modulate(self.final_norm(h[:, -p:]), shift, scale))
+
+
+def randn(shape, generator: torch.Generator | None, device, dtype=torch.float32) -> torch.Tensor:
+    """Gaussian noise drawn on the generator's device (so a CPU generator works anywhere)."""
+    gdev = generator.device if generator is not None else device
+    return torch.randn(shape, generator=generator, device=gdev, dtype=dtype).to(device)
+
+
+class DenoiserPolicy(ChunkPolicy):
+    """Common base of ``FlowPolicy`` and ``DiffusionPolicy`` (not registered itself)."""
+
+    supported_methods = ("none", "hold", "rtc")
+    stochastic = True
+
+    def __init__(self, config: DenoiserConfig, shape_meta: ShapeMeta):
+        super().__init__(config, shape_meta)
+        self.net = DenoiserBackbone(config, shape_meta)
+
+    @property
+    def device(self) -> torch.device:
+        return self.net.pos_embed.device
+
+    def _check_actions(self, actions: torch.Tensor) -> None:
+        if actions.shape[1:] != (self.chunk_size, self.action_dim):
+            raise ValueError(f"actions must be (B, {self.chunk_size}, {self.action_dim}), got {tuple(actions.shape)}")
+
+    @staticmethod
+    def _prefix_input(x: torch.Tensor, clean: torch.Tensor, delay: torch.Tensor | None, prefix_input: str) -> torch.Tensor:
+        """Replace the first d positions of the model input by the clean chunk (prefix_input="clean")."""
+        if prefix_input not in ("clean", "noisy"):
+            raise ValueError(f"prefix_input must be 'clean' or 'noisy', got {prefix_input!r}")
+        if delay is None or prefix_input == "noisy":
+            return x
+        m = delay_mask(delay.to(x.device), x.shape[1])[..., None].bool()
+        return torch.where(m, x, clean)
+
+    def _sampling_args(self, obs, prefix, delay, method, num_steps, init):
+        """Validate predict_chunk's arguments; returns (batch, n, use_prefix, hold mask or None)."""
+        check_method(self, method)
+        if init not in ("prefix", "noise"):
+            raise ValueError(f"init must be 'prefix' or 'noise', got {init!r}")
+        b = obs["state"].shape[0]
+        n = int(num_steps or self.config.num_steps)
+        if n < 1:
+            raise ValueError(f"num_steps must be >= 1, got {n}")
+        use_prefix = prefix is not None and method != "none"
+        if use_prefix and prefix.shape != (b, self.chunk_size, self.action_dim):
+            raise ValueError(f"prefix must be (B, P, D) = {(b, self.chunk_size, self.action_dim)}, got {tuple(prefix.shape)}")
+        mask = None
+        if use_prefix and method == "hold":
+            d = delay.to(self.device) if torch.is_tensor(delay) else delay
+            mask = delay_mask(d, self.chunk_size, b, device=self.device)[..., None].bool()
+        return b, n, use_prefix, mask
+
+    @staticmethod
+    def _rtc_weights(rtc_weights, ref: torch.Tensor) -> torch.Tensor:
+        if rtc_weights is None:
+            raise ValueError("method 'rtc' needs rtc_weights (P,)")
+        w = torch.as_tensor(rtc_weights, dtype=ref.dtype, device=ref.device)
+        if w.shape != (ref.shape[1],):
+            raise ValueError(f"rtc_weights must have shape ({ref.shape[1]},), got {tuple(w.shape)}")
+        return w[None, :, None]
+
+    @staticmethod
+    def _rtc_guidance_weight(tau: float, beta: float) -> float:
+        """min(beta, (1 - tau) / (tau r^2)), r^2 = (1 - tau)^2 / (tau^2 + (1 - tau)^2) (RTC)."""
+        if tau <= 0.0:
+            return beta
+        if tau >= 1.0:
+            return 0.0
+        r2 = (1 - tau) ** 2 / (tau ** 2 + (1 - tau) ** 2)
+        return min(beta, (1 - tau) / (tau * r2))
+
+    def default_lora_targets(self) -> list[str]:
+        """Every nn.Linear except the time-embedding MLP and the adaLN modulations (paper, Kinetix)."""
+        return [name for name, mod in self.named_modules()
+                if isinstance(mod, nn.Linear) and "time_embed" not in name and "adaLN_modulation" not in name]

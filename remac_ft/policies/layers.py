@@ -1,0 +1,138 @@
+"""Transformer building blocks shared by the policies.
+
+Everything that carries weights is an explicit ``nn.Linear`` (attention projections
+``q_proj``/``k_proj``/``v_proj``/``out_proj``, MLP ``fc1``/``fc2``) so that peft's LoRA
+adapts it like any other linear layer and ``merge`` folds it back exactly. We avoid
+``nn.MultiheadAttention`` (peft support is experimental; adapting ``out_proj`` silently
+trains nothing) and ``nn.TransformerEncoderLayer`` (its eval fast path bypasses LoRA).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class Attention(nn.Module):
+    """Multi-head attention from four linear projections and SDPA.
+
+    ``context=None`` is self-attention; otherwise queries come from ``x`` and keys/values
+    from ``context`` (cross-attention).
+    """
+
+    def __init__(self, dim: int, num_heads: int, dropout: float = 0.0):
+        super().__init__()
+        if dim % num_heads:
+            raise ValueError(f"dim {dim} must be divisible by num_heads {num_heads}")
+        self.num_heads = num_heads
+        self.dropout = dropout
+        self.q_proj = nn.Linear(dim, dim)
+        self.k_proj = nn.Linear(dim, dim)
+        self.v_proj = nn.Linear(dim, dim)
+        self.out_proj = nn.Linear(dim, dim)
+
+    def _heads(self, x: torch.Tensor) -> torch.Tensor:
+        b, n, _ = x.shape
+        return x.view(b, n, self.num_heads, -1).transpose(1, 2)
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        ctx = x if context is None else context
+        q, k, v = self._heads(self.q_proj(x)), self._heads(self.k_proj(ctx)), self._heads(self.v_proj(ctx))
+        out = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        b, _, n, _ = out.shape
+        return self.out_proj(out.transpose(1, 2).reshape(b, n, -1))
+
+
+class MLP(nn.Module):
+    def __init__(self, dim: int, hidden: int, dropout: float = 0.0, out_dim: int | None = None):
+        super().__init__()
+        self.fc1 = nn.Linear(dim, hidden)
+        self.fc2 = nn.Linear(hidden, out_dim or dim)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(self.drop(F.gelu(self.fc1(x))))
+
+
+class TransformerBlock(nn.Module):
+    """Pre-norm block: self-attention, optional cross-attention (decoders), MLP."""
+
+    def __init__(self, dim: int, num_heads: int, ffn_mult: int = 4, dropout: float = 0.0,
+                 cross: bool = False):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim)
+        self.self_attn = Attention(dim, num_heads, dropout)
+        self.cross = cross
+        if cross:
+            self.norm_cross = nn.LayerNorm(dim)
+            self.cross_attn = Attention(dim, num_heads, dropout)
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = MLP(dim, ffn_mult * dim, dropout)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        x = x + self.drop(self.self_attn(self.norm1(x)))
+        if self.cross:
+            if context is None:
+                raise ValueError("a cross-attention block needs a context")
+            x = x + self.drop(self.cross_attn(self.norm_cross(x), context))
+        return x + self.drop(self.mlp(self.norm2(x)))
+
+
+def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return x * (1 + scale[:, None]) + shift[:, None]
+
+
+class AdaLNBlock(nn.Module):
+    """DiT block with adaLN-Zero: the conditioning vector sets shift/scale/gate per branch.
+
+    ``adaLN_modulation`` is zero-initialised so every block starts as the identity (DiT,
+    Peebles & Xie 2023). It is a plain ``nn.Linear`` (SiLU is applied in ``forward``) so
+    that LoRA target selection can exclude it by name.
+    """
+
+    def __init__(self, dim: int, num_heads: int, ffn_mult: int = 4, dropout: float = 0.0):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
+        self.attn = Attention(dim, num_heads, dropout)
+        self.norm2 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
+        self.mlp = MLP(dim, ffn_mult * dim, dropout)
+        self.adaLN_modulation = nn.Linear(dim, 6 * dim)
+        nn.init.zeros_(self.adaLN_modulation.weight)
+        nn.init.zeros_(self.adaLN_modulation.bias)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        sh1, sc1, g1, sh2, sc2, g2 = self.adaLN_modulation(F.silu(c)).chunk(6, dim=-1)
+        x = x + g1[:, None] * self.attn(modulate(self.norm1(x), sh1, sc1))
+        return x + g2[:, None] * self.mlp(modulate(self.norm2(x), sh2, sc2))
+
+
+def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """(B,) float -> (B, dim) [cos | sin] features, as in DiT / diffusers."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+    args = t.float()[:, None] * freqs[None]
+    emb = torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+    if dim % 2:
+        emb = F.pad(emb, (0, 1))
+    return emb
+
+
+class TimestepEmbedding(nn.Module):
+    """Sinusoidal features of a time in [0, 1] (scaled by ``scale``) followed by an MLP.
+
+    The policies store it as ``time_embed``; LoRA leaves it alone (paper, Kinetix setup).
+    """
+
+    def __init__(self, dim: int, freq_dim: int = 256, scale: float = 1000.0):
+        super().__init__()
+        self.freq_dim = freq_dim
+        self.scale = scale
+        self.fc1 = nn.Linear(freq_dim, dim)
+        self.fc2 = nn.Linear(dim, dim)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.fc2(F.silu(self.fc1(sinusoidal_embedding(t * self.scale, self.freq_dim))))

@@ -1,0 +1,1 @@
+"""REMAC: masked action chunking finetuning (SPEC section 3) and its pieces."""

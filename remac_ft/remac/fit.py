@@ -1,0 +1,98 @@
+"""`remac-ft fit`: dataset (if missing) -> base policy (if missing) -> REMAC finetuning ->
+evaluation of the base (naive async) against REMAC, with a printed table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.pytorch.utilities import rank_zero_only
+from omegaconf import OmegaConf
+
+from remac_ft.checkpoint import CONFIG_FILE, load_policy, weights_fingerprint
+from remac_ft.remac.export import REMAC_DIR, save_remac
+from remac_ft.remac.lora import trainable_fraction
+from remac_ft.remac.module import RemacModule
+from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
+from remac_ft.training.pretrain import make_datamodule, run_pretrain
+
+
+class LoraRankCheck(L.Callback):
+    """At the end of multi-process training, every rank must hold identical LoRA weights."""
+
+    def on_train_end(self, trainer, module):
+        flat = torch.cat([v.detach().double().flatten() for v in module.lora_state().values()])
+        sums = torch.stack([flat.sum(), flat.pow(2).sum(), (flat * torch.arange(len(flat), dtype=torch.float64)).sum()])
+        gathered = trainer.strategy.all_gather(sums)
+        if gathered.dim() == 1:
+            gathered = gathered[None]
+        module.rank_checksums = gathered.tolist()
+        if not torch.allclose(gathered, gathered[:1].expand_as(gathered), rtol=0, atol=0):
+            raise RuntimeError(f"LoRA weights differ across ranks after training: {gathered.tolist()}")
+
+
+def base_dir_of(cfg) -> Path:
+    return Path(cfg.run_dir) / "base"
+
+
+def run_finetune(cfg, base_dir: Path | None = None) -> Path:
+    """REMAC-finetune the base at ``base_dir`` (default <run_dir>/base); writes <run_dir>/remac."""
+    run_dir = Path(cfg.run_dir)
+    base_dir = Path(base_dir or base_dir_of(cfg))
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    policy, stats, _ = load_policy(base_dir)
+    fingerprint = weights_fingerprint(policy.state_dict())
+    policy.train()
+    train_cfg = cfg.remac.train
+    dm = make_datamodule(cfg, train_cfg, stats=stats, chunk_size=policy.chunk_size)
+    module = RemacModule(policy, cfg.remac, num_steps=int(cfg.sampling.num_steps),
+                         total_steps=int(train_cfg.max_steps), dataset_size=len(dm.train_set))
+    n_train, n_total = trainable_fraction(module.peft)
+    print(f"[remac-ft] REMAC finetune of {base_dir}: {n_train} trainable of {n_total} parameters "
+          f"({100 * n_train / n_total:.2f}%), {train_cfg.max_steps} steps")
+    trainer, ckpt_dir = make_trainer(cfg, train_cfg, run_dir, "remac", callbacks=[LoraRankCheck()])
+    with Stopwatch() as sw:
+        trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir))
+    out = run_dir / REMAC_DIR
+    if trainer.is_global_zero:
+        steps = int(trainer.global_step)
+        metrics = {
+            "wall_time_s": round(sw.seconds, 1), "steps": steps,
+            "samples_per_s": round(steps * int(train_cfg.batch_size) / max(sw.seconds, 1e-9), 1),
+            "trainable_parameters": n_train, "total_parameters": n_total,
+            "trainable_fraction": n_train / n_total,
+            "rank_checksums": getattr(module, "rank_checksums", None),
+            "world_size": int(trainer.world_size),
+        }
+        save_remac(out, module.peft, stats, base_dir, fingerprint,
+                   remac_cfg=OmegaConf.to_container(cfg.remac, resolve=True),
+                   sampling_cfg=OmegaConf.to_container(cfg.sampling, resolve=True),
+                   metrics=metrics, recipe=resolved(cfg))
+        print(f"[remac-ft] REMAC adapter written to {out} ({metrics['wall_time_s']} s)")
+    return out
+
+
+def run_fit(cfg) -> dict:
+    """The whole pipeline of a recipe, skipping the stages whose outputs exist."""
+    run_dir = Path(cfg.run_dir)
+    base = base_dir_of(cfg)
+    if not (base / CONFIG_FILE).exists():
+        print(f"[remac-ft] no base policy at {base}: pretraining it first")
+        run_pretrain(cfg)
+    remac_dir = run_finetune(cfg, base)
+    result = {"run_dir": str(run_dir), "base": str(base), "remac": str(remac_dir)}
+    if rank_zero_only.rank != 0:  # DDP: the other ranks re-run this script; only rank 0 evaluates
+        return result
+    from remac_ft.execution.evaluate import run_eval
+
+    ecfg = cfg.copy()
+    OmegaConf.set_struct(ecfg, False)
+    ecfg.ckpt = str(run_dir)
+    ecfg.eval.methods = ["naive", "remac"]
+    ecfg.out = str(run_dir / "eval_fit")
+    res = run_eval(ecfg)
+    result["eval"] = str(ecfg.out)
+    print(json.dumps({k: result[k] for k in ("base", "remac", "eval")}, indent=1))
+    return {**result, "results": res}

@@ -1,0 +1,80 @@
+"""`remac-ft merge`: fold the REMAC adapter into the base weights and export a plain
+checkpoint of the original policy class (loads without peft; same latency as the base)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from remac_ft.checkpoint import CheckpointError, read_config, save_policy
+from remac_ft.policies.base import ChunkPolicy
+from remac_ft.remac.export import REMAC_DIR, is_remac_dir, load_remac
+from remac_ft.remac.lora import adapted_policy, merge
+
+TOLERANCE = 1e-5
+
+
+def find_remac_dir(path: str | Path) -> Path:
+    p = Path(path)
+    for cand in (p, p / REMAC_DIR):
+        if is_remac_dir(cand):
+            return cand
+    raise CheckpointError(
+        f"{p} holds no REMAC adapter (looked for {p}/config.json and {p}/{REMAC_DIR}/config.json "
+        f"with kind=remac); run `remac-ft fit recipe=...` first"
+    )
+
+
+def probe_batch(policy: ChunkPolicy, batch: int = 8, seed: int = 0) -> dict:
+    """A fixed batch of normalized observations, prefixes and noise for output comparisons."""
+    g = torch.Generator().manual_seed(seed)
+    sm = policy.shape_meta
+    obs = {"state": torch.randn(batch, sm.state_dim, generator=g)}
+    if sm.cameras:
+        obs["images"] = torch.rand(batch, len(sm.cameras), 3, *sm.image_size, generator=g)
+    prefix = torch.randn(batch, policy.chunk_size, policy.action_dim, generator=g)
+    actions = torch.randn(batch, policy.chunk_size, policy.action_dim, generator=g)
+    return {"obs": obs, "prefix": prefix, "actions": actions}
+
+
+@torch.no_grad()
+def policy_outputs(policy: ChunkPolicy, probe: dict, noise: dict | None = None) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """Sampled chunk (fixed generator) and training prediction (fixed noise) of a policy."""
+    policy.eval()
+    chunk = policy.predict_chunk(probe["obs"], probe["prefix"], 2, method="hold",
+                                 generator=torch.Generator().manual_seed(1))
+    terms = policy.training_terms(probe["obs"], probe["actions"], noise=noise)
+    return chunk, terms.pred, terms.noise
+
+
+def run_merge(cfg) -> Path:
+    if not cfg.ckpt:
+        raise CheckpointError("merge needs ckpt=RUN_DIR (a run with a REMAC adapter)")
+    remac_dir = find_remac_dir(cfg.ckpt)
+    model, stats, rcfg, base_dir = load_remac(remac_dir)
+    out = Path(cfg.out) if cfg.out else remac_dir.parent / "merged"
+    probe = probe_batch(adapted_policy(model))
+    chunk_a, pred_a, noise = policy_outputs(adapted_policy(model), probe)
+    merged = merge(model)
+    chunk_m, pred_m, _ = policy_outputs(merged, probe, noise)
+    diff = max((chunk_a - chunk_m).abs().max().item(), (pred_a - pred_m).abs().max().item())
+    print(f"[remac-ft] merged vs adapted outputs: max |difference| = {diff:.3e} (limit {TOLERANCE:g})")
+    if diff > TOLERANCE:
+        raise RuntimeError(f"merged model differs from the adapted model by {diff:.3e} > {TOLERANCE:g}")
+    base_cfg = read_config(base_dir)
+    extra = {
+        "merged_from": str(remac_dir), "remac": rcfg["remac"], "sampling": rcfg.get("sampling"),
+        "q_max": int(rcfg["remac"]["q_max"]), "merge_max_abs_diff": diff,
+        "data_seeds": base_cfg.get("data_seeds", []), "data_dir": base_cfg.get("data_dir"),
+    }
+    recipe = None
+    rpath = remac_dir / "recipe.yaml"
+    if rpath.exists():
+        from omegaconf import OmegaConf
+
+        recipe = OmegaConf.to_container(OmegaConf.load(rpath))
+    save_policy(out, merged, stats, recipe=recipe, extra=extra)
+    print(f"[remac-ft] merged checkpoint written to {out}")
+    return out
+

@@ -1,0 +1,178 @@
+"""RemacModule: REMAC finetuning of any ChunkPolicy as a LightningModule (SPEC section 3).
+
+One training step, per sample b of the batch:
+
+1. d_b ~ U{q .. q_max}, q annealed from q_max to q_min (``prefix_mask``; else d_b = 0);
+2. gamma_b ~ Bernoulli(sigma(progress)); for gamma_b = 0 the clean chunk is A~_b, the frozen
+   base's own sample for the same observation (``curriculum``); A~ is computed only for
+   those samples and, by default, cached per dataset index (the base is frozen, so A~ of
+   an observation never changes; one draw of its sampling noise is kept);
+3. u_hat from the adapted policy, u~ from the same module with the adapter disabled, both
+   at the *same* input x (the noise of the first call is replayed);
+4. L = lambda_m L_m + lambda_delta L_delta over m_d and the non-padded steps.
+
+With every switch off (prefix_mask, curriculum, delta_loss = false) this is plain LoRA
+finetuning with the ordinary loss: the paper's "+LoRA" baseline.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import lightning as L
+import torch
+
+from remac_ft.data.dataset import batch_obs
+from remac_ft.policies.base import ChunkPolicy, delay_mask
+from remac_ft.remac.losses import delta_loss, masked_loss
+from remac_ft.remac.lora import adapted_policy, missing_gradients, trainable_fraction, wrap_lora
+from remac_ft.remac.schedules import delay_interval, sample_delays, sigma_at
+from remac_ft.training.optim import build_optimizer
+
+
+def _index(obs: dict, idx: torch.Tensor) -> dict:
+    return {k: v[idx] for k, v in obs.items()}
+
+
+class RemacModule(L.LightningModule):
+    def __init__(self, policy: ChunkPolicy, remac_cfg, num_steps: int = 10, total_steps: int | None = None,
+                 dataset_size: int | None = None):
+        super().__init__()
+        self.cfg = remac_cfg
+        if bool(remac_cfg.mask_embedding):
+            raise NotImplementedError(
+                "remac.mask_embedding=true is not implemented in this release; leave it false"
+            )
+        if not 0 <= int(remac_cfg.q_min) <= int(remac_cfg.q_max) < policy.chunk_size:
+            raise ValueError(
+                f"need 0 <= remac.q_min <= remac.q_max < chunk_size ({policy.chunk_size}); "
+                f"got q_min={remac_cfg.q_min}, q_max={remac_cfg.q_max}"
+            )
+        if str(remac_cfg.prefix_input) not in ("clean", "noisy"):
+            raise ValueError(f"remac.prefix_input must be clean or noisy, got {remac_cfg.prefix_input!r}")
+        targets = list(remac_cfg.target_modules) if remac_cfg.target_modules else None
+        self.peft = wrap_lora(policy, remac_cfg.lora_rank, remac_cfg.lora_alpha, remac_cfg.lora_dropout, targets)
+        self.num_steps = int(num_steps)
+        self.total_steps = int(total_steps or remac_cfg.train.max_steps)
+        self.cache = None
+        if bool(getattr(remac_cfg, "cache_self_cond", True)) and dataset_size:
+            self.cache = torch.zeros(int(dataset_size), policy.chunk_size, policy.action_dim)
+            self.cached = torch.zeros(int(dataset_size), dtype=torch.bool)
+        self._checked_grads = False
+
+    @property
+    def policy(self) -> ChunkPolicy:
+        return adapted_policy(self.peft)
+
+    @contextlib.contextmanager
+    def frozen_base(self):
+        """The base policy: adapter disabled, eval mode (no dropout), no gradients."""
+        was_training = self.policy.training
+        self.policy.eval()
+        try:
+            with self.peft.disable_adapter(), torch.no_grad():
+                yield self.policy
+        finally:
+            self.policy.train(was_training)
+
+    def progress(self) -> float:
+        return min(1.0, self.global_step / max(1, self.total_steps))
+
+    # --- the pieces of one step ---------------------------------------------------------
+    def base_samples(self, obs: dict, index: torch.Tensor | None) -> torch.Tensor:
+        """A~ for these observations (cached per dataset index when possible)."""
+        if self.cache is not None and index is not None:
+            index = index.cpu()
+            todo = (~self.cached[index]).nonzero().flatten()
+            if len(todo):
+                with self.frozen_base() as base:
+                    a = base.predict_chunk(_index(obs, todo.to(obs["state"].device)), None, 0,
+                                           method="none", num_steps=self.num_steps)
+                self.cache[index[todo]] = a.detach().cpu()
+                self.cached[index[todo]] = True
+            return self.cache[index].to(obs["state"].device)
+        with self.frozen_base() as base:
+            return base.predict_chunk(obs, None, 0, method="none", num_steps=self.num_steps)
+
+    def compute_losses(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        cfg = self.cfg
+        obs, actions, is_pad = batch_obs(batch), batch["actions"], batch["is_pad"]
+        B, P, _ = actions.shape
+        dev = actions.device
+        progress = self.progress()
+        logs: dict[str, float | torch.Tensor] = {}
+
+        if cfg.prefix_mask:
+            d = sample_delays(B, progress, int(cfg.q_min), int(cfg.q_max), device=dev)
+            logs["q"] = float(delay_interval(progress, int(cfg.q_min), int(cfg.q_max))[0])
+        else:
+            d = torch.zeros(B, dtype=torch.long, device=dev)
+        logs["d_mean"] = d.float().mean()
+
+        clean = actions
+        if cfg.curriculum:
+            sigma = sigma_at(progress, str(cfg.sigma_schedule), float(cfg.sigma_warmup),
+                             float(cfg.sigma_end), float(cfg.sigma_value))
+            gamma = torch.rand(B, device=dev) < sigma
+            self_idx = (~gamma).nonzero().flatten()
+            if len(self_idx):
+                index = batch.get("index")
+                a_tilde = self.base_samples(_index(obs, self_idx), index[self_idx] if index is not None else None)
+                clean = actions.clone()
+                clean[self_idx] = a_tilde.to(actions.dtype)  # sg(): A~ carries no gradient
+            logs["sigma"] = sigma
+            logs["self_cond_frac"] = 1.0 - gamma.float().mean()
+
+        prefix_d = d if cfg.prefix_mask else None
+        terms = self.policy.training_terms(obs, actions, clean=clean, delay=prefix_d,
+                                           prefix_input=str(cfg.prefix_input))
+        mask = delay_mask(d, P) * (~is_pad).float()
+        L_m = masked_loss(terms.pred, terms.target, mask, terms.norm)
+        loss = float(cfg.lambda_m) * L_m
+        logs["L_m"] = L_m.detach()
+        if cfg.delta_loss:
+            with self.frozen_base() as base:
+                base_terms = base.training_terms(obs, actions, clean=clean, delay=prefix_d,
+                                                 prefix_input=str(cfg.prefix_input), noise=terms.noise)
+            L_delta = delta_loss(terms.pred, terms.target, base_terms.pred, mask, terms.norm)
+            loss = loss + float(cfg.lambda_delta) * L_delta
+            logs["L_delta"] = L_delta.detach()
+        if terms.extra is not None:  # ACT's beta*KL (its encoder is frozen: no gradient to LoRA)
+            extra = terms.extra.mean()
+            loss = loss + float(cfg.lambda_m) * extra
+            logs["extra"] = extra.detach()
+        return loss, logs
+
+    # --- Lightning hooks ------------------------------------------------------------------
+    def training_step(self, batch, batch_idx):
+        loss, logs = self.compute_losses(batch)
+        self.log("train/loss", loss, prog_bar=True)
+        for k, v in logs.items():
+            self.log(f"train/{k}", v, prog_bar=k in ("L_m", "sigma"))
+        return loss
+
+    def validation_step(self, batch, batch_idx):
+        loss, logs = self.compute_losses(batch)
+        self.log("val/loss", loss, prog_bar=True, sync_dist=True)
+        self.log("val/L_m", logs["L_m"], sync_dist=True)
+
+    def on_after_backward(self):
+        if self._checked_grads:
+            return
+        self._checked_grads = True
+        missing = missing_gradients(self.peft)
+        if missing:
+            raise RuntimeError(
+                f"{len(missing)} trainable LoRA parameters received no gradient in the first step "
+                f"(e.g. {missing[:3]}): their modules are not on the loss path; fix remac.target_modules"
+            )
+
+    def configure_optimizers(self):
+        return build_optimizer(self.peft.parameters(), self.cfg.train.optim, self.total_steps)
+
+    def on_fit_start(self):
+        n, total = trainable_fraction(self.peft)
+        self.trainable = (n, total)
+
+    def lora_state(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().cpu() for k, v in self.peft.named_parameters() if v.requires_grad}

@@ -1,0 +1,94 @@
+"""Pieces every training command shares: the dataset (generated when missing), the
+Lightning Trainer built from the recipe's ``trainer`` keys, and the logger."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import lightning as L
+from lightning.pytorch.callbacks import ModelCheckpoint
+from omegaconf import OmegaConf
+
+from remac_ft.data.episodes import DatasetError, episode_files
+
+
+def resolved(cfg) -> dict:
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def data_dir(cfg) -> Path:
+    return Path(cfg.data.dir or f"data/{cfg.task.name}_{cfg.task.obs}")
+
+
+def ensure_dataset(cfg) -> Path:
+    """The recipe's dataset directory, generated first if it is missing or short."""
+    from remac_ft.data.generate import GenerateSpec, generate
+
+    d = data_dir(cfg)
+    try:
+        have = len(episode_files(d))
+    except DatasetError:
+        have = 0
+    if have < int(cfg.data.episodes):
+        print(f"[remac-ft] dataset {d} has {have} of {cfg.data.episodes} episodes: generating")
+        spec = GenerateSpec(
+            task=cfg.task.name, episodes=int(cfg.data.episodes), seed=int(cfg.data.seed),
+            obs_mode=cfg.task.obs, cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
+            episode_len=int(cfg.task.episode_len), noise=float(cfg.data.noise), workers=int(cfg.data.workers),
+        )
+        m = generate(spec, d)
+        print(f"[remac-ft] demos: tried {len(m['tried'])}, kept {len(m['kept'])}")
+    return d
+
+
+def make_logger(cfg, run_dir: Path, name: str):
+    kind = str(cfg.logger)
+    if kind == "none":
+        return False
+    if kind == "csv":
+        from lightning.pytorch.loggers import CSVLogger
+
+        return CSVLogger(save_dir=str(run_dir), name=f"logs_{name}", version="")
+    if kind == "wandb":
+        from lightning.pytorch.loggers import WandbLogger
+
+        os.environ.setdefault("WANDB_MODE", "offline")  # no account or network needed
+        return WandbLogger(save_dir=str(run_dir), name=f"{cfg.name}-{name}", project="remac-ft")
+    raise ValueError(f"logger must be csv, wandb or none, got {kind!r}")
+
+
+def make_trainer(cfg, train_cfg, run_dir: Path, name: str, callbacks=()) -> tuple[L.Trainer, Path]:
+    ckpt_dir = run_dir / f"lightning_{name}"
+    every = max(1, int(train_cfg.val_every))
+    ckpt = ModelCheckpoint(dirpath=str(ckpt_dir), filename="step{step}", save_last=True, save_top_k=1,
+                           every_n_train_steps=every)
+    trainer = L.Trainer(
+        max_steps=int(train_cfg.max_steps), max_epochs=-1,
+        accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, strategy=cfg.trainer.strategy,
+        num_nodes=int(cfg.trainer.num_nodes), precision=cfg.trainer.precision,
+        logger=make_logger(cfg, run_dir, name), callbacks=[ckpt, *callbacks],
+        val_check_interval=every, check_val_every_n_epoch=None, limit_val_batches=10,
+        num_sanity_val_steps=0, log_every_n_steps=int(cfg.trainer.log_every_n_steps),
+        gradient_clip_val=float(train_cfg.optim.grad_clip) or None,
+        enable_model_summary=False, default_root_dir=str(run_dir),
+    )
+    return trainer, ckpt_dir
+
+
+def resume_path(cfg, ckpt_dir: Path) -> str | None:
+    last = ckpt_dir / "last.ckpt"
+    if cfg.resume and last.exists():
+        print(f"[remac-ft] resuming from {last}")
+        return str(last)
+    return None
+
+
+class Stopwatch:
+    def __enter__(self):
+        self.t0 = time.time()
+        return self
+
+    def __exit__(self, *exc):
+        self.seconds = time.time() - self.t0
