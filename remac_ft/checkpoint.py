@@ -120,7 +120,7 @@ def load_policy(path: str | Path, map_location: str = "cpu") -> tuple[ChunkPolic
             f"(missing {missing[:5]}, unexpected {unexpected[:5]})"
         )
     stats = load_file(str(p / STATS_FILE), device=map_location)
-    policy.eval()
+    policy.to(map_location).eval()  # load_state_dict copies into the freshly built (CPU) parameters
     return policy, stats, cfg
 
 

@@ -300,7 +300,8 @@ def convert(key: str, value, from_str: bool = True):
     converted to the type of schema key ``key``; ConfigError names the key and type."""
     t = SCHEMA_KEYS[key]
     inner, optional = _unwrap(t)
-    if value is None or (from_str and isinstance(value, str) and value.strip().lower() in _NULLS):
+    # "none" on the command line is null only where null is allowed (logger=none stays a string)
+    if value is None or (optional and from_str and isinstance(value, str) and value.strip().lower() in _NULLS):
         if optional:
             return None
         raise ConfigError(f"{key} expects {_type_name(t)}, got null")
@@ -361,7 +362,8 @@ def _horizons(value, from_str: bool):
 def _policy_value(name: str, value, from_str: bool, field_default=None):
     if not from_str or not isinstance(value, str):
         return value
-    if isinstance(field_default, (list, tuple)) and not value.strip().startswith("["):
+    if isinstance(field_default, (list, tuple)) and not value.strip().startswith("[") \
+            and value.strip().lower() not in _NULLS:
         return [yaml.safe_load(p) for p in _split_list(value)]
     try:
         return yaml.safe_load(value)
@@ -605,6 +607,7 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError("policy.type is missing (e.g. policy=act or policy: {type: act})")
     cc = _policy_config_class(cfg.policy.type)
     if cc is not None:
+        _check_policy_types(cfg, cc)
         try:
             cc.from_dict({k: v for k, v in OmegaConf.to_container(cfg.policy, resolve=True).items() if k != "type"})
         except ConfigError:
@@ -621,6 +624,42 @@ def validate(cfg: DictConfig) -> None:
                 f"remac.q_max < policy.chunk_size must hold; got q_max={r.q_max}, chunk_size={P}"
             )
         check_eval_pairs(list(e.delays), e.horizons, P)
+
+
+def _check_policy_types(cfg: DictConfig, config_class) -> None:
+    """Each policy key against the type of its field's default (ints widen to floats)."""
+    defaults = _policy_field_defaults(cfg.policy.type) or {}
+    for name, value in list(cfg.policy.items()):
+        if name == "type" or name not in defaults or defaults[name] is None or value is None:
+            continue
+        d = defaults[name]
+        if OmegaConf.is_config(value):
+            value = OmegaConf.to_container(value, resolve=True)
+        ok = True
+        if isinstance(d, bool):
+            ok = isinstance(value, bool)
+            tname = "bool"
+        elif isinstance(d, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+            tname = "int"
+        elif isinstance(d, float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            tname = "float"
+            if ok:
+                cfg.policy[name] = float(value)
+        elif isinstance(d, str):
+            ok = isinstance(value, str)
+            tname = "str"
+        elif isinstance(d, (list, tuple)):
+            ok = isinstance(value, (list, tuple))
+            el = type(d[0]) if d else None
+            if ok and el in (int, float):
+                ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            tname = f"a list of {el.__name__}" if el else "a list"
+        else:
+            continue
+        if not ok:
+            raise ConfigError(f"policy.{name} expects {tname}, got {value!r} ({config_class.__name__})")
 
 
 def check_eval_pairs(delays: list[int], horizons, P: int) -> None:
@@ -693,7 +732,7 @@ def _set(cfg: DictConfig, key: str, value, from_str: bool, where: str = "") -> N
     if key.startswith("policy."):
         name = key[len("policy."):]
         default = None
-        if from_str and isinstance(value, str) and "," in value:  # a comma list for a list field?
+        if from_str and isinstance(value, str):  # a comma list for a list field?
             default = (_policy_field_defaults(cfg.policy.get("type")) or {}).get(name)
         value = _policy_value(name, value, from_str, default)
         OmegaConf.update(cfg.policy, name, value, merge=False)
@@ -733,7 +772,7 @@ def _apply_smoke(cfg: DictConfig, recipe_set: set[str]) -> None:
             OmegaConf.update(cfg, key, f"{str(v).rstrip('/')}_smoke", merge=False)
     # policy sizes: only fields the policy config has (or the recipe sets), only downwards
     fields = dict(_policy_field_defaults(cfg.policy.get("type")) or {})
-    fields.update({k: v for k, v in cfg.policy.items() if k != "type"})
+    fields.update({k: v for k, v in OmegaConf.to_container(cfg.policy, resolve=True).items() if k != "type"})
     shrunk_dim = False
     for name, cur in fields.items():
         if not isinstance(cur, int) or isinstance(cur, bool):

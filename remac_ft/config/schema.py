@@ -111,6 +111,8 @@ class EvalConfig:
     action_noise_std: float = 0.0  # perturbation: Gaussian noise on executed actions
     displace_prob: float = 0.0  # perturbation: chance per episode of one object displacement
     displace_max: float = 0.05  # metres
+    stop_on_success: bool = False  # end an episode at its first reward-4 step (default: full episode_len)
+    torch_threads: int = 1  # torch intra-op threads for the policy during eval (0 = leave torch's setting)
     te_m: float = 0.01  # temporal ensembling weight exp(-m i)
     bid_samples: int = 16
     bid_rho: float = 0.9  # backward-cost decay

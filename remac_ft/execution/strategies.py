@@ -182,7 +182,6 @@ STRATEGIES: dict[str, tuple[str, type[Strategy], str]] = {
     "te": ("base", TemporalEnsemble, "none"),
     "bid": ("base", BidirectionalDecoding, "none"),
     "rtc": ("base", Strategy, "rtc"),
-    "hold": ("base", Strategy, "hold"),
     "remac": ("remac", Strategy, "hold"),
     "remac+rtc": ("remac", Strategy, "rtc"),
     "remac+bid": ("remac", BidirectionalDecoding, "hold"),

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-
 from remac_ft.policies.base import PolicyConfig
 
 

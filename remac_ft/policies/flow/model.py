@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import torch
 
-from remac_ft.policies.base import ShapeMeta, TrainTerms
+from remac_ft.policies.base import TrainTerms
 from remac_ft.policies.denoiser import DenoiserPolicy, randn
 from remac_ft.policies.flow.config import FlowConfig
 
@@ -17,9 +17,6 @@ from remac_ft.policies.flow.config import FlowConfig
 class FlowPolicy(DenoiserPolicy):
     policy_type = "flow"
     config_class = FlowConfig
-
-    def __init__(self, config: FlowConfig, shape_meta: ShapeMeta):
-        super().__init__(config, shape_meta)
 
     def training_terms(self, obs, actions, *, clean=None, delay=None, prefix_input="clean", noise=None) -> TrainTerms:
         """pred = v(x_tau, o, tau), target = actions - eps; noise = {"eps": (B,P,D), "t": (B,)}."""

@@ -1,0 +1,235 @@
+"""``remac-ft eval``: every (method, d, h) under the async protocol, with tables and a plot.
+
+``run_eval(cfg)`` reads ``cfg.eval.*``, ``cfg.sampling.*``, ``cfg.task.*``, ``cfg.ckpt`` and
+``cfg.run_dir`` of a RecipeConfig, evaluates each method on the same evaluation seeds (so
+methods are compared episode for episode), and writes into ``cfg.out`` or
+``<run_dir>/eval`` (``<ckpt>/eval`` without a run_dir):
+
+* ``results.json``: config, per-(method, d, h) cells, per-(method, d) means over the valid
+  h, the skipped (d, h) pairs, the methods not applicable to the policy, warnings;
+* ``episodes.jsonl``: one line per episode (return, success, steps, smoothness, the true
+  delay and the estimate of every query, the displacement if any);
+* ``results.md``: a table per metric (methods by delay) and per-h tables;
+* ``results.png``: success vs d with Wilson bands, and steps to success.
+
+The task (name, observations, cameras, image size) is the run's: a policy only works on
+what it was trained on. ``task.episode_len`` comes from ``cfg`` (an evaluation choice).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from remac_ft.envs.aloha import state_dim
+from remac_ft.envs.vector import VectorAlohaEnv
+from remac_ft.execution.delays import DELAY_MODELS, pair_error, valid_horizons
+from remac_ft.execution.executor import run_episodes
+from remac_ft.execution.metrics import aggregate, episode_metrics, mean_over_horizons
+from remac_ft.execution.report import atomic_write, markdown, plot, write_json
+from remac_ft.execution.strategies import MissingPolicy, NotApplicable, make_strategy, strategy_policy
+from remac_ft.policies.runner import PolicyRunner
+from remac_ft.seeds import eval_seeds
+
+
+def _as_list(value, kind) -> list:
+    if isinstance(value, str):
+        return [kind(v.strip()) for v in value.split(",") if v.strip()]
+    if isinstance(value, (int, float)):
+        return [kind(value)]
+    return [kind(v) for v in value]
+
+
+def _get(section, key, default):
+    try:
+        v = section.get(key, default)
+    except AttributeError:
+        v = getattr(section, key, default)
+    return default if v is None else v
+
+
+def plan_cells(delays: list[int], horizons, chunk_size: int) -> tuple[list[tuple[int, int]], list[dict]]:
+    """The (d, h) pairs to run and the skipped ones with the reason (never dropped silently)."""
+    todo, skipped = [], []
+    for d in delays:
+        hs = valid_horizons(d, chunk_size) if horizons == "all" else _as_list(horizons, int)
+        if horizons == "all" and not hs:
+            skipped.append({"delay": d, "horizon": None,
+                            "reason": f"no valid h for d={d} with P={chunk_size} (needs d <= h <= P - d)"})
+        for h in hs:
+            err = pair_error(d, h, chunk_size)
+            if err:
+                skipped.append({"delay": d, "horizon": h, "reason": err})
+            else:
+                todo.append((d, h))
+    return todo, skipped
+
+
+def _load(path: str):
+    from remac_ft.runs import load_run
+
+    return load_run(path)
+
+
+def _runners(run, device: str):
+    base = PolicyRunner(*run.base, device=device) if run.base is not None else None
+    remac = PolicyRunner(*run.remac, device=device) if run.remac is not None else None
+    return base, remac
+
+
+def _out_dir(cfg, ckpt: str) -> Path:
+    if _get(cfg, "out", None):
+        return Path(cfg.out)
+    if _get(cfg, "run_dir", None):
+        return Path(cfg.run_dir) / "eval"
+    return Path(ckpt) / "eval"
+
+
+def run_eval(cfg, run=None) -> dict:
+    """Evaluate the methods of ``cfg.eval`` on the run at ``cfg.ckpt``; returns the results
+    dict that ``results.json`` holds. ``run`` (an object like ``remac_ft.runs.LoadedRun``)
+    skips loading, for tests and notebooks."""
+    e = cfg.eval
+    methods = _as_list(e.methods, str)
+    delays = _as_list(e.delays, int)
+    horizons = e.horizons if isinstance(e.horizons, str) and e.horizons == "all" else _as_list(e.horizons, int)
+    delay_model = str(e.delay_model)
+    if delay_model not in DELAY_MODELS:
+        raise ValueError(f"eval.delay_model must be one of {', '.join(DELAY_MODELS)}; got {delay_model!r}")
+    ckpt = str(_get(cfg, "ckpt", None) or _get(cfg, "run_dir", None) or "")
+    if run is None:
+        if not ckpt:
+            raise ValueError("eval needs ckpt=RUN (a run directory or a policy checkpoint)")
+        run = _load(ckpt)
+    base, remac = _runners(run, str(_get(cfg, "device", "cpu")))
+
+    for m in methods:
+        role = strategy_policy(m)
+        if role == "remac" and remac is None:
+            raise MissingPolicy(
+                f"method {m!r} needs a REMAC policy, but {ckpt or 'the run'} has none: finetune one with "
+                f"`remac-ft fit ckpt={ckpt or 'RUN'}` (or `remac-ft fit recipe=NAME`) first"
+            )
+        if role == "base" and base is None:
+            raise MissingPolicy(
+                f"method {m!r} needs the base (pretrained) policy, but {ckpt or 'the run'} has only a REMAC "
+                f"checkpoint: pass the run directory (with base/) or train one with `remac-ft pretrain recipe=NAME`"
+            )
+    sizes = {r.chunk_size for r in (base, remac) if r is not None}
+    if len(sizes) != 1:
+        raise ValueError(f"the base and REMAC policies have different chunk sizes {sorted(sizes)}")
+    chunk_size = sizes.pop()
+
+    task = dict(getattr(run, "task", None) or {})
+    for k in ("name", "obs", "cameras", "image_size"):
+        task.setdefault(k, cfg.task[k])
+    task["cameras"], task["image_size"] = list(task["cameras"]), list(task["image_size"])
+    task["episode_len"] = int(cfg.task.episode_len)
+    msgs: list[str] = []
+    if cfg.task.name != task["name"]:
+        msgs.append(f"task.name={cfg.task.name} differs from the run's task {task['name']}; evaluating on {task['name']}")
+    want = state_dim(task["name"], task["obs"])
+    for r in (base, remac):
+        if r is not None and r.policy.shape_meta.state_dim != want:
+            raise ValueError(
+                f"the policy takes state_dim={r.policy.shape_meta.state_dim} but {task['name']} with "
+                f"{task['obs']} observations gives {want}"
+            )
+
+    episodes = int(e.episodes)
+    seeds = eval_seeds(int(e.seed), episodes)
+    used = set(seeds) & set(getattr(run, "data_seeds", None) or [])
+    if used:
+        raise ValueError(
+            f"evaluation seeds {sorted(used)[:5]} were used to record the training demonstrations; "
+            f"refusing to evaluate on training placements (choose another eval.seed)"
+        )
+
+    todo, skipped = plan_cells(delays, horizons, chunk_size)
+    q_max = getattr(run, "q_max", None)
+    skw = {"num_steps": _get(cfg.sampling, "num_steps", None), "init": _get(cfg.sampling, "init", "prefix"),
+           "te_m": float(e.te_m), "bid_samples": int(e.bid_samples), "bid_rho": float(e.bid_rho),
+           "rtc_beta": float(e.rtc_beta)}
+    strategies, not_applicable = {}, {}
+    for m in methods:
+        try:
+            strategies[m] = make_strategy(m, base, remac, **skw)
+        except NotApplicable as ex:
+            not_applicable[m] = str(ex)
+            msgs.append(str(ex))
+        if strategy_policy(m) == "remac" and q_max is not None:
+            over = sorted({d for d, _ in todo if d > q_max})
+            if over:
+                msgs.append(f"{m}: delays {over} exceed the REMAC policy's trained q_max={q_max}")
+    for s in skipped:
+        msgs.append(f"skipped (d={s['delay']}, h={s['horizon']}): {s['reason']}")
+    for msg in msgs:
+        warnings.warn(msg, stacklevel=2)
+
+    threads = int(_get(e, "torch_threads", 1))
+    ecfg = {
+        "episodes": episodes, "seed": int(e.seed), "delay_model": delay_model, "window": int(e.window),
+        "action_noise_std": float(e.action_noise_std), "displace_prob": float(e.displace_prob),
+        "displace_max": float(e.displace_max), "stop_on_success": bool(_get(e, "stop_on_success", False)),
+        "num_envs": int(e.num_envs), "workers": int(e.workers), "torch_threads": threads, **skw,
+    }
+    out_dir = _out_dir(cfg, ckpt)
+    cells, lines = [], []
+    n_envs = max(1, min(int(e.num_envs), episodes))
+    run_kw = {"episode_len": task["episode_len"], "delay_model": delay_model, "window": ecfg["window"],
+              "action_noise_std": ecfg["action_noise_std"], "displace_prob": ecfg["displace_prob"],
+              "displace_max": ecfg["displace_max"], "stop_on_success": ecfg["stop_on_success"]}
+    if strategies and todo:
+        prev_threads, env, bar = torch.get_num_threads(), None, None
+        try:
+            if threads > 0:
+                # the env workers use the other cores; a multi-threaded policy call then fights
+                # them (measured 30x slower lockstep evaluation with 2 threads on 2 busy cores)
+                torch.set_num_threads(threads)
+            env = VectorAlohaEnv(n_envs, int(e.workers), task["name"], task["obs"], task["cameras"],
+                                 task["image_size"], task["episode_len"])
+            bar = tqdm(total=len(strategies) * len(todo) * episodes, unit="ep", desc="eval", dynamic_ncols=True)
+            for m, strat in strategies.items():
+                for d, h in todo:
+                    bar.set_postfix_str(f"{m} d={d} h={h}")
+                    eps = []
+                    for i in range(0, episodes, n_envs):
+                        batch = seeds[i:i + n_envs]
+                        logs = run_episodes(env, strat, batch, horizon=h, delay=d, **run_kw)
+                        eps += [episode_metrics(log) for log in logs]
+                        bar.update(len(batch))
+                    cells.append({"method": m, "delay": d, "horizon": h, **aggregate(eps)})
+                    lines += [json.dumps({"method": m, "delay": d, "horizon": h, **ep}) for ep in eps]
+        finally:
+            if bar is not None:
+                bar.close()
+            if env is not None:
+                env.close()
+            torch.set_num_threads(prev_threads)
+
+    by_delay = []
+    for m in strategies:
+        for d in delays:
+            group = [c for c in cells if c["method"] == m and c["delay"] == d]
+            if group:
+                by_delay.append({"method": m, "delay": d, "horizons": [c["horizon"] for c in group],
+                                 **mean_over_horizons(group)})
+    res = {
+        "ckpt": ckpt, "task": task, "chunk_size": chunk_size, "q_max": q_max,
+        "policies": {k: (None if r is None else r.policy.policy_type or type(r.policy).__name__)
+                     for k, r in (("base", base), ("remac", remac))},
+        "methods": methods, "delays": delays, "horizons": horizons, "config": ecfg,
+        "seeds": {"first": seeds[0], "count": len(seeds)},
+        "cells": cells, "by_delay": by_delay, "skipped": skipped,
+        "not_applicable": not_applicable, "warnings": msgs, "out_dir": str(out_dir),
+    }
+    atomic_write(out_dir / "episodes.jsonl", "\n".join(lines) + ("\n" if lines else ""))
+    write_json(out_dir / "results.json", res)
+    atomic_write(out_dir / "results.md", markdown(res))
+    plot(res, out_dir / "results.png")
+    print(f"[remac-ft] evaluation written to {out_dir} (results.json, results.md, results.png)")
+    return res

@@ -1,0 +1,88 @@
+"""The real-time runner: actions flow every tick, injected latency shows up in d, no deadlock.
+
+No speed assertions: the only time-based check is a lower bound (a chunk delayed by a
+sleep of L seconds cannot be used less than L / dt ticks after its query).
+"""
+
+import numpy as np
+import pytest
+
+from remac_ft.envs.aloha import AlohaEnv, state_dim
+from remac_ft.execution.realtime import RealtimeRunner, SimRobot
+from remac_ft.execution.strategies import make_strategy
+from remac_ft.execution.toy import ClockPolicy, identity_stats
+from remac_ft.policies.runner import PolicyRunner
+
+
+class TickRobot:
+    """state = number of actions received so far; records the actions."""
+
+    def __init__(self):
+        self.sent = []
+
+    def get_observation(self):
+        return {"state": np.array([len(self.sent)], dtype=np.float32)}
+
+    def send_action(self, a):
+        self.sent.append(np.array(a))
+
+
+def _strategy(name, pol):
+    r = PolicyRunner(pol, identity_stats(pol.shape_meta.state_dim, pol.action_dim))
+    return make_strategy(name, r, r)
+
+
+def test_chunks_switch_at_measured_delay_with_injected_latency():
+    robot = TickRobot()
+    pol = ClockPolicy(16)
+    runner = RealtimeRunner(robot, _strategy("remac", pol), horizon=8, injected_latency=0.1)
+    log = runner.run(60)
+    assert len(robot.sent) == len(log.actions) == 60
+    assert len(log.queries) >= 3  # the first chunk and at least two arrivals
+    assert all(d >= 5 for d in log.measured_delays)  # 0.1 s / 0.02 s
+    assert log.queries[0]["estimate"] == 0
+    assert all(q["estimate"] >= 5 for q in log.queries[1:])  # window max of measured delays
+    used = {q["tick"]: q["used"] for q in log.queries}
+    for t, a in enumerate(robot.sent):
+        if log.starved:
+            break
+        tq = (a[0] - t) / 99  # ClockPolicy: entry t - tq of the chunk queried at tick tq = 100 tq + t - tq
+        assert tq == int(tq) and int(tq) in used and used[int(tq)] <= t
+    # the prefix sent with a query is the current chunk's remaining actions
+    call = pol.calls[1]
+    tq, s = int(call["t"][0]), int(call["t"][0])  # second query, current chunk is the first (offset 0)
+    pre = call["prefix"][0, :, 0].numpy()
+    np.testing.assert_allclose(pre[: 16 - s], np.arange(s, 16))
+    np.testing.assert_array_equal(pre[16 - s:], 0)
+    assert call["delay"] == log.queries[1]["estimate"] and tq >= 8
+
+
+def test_sim_robot_runs_on_the_clock():
+    env = AlohaEnv("transfer_cube")
+    pol = ClockPolicy(8, state_dim=state_dim("transfer_cube", "state"), action_dim=14, clock=0.0)
+    robot = SimRobot(env, seed=3)
+    log = RealtimeRunner(robot, _strategy("naive", pol), horizon=4, injected_latency=0.05).run(40)
+    assert len(robot.rewards) == 40 and env.t == 40
+    assert len(log.queries) >= 2 and all(d >= 3 for d in log.measured_delays)
+
+
+def test_policy_failure_is_raised_not_hung():
+    pol = ClockPolicy(8)
+    runner = RealtimeRunner(TickRobot(), _strategy("naive", pol), horizon=2, timeout_s=5)
+
+    class Flaky(TickRobot):
+        def send_action(self, a):
+            super().send_action(a)
+            if len(self.sent) == 1:
+                pol.fail = True
+
+    runner.robot = Flaky()
+    with pytest.raises(RuntimeError, match="inference failed"):
+        runner.run(50)
+
+
+def test_rejects_sync_and_te():
+    pol = ClockPolicy(8)
+    for name in ("sync", "te"):
+        with pytest.raises(ValueError, match="latest-chunk"):
+            RealtimeRunner(TickRobot(), _strategy(name, pol), horizon=2)
