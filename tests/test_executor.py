@@ -158,9 +158,34 @@ def test_noisy_estimate_reaches_policy():
 
 
 def test_invalid_pair_is_an_error():
-    with pytest.raises(ValueError, match="h \\+ d <= P"):
+    with pytest.raises(ValueError, match="h \\+ d > P"):
         run_episodes(ClockEnv(), make_strategy("naive", runner(ClockPolicy(P))), [0], horizon=6, delay=3,
                      episode_len=5)
-    with pytest.raises(ValueError, match="d <= h"):
+    with pytest.raises(ValueError, match="d > h"):
         run_episodes(ClockEnv(), make_strategy("naive", runner(ClockPolicy(P))), [0], horizon=2, delay=3,
                      episode_len=5)
+
+
+class _SucceedsAt5(ClockEnv):
+    """Episode 0 reaches reward 4 at step index 5; episode 1 never does."""
+
+    def step(self, actions, mask=None):
+        obs, rewards, successes = super().step(actions, mask)
+        if self.t - 1 >= 5:
+            rewards[0], successes[0] = 4.0, True
+        return obs, rewards, successes
+
+
+@pytest.mark.parametrize("stop", [False, True])
+def test_stop_on_success(stop):
+    env = _SucceedsAt5()
+    logs = run_episodes(env, make_strategy("naive", runner(ClockPolicy(P))), [0, 1], horizon=2, delay=1,
+                        episode_len=12, stop_on_success=stop)
+    assert logs[0].success and not logs[1].success
+    assert len(logs[1].rewards) == 12
+    if stop:  # episode 0 is not stepped after its first success
+        assert len(logs[0].rewards) == len(logs[0].actions) == 6
+        masks = [m for _, m in env.steps]
+        assert all(m is None for m in masks[:6]) and all(m.tolist() == [False, True] for m in masks[6:])
+    else:
+        assert len(logs[0].rewards) == 12 and all(m is None for _, m in env.steps)

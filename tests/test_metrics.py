@@ -106,7 +106,7 @@ def test_run_eval_writes_tables_and_lists_skips(tmp_path):
     assert {(c["method"], c["delay"], c["horizon"]) for c in res["cells"]} == {
         (m, d, h) for m in methods for d, h in [(0, 2), (0, 7), (2, 2)]}
     assert [(s["delay"], s["horizon"]) for s in res["skipped"]] == [(2, 7)]
-    assert "h + d <= P" in res["skipped"][0]["reason"]
+    assert "h + d > P" in res["skipped"][0]["reason"]
     assert all(c["episodes"] == 3 for c in res["cells"])
     d0 = next(r for r in res["by_delay"] if r["method"] == "naive" and r["delay"] == 0)
     assert d0["horizons"] == [2, 7] and d0["episodes"] == 6
@@ -130,3 +130,16 @@ def test_run_eval_not_applicable_and_refusals(tmp_path):
         run_eval(_cfg(tmp_path, ["naive", "remac"]), run=_run(remac=False))
     with pytest.raises(ValueError, match="demonstrations"):
         run_eval(_cfg(tmp_path, ["naive"]), run=_run(data_seeds=eval_seeds(0, 2)))
+
+
+def test_output_dir_rule(tmp_path):
+    from remac_ft.execution.evaluate import _out_dir
+
+    run = tmp_path / "runA"
+    (run / "base").mkdir(parents=True)
+    cfg = OmegaConf.structured(RecipeConfig)
+    cfg.run_dir = str(tmp_path / "runs" / "recipe_name")
+    assert _out_dir(cfg, str(run)) == run / "eval"  # beside the evaluated run
+    assert _out_dir(cfg, str(run / "base")) == tmp_path / "runs" / "recipe_name" / "eval"
+    cfg.out = str(tmp_path / "elsewhere")
+    assert _out_dir(cfg, str(run)) == tmp_path / "elsewhere"

@@ -108,8 +108,8 @@ def test_valid_pairs():
     assert valid_horizons(2, 8) == [2, 3, 4, 5, 6]
     assert valid_horizons(4, 8) == [4]
     assert valid_horizons(5, 8) == []
-    assert "d <= h" in pair_error(3, 2, 8) and "h + d <= P" in pair_error(3, 6, 8)
-    assert "h=0" in pair_error(0, 0, 8)
+    assert "d > h" in pair_error(3, 2, 8) and "h + d > P" in pair_error(3, 6, 8)
+    assert "h=0" in pair_error(0, 0, 8) and pair_error(2, 3, 8) is None
 
 
 def _draw(kind, d, h, n=3000, seed=0, window=3):
@@ -142,3 +142,42 @@ def test_window_max_estimates_from_past_measurements():
     assert w.estimate() == 7
     w.observe(1), w.observe(4), w.observe(2)
     assert w.estimate() == 4
+
+
+@pytest.fixture
+def one_thread():
+    """Tiny batches: extra intra-op threads only contend on a shared 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.mark.parametrize("kind", ["flow", "diffusion", "act"])
+def test_shipped_policies_under_every_method(kind, one_thread):
+    from remac_ft.policies import ShapeMeta, build_policy
+
+    cfg = {"chunk_size": P, "dim": 32, "num_heads": 2}
+    cfg.update({"num_layers": 1, "num_steps": 2} if kind != "act" else
+               {"vae_layers": 1, "encoder_layers": 1, "decoder_layers": 1})
+    torch.manual_seed(0)
+    pol = build_policy(kind, cfg, ShapeMeta(1, 2))
+    r = PolicyRunner(pol, identity_stats(1, 2, action_mean=[0.5, -0.5]))
+    ran = []
+    for name in STRATEGIES:
+        try:
+            strat = make_strategy(name, r, r, bid_samples=3)
+        except NotApplicable:
+            assert kind == "act" and name in ("bid", "rtc", "remac+rtc", "remac+bid")
+            continue
+        run_episodes(ClockEnv(), strat, [0, 1, 2], horizon=3, delay=2, episode_len=10, delay_model="noisy")
+        ran.append(name)
+    assert len(ran) == (4 if kind == "act" else len(STRATEGIES))
+    # prefix-preserved sampling returns the held rows (< d) equal to the prefix
+    strat = make_strategy("remac", remac=r)
+    strat.reset(0)
+    prefix = np.zeros((2, P, 2), dtype=np.float32)
+    prefix[:, : P - 3] = np.random.default_rng(0).normal(size=(2, P - 3, 2))
+    out = strat.propose({"state": np.ones((2, 1), np.float32)}, prefix, np.array([2, 2]), 3)
+    np.testing.assert_allclose(out[:, :2], prefix[:, :2], atol=1e-5)
+    assert not np.allclose(out[:, 2:P - 3], prefix[:, 2:P - 3])

@@ -300,8 +300,9 @@ def convert(key: str, value, from_str: bool = True):
     converted to the type of schema key ``key``; ConfigError names the key and type."""
     t = SCHEMA_KEYS[key]
     inner, optional = _unwrap(t)
-    # "none" on the command line is null only where null is allowed (logger=none stays a string)
-    if value is None or (optional and from_str and isinstance(value, str) and value.strip().lower() in _NULLS):
+    # "none"/"null" on the command line is null, except for a plain string key (logger=none)
+    null_str = from_str and isinstance(value, str) and value.strip().lower() in _NULLS
+    if value is None or (null_str and (optional or inner is not str)):
         if optional:
             return None
         raise ConfigError(f"{key} expects {_type_name(t)}, got null")

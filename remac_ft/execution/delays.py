@@ -23,33 +23,20 @@ from collections import deque
 
 import numpy as np
 
-DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
+# one definition of the valid (d, h) pairs and the model names, shared with config checks
+from remac_ft.config.loader import DELAY_MODELS, ConfigError, valid_horizons  # noqa: F401
+from remac_ft.config.loader import check_async_pair as check_pair
+
 SPIKE_PROB = 0.1
 
 
 def pair_error(delay: int, horizon: int, chunk_size: int) -> str | None:
-    """Why (d, h) is not a valid async setting for chunk size P, or None if it is."""
-    d, h, p = int(delay), int(horizon), int(chunk_size)
-    if d < 0:
-        return f"delay d={d} must be >= 0"
-    if h < 1:
-        return f"execution horizon h={h} must be >= 1"
-    if d > h:
-        return f"d={d} > h={h} violates d <= h (the next query would be due before this chunk arrives)"
-    if h + d > p:
-        return f"h + d = {h + d} > P = {p} violates h + d <= P (the chunk would run out during the delay)"
+    """Why (d, h) is not a valid async setting for chunk size P (the config's rule), or None."""
+    try:
+        check_pair(delay, horizon, chunk_size)
+    except ConfigError as ex:
+        return str(ex)
     return None
-
-
-def check_pair(delay: int, horizon: int, chunk_size: int) -> None:
-    err = pair_error(delay, horizon, chunk_size)
-    if err:
-        raise ValueError(f"invalid async setting (valid: 1 <= h, d <= h, h + d <= P): {err}")
-
-
-def valid_horizons(delay: int, chunk_size: int) -> list[int]:
-    """All h with (d, h) valid: d <= h <= P - d (h >= 1; for d = 0 that is 1..P)."""
-    return [h for h in range(1, int(chunk_size) + 1) if pair_error(delay, h, chunk_size) is None]
 
 
 class WindowMax:

@@ -2,8 +2,9 @@
 
 ``run_eval(cfg)`` reads ``cfg.eval.*``, ``cfg.sampling.*``, ``cfg.task.*``, ``cfg.ckpt`` and
 ``cfg.run_dir`` of a RecipeConfig, evaluates each method on the same evaluation seeds (so
-methods are compared episode for episode), and writes into ``cfg.out`` or
-``<run_dir>/eval`` (``<ckpt>/eval`` without a run_dir):
+methods are compared episode for episode), and writes into ``cfg.out`` if set, else
+``<ckpt>/eval`` when ckpt is a run directory (results stay beside what was evaluated),
+else ``<run_dir>/eval``:
 
 * ``results.json``: config, per-(method, d, h) cells, per-(method, d) means over the valid
   h, the skipped (d, h) pairs, the methods not applicable to the policy, warnings;
@@ -82,11 +83,14 @@ def _runners(run, device: str):
 
 
 def _out_dir(cfg, ckpt: str) -> Path:
+    """cfg.out; else beside the evaluated run (ckpt is a run directory); else <run_dir>/eval."""
     if _get(cfg, "out", None):
         return Path(cfg.out)
+    if ckpt and any((Path(ckpt) / sub).is_dir() for sub in ("base", "remac")):
+        return Path(ckpt) / "eval"
     if _get(cfg, "run_dir", None):
         return Path(cfg.run_dir) / "eval"
-    return Path(ckpt) / "eval"
+    return Path(ckpt or ".") / "eval"
 
 
 def run_eval(cfg, run=None) -> dict:
@@ -107,12 +111,14 @@ def run_eval(cfg, run=None) -> dict:
         run = _load(ckpt)
     base, remac = _runners(run, str(_get(cfg, "device", "cpu")))
 
+    recipe = _get(cfg, "name", "custom")
+    recipe = "NAME" if recipe == "custom" else recipe
     for m in methods:
         role = strategy_policy(m)
         if role == "remac" and remac is None:
             raise MissingPolicy(
                 f"method {m!r} needs a REMAC policy, but {ckpt or 'the run'} has none: finetune one with "
-                f"`remac-ft fit ckpt={ckpt or 'RUN'}` (or `remac-ft fit recipe=NAME`) first"
+                f"`remac-ft fit recipe={recipe} run_dir={ckpt or 'RUN'}` first"
             )
         if role == "base" and base is None:
             raise MissingPolicy(
@@ -131,7 +137,8 @@ def run_eval(cfg, run=None) -> dict:
     task["episode_len"] = int(cfg.task.episode_len)
     msgs: list[str] = []
     if cfg.task.name != task["name"]:
-        msgs.append(f"task.name={cfg.task.name} differs from the run's task {task['name']}; evaluating on {task['name']}")
+        msgs.append(f"task.name={cfg.task.name} differs from the run's task {task['name']}; "
+                    f"evaluating on {task['name']}")
     want = state_dim(task["name"], task["obs"])
     for r in (base, remac):
         if r is not None and r.policy.shape_meta.state_dim != want:

@@ -13,6 +13,10 @@ The prefix sent with a query is A_p (P x D): rows 0..P-h-1 are the previous chun
 h..P-1 (the actions planned for t_k, t_k + 1, ...), the rest zeros (in normalized units:
 the runner's ``prefix_len``).
 
+Perturbations (off by default): Gaussian noise on every executed action (the metrics see
+the commanded action), and an object displacement applied just before the step it was
+drawn for (o_{s+1} is the first observation that shows it).
+
 All episodes of a batch step together; at every step the episodes that are due for a
 query (all of them under a fixed delay; a subset under ``sync`` with a jittering delay)
 are answered by ONE ``strategy.propose`` call. Randomness is per episode, seeded by the

@@ -84,13 +84,14 @@ class RealtimeRunner:
     def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 5,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
-            raise ValueError(f"the real-time runner executes latest-chunk async strategies; {strategy.name!r} is not one")
+            raise ValueError(
+                f"the real-time runner executes latest-chunk async strategies; {strategy.name!r} is not one")
         if not 1 <= horizon <= strategy.chunk_size:
             raise ValueError(f"horizon must be in [1, P={strategy.chunk_size}], got {horizon}")
         self.robot, self.strategy, self.h = robot, strategy, int(horizon)
         self.dt, self.injected, self.timeout = float(dt), float(injected_latency), float(timeout_s)
-        self.window = WindowMax(window)
-        self.seed = int(seed)
+        self.window_size, self.seed = int(window), int(seed)
+        self.window = WindowMax(self.window_size)
 
     def _infer(self, requests: queue.Queue, results: queue.Queue) -> None:
         while True:
@@ -123,6 +124,7 @@ class RealtimeRunner:
     def run(self, steps: int) -> RealtimeLog:
         p, h, dt = self.strategy.chunk_size, self.h, self.dt
         log = RealtimeLog()
+        self.window = WindowMax(self.window_size)
         requests, results = queue.Queue(), queue.Queue()
         worker = threading.Thread(target=self._infer, args=(requests, results), daemon=True, name="policy")
         worker.start()

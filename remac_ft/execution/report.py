@@ -61,7 +61,8 @@ def markdown(res: dict) -> str:
         f"- checkpoint: `{res['ckpt']}`; chunk size P = {res['chunk_size']}; REMAC q_max = {res['q_max']}",
         f"- {cfg['episodes']} episodes per (method, d, h), eval seed {cfg['seed']}, "
         f"{res['task']['episode_len']} steps" + (" (stopping at success)" if cfg["stop_on_success"] else ""),
-        f"- delay model: {cfg['delay_model']}" + (f" (window {cfg['window']})" if cfg["delay_model"] == "window_max" else ""),
+        f"- delay model: {cfg['delay_model']}"
+        + (f" (window {cfg['window']})" if cfg["delay_model"] == "window_max" else ""),
         f"- perturbations: action noise std {cfg['action_noise_std']}, displacement prob "
         f"{cfg['displace_prob']} (max {cfg['displace_max']} m)",
         "",

@@ -1,0 +1,13 @@
+"""Asynchronous execution and its evaluation (SPEC section 5).
+
+Modules (imported on use, so ``import remac_ft.execution`` loads no simulator):
+
+* ``delays``: valid (d, h) pairs and the delay models (fixed, noisy, spiky, window_max);
+* ``strategies``: sync, naive, te, bid, rtc, remac, remac+rtc, remac+bid behind one interface;
+* ``executor``: the simulated async protocol over lockstep episodes (``run_episodes``);
+* ``metrics``: success with Wilson intervals, returns, steps to success, smoothness;
+* ``evaluate``: ``run_eval(cfg)``, the function behind ``remac-ft eval``;
+* ``report``: results.md tables and the plot;
+* ``realtime``: the policy on wall-clock time beside a fixed-rate control loop;
+* ``toy``: a deterministic clock policy and env that make the protocol visible.
+"""
