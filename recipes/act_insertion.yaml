@@ -12,8 +12,26 @@ data:
 policy:
   type: act
   chunk_size: 40  # h = 30 with d up to 10 needs P >= 40
+  dim: 64            # small enough for 2 CPU cores; state observations need no more
+  vae_layers: 1
+  encoder_layers: 2
+  decoder_layers: 1
+pretrain:
+  max_steps: 10000
+  batch_size: 32
+  val_every: 1000
+  optim:
+    lr: 2.0e-4
+    warmup_steps: 300
 remac:
   q_max: 10
+  train:
+    max_steps: 3000
+    batch_size: 32
+    val_every: 500
+    optim:
+      lr: 5.0e-4
+      warmup_steps: 100
 eval:
   methods: [sync, naive, te, remac]
   horizons: [30]

@@ -14,10 +14,25 @@ data:
 policy:
   type: act
   chunk_size: 20  # h = 12 with d up to 8 needs P >= 20
+  # full-size network (dim 256, 4 layers: the policy defaults) for a GPU
 trainer:
   accelerator: auto
+pretrain:
+  max_steps: 8000
+  batch_size: 32
+  val_every: 1000
+  optim:
+    lr: 2.0e-4
+    warmup_steps: 300
 remac:
   q_max: 8
+  train:
+    max_steps: 3000
+    batch_size: 32
+    val_every: 500
+    optim:
+      lr: 5.0e-4
+      warmup_steps: 100
 eval:
   methods: [sync, naive, te, remac]
   horizons: [12]

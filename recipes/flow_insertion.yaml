@@ -12,11 +12,27 @@ data:
 policy:
   type: flow
   chunk_size: 16
+  dim: 96
+  num_layers: 3
+pretrain:
+  max_steps: 10000
+  batch_size: 32
+  val_every: 1000
+  optim:
+    lr: 3.0e-4
+    warmup_steps: 300
 remac:
   q_max: 4
+  train:
+    max_steps: 3000
+    batch_size: 32
+    val_every: 500
+    optim:
+      lr: 5.0e-4
+      warmup_steps: 100
 sampling:
   num_steps: 10
 eval:
   methods: [sync, naive, bid, rtc, remac]
-  horizons: all
+  horizons: [4, 8, 12]  # `horizons=all` sweeps every valid h
   delays: [0, 1, 2, 3, 4]

@@ -50,6 +50,20 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return out
 
 
+def summary(res: dict, keys: tuple[str, ...] = ("success_rate", "mean_return")) -> str:
+    """The per-d tables of a few metrics (what `remac-ft fit` prints at the end)."""
+    by_d = {(r["method"], r["delay"]): r for r in res["by_delay"]}
+    lines: list[str] = []
+    for key, title in METRICS:
+        if key not in keys:
+            continue
+        rows = [[m] + [_fmt(key, by_d.get((m, d))) for d in res["delays"]]
+                for m in res["methods"] if m not in res["not_applicable"]]
+        lines += [f"{title} (h = {', '.join(map(str, res['horizons']))})", ""]
+        lines += _table(["method"] + [f"d={d}" for d in res["delays"]], rows) + [""]
+    return "\n".join(lines)
+
+
 def markdown(res: dict) -> str:
     methods, delays = res["methods"], res["delays"]
     by_d = {(r["method"], r["delay"]): r for r in res["by_delay"]}

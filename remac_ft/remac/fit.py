@@ -3,7 +3,6 @@ evaluation of the base (naive async) against REMAC, with a printed table."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import lightning as L
@@ -86,6 +85,7 @@ def run_fit(cfg) -> dict:
     if rank_zero_only.rank != 0:  # DDP: the other ranks re-run this script; only rank 0 evaluates
         return result
     from remac_ft.execution.evaluate import run_eval
+    from remac_ft.execution.report import summary
 
     ecfg = cfg.copy()
     OmegaConf.set_struct(ecfg, False)
@@ -94,5 +94,6 @@ def run_fit(cfg) -> dict:
     ecfg.out = str(run_dir / "eval_fit")
     res = run_eval(ecfg)
     result["eval"] = str(ecfg.out)
-    print(json.dumps({k: result[k] for k in ("base", "remac", "eval")}, indent=1))
+    print("\n" + summary(res))
+    print("written:\n" + "\n".join(f"  {k:6s} {result[k]}" for k in ("base", "remac", "eval")))
     return {**result, "results": res}

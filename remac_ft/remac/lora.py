@@ -87,8 +87,13 @@ def load_adapter(policy: ChunkPolicy, directory: Path) -> PeftModel:
         raise CheckpointError(f"{directory}: no LoRA adapter (adapter_config.json missing)")
     cfg = json.loads((directory / "adapter_config.json").read_text())
     targets = cfg.get("target_modules") or []
-    mods = dict(policy.named_modules())
-    absent = [t for t in targets if t not in mods]
+    names = [n for n, _ in policy.named_modules()]
+    if isinstance(targets, str):  # a regex
+        import re
+
+        absent = [] if any(re.fullmatch(targets, n) for n in names) else [targets]
+    else:  # peft stores names or name suffixes
+        absent = [t for t in targets if not any(n == t or n.endswith("." + t) for n in names)]
     if absent:
         raise CheckpointError(
             f"{directory}: adapter targets {absent[:3]} do not exist in this {type(policy).__name__}; "
