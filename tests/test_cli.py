@@ -126,3 +126,16 @@ def test_data_generate_and_info_end_to_end(tmp_path, capsys):
     assert main(["data", "info", f"path={out}"]) == 0
     info = capsys.readouterr().out
     assert "episodes:  1" in info and "(400, 14)" in info and "tried 1, kept 1" in info
+
+
+@pytest.mark.slow
+def test_fit_smoke_end_to_end_prints_table(tmp_path, capsys):
+    """`remac-ft fit recipe=... smoke=true`: data -> base -> REMAC -> eval, on a fresh directory."""
+    rc = main(["fit", "recipe=act_transfer_cube", "smoke=true", f"run_dir={tmp_path / 'run'}",
+               f"data.dir={tmp_path / 'data'}", "logger=none", "eval.delays=0,4", "remac.train.max_steps=4",
+               "pretrain.max_steps=6"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "success rate" in out and "| naive |" in out and "| remac |" in out
+    for sub in ("base/model.safetensors", "remac/adapter/adapter_config.json", "eval_fit/results.json"):
+        assert (tmp_path / "run" / sub).exists(), sub
