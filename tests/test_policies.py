@@ -33,14 +33,6 @@ def batch(b: int = B, seed: int = 1):
 KINDS = ["flow", "diffusion", "act"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny models: a second intra-op thread only adds contention on a shared 2-core box."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def perturb_zero_init(policy: nn.Module) -> None:
     """adaLN-Zero makes block gradients exactly zero at init; give the gates a value."""

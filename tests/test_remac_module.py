@@ -23,13 +23,6 @@ S, D, P, B = 35, 14, 8, 6
 SM = ShapeMeta(state_dim=S, action_dim=D)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def tiny(kind="flow"):
     torch.manual_seed(0)

@@ -144,17 +144,8 @@ def test_window_max_estimates_from_past_measurements():
     assert w.estimate() == 4
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny batches: extra intra-op threads only contend on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.mark.parametrize("kind", ["flow", "diffusion", "act"])
-def test_shipped_policies_under_every_method(kind, one_thread):
+def test_shipped_policies_under_every_method(kind):
     from remac_ft.policies import ShapeMeta, build_policy
 
     cfg = {"chunk_size": P, "dim": 32, "num_heads": 2}

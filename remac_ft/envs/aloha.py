@@ -109,6 +109,14 @@ class _ObservationMixin:
         h, w = self.image_size
         return {cam: physics.render(height=h, width=w, camera_id=cam) for cam in self.cameras}
 
+    def _observation(self, physics) -> dict:
+        return {
+            "qpos": self.get_qpos(physics),
+            "qvel": self.get_qvel(physics),
+            "env_state": physics.data.qpos.copy()[16:],
+            "images": self._render_images(physics),
+        }
+
 
 class JointTask(_ObservationMixin):
     """Mixin over gym-aloha's joint-position tasks (reward and action mapping unchanged)."""
@@ -123,12 +131,7 @@ class JointTask(_ObservationMixin):
         base.Task.initialize_episode(self, physics)
 
     def get_observation(self, physics):
-        return {
-            "qpos": self.get_qpos(physics),
-            "qvel": self.get_qvel(physics),
-            "env_state": physics.data.qpos.copy()[16:],
-            "images": self._render_images(physics),
-        }
+        return self._observation(physics)
 
 
 class EndEffectorTask(_ObservationMixin):
@@ -143,10 +146,7 @@ class EndEffectorTask(_ObservationMixin):
 
     def get_observation(self, physics):
         return {
-            "qpos": self.get_qpos(physics),
-            "qvel": self.get_qvel(physics),
-            "env_state": physics.data.qpos.copy()[16:],
-            "images": self._render_images(physics),
+            **self._observation(physics),
             "mocap_pose_left": np.concatenate([physics.data.mocap_pos[0], physics.data.mocap_quat[0]]).copy(),
             "mocap_pose_right": np.concatenate([physics.data.mocap_pos[1], physics.data.mocap_quat[1]]).copy(),
             "gripper_ctrl": physics.data.ctrl.copy(),
