@@ -227,3 +227,39 @@ def test_custom_policy_pretrains_finetunes_and_round_trips(tmp_path):
                         enable_model_summary=False, accelerator="cpu")
     with pytest.raises(RuntimeError, match="received no gradient"):
         trainer.fit(bad, dl)
+
+
+def test_mask_embedding_trains_and_merges(tmp_path):
+    from remac_ft.remac.export import load_remac, save_remac
+
+    policy = tiny("flow")
+    reference = copy.deepcopy(policy).eval()
+    module = RemacModule(policy, rcfg(mask_embedding=True), num_steps=3, total_steps=10, dataset_size=B)
+    emb = [n for n, p in module.peft.named_parameters() if p.requires_grad and "mask_embed" in n]
+    assert emb  # trained beside the LoRA matrices
+    train_steps(module, 3)
+    trained = dict(module.peft.named_parameters())[emb[0]]
+    assert trained.abs().sum() > 0  # moved away from its zero init
+    obs, prefix = {"state": torch.randn(3, S)}, torch.randn(3, P, D)
+
+    def sample(p):
+        return p.predict_chunk(obs, prefix, 3, generator=torch.Generator().manual_seed(0))
+
+    with module.frozen_base() as base:
+        assert torch.equal(sample(base), sample(reference))  # base reproduced exactly
+    stats = {k: torch.zeros(S if k.startswith("state") else D) + (1.0 if k.endswith("std") else 0.0)
+             for k in ("state_mean", "state_std", "action_mean", "action_std")}
+    save_policy(tmp_path / "base", reference, stats)
+    save_remac(tmp_path / "remac", module.peft, stats, tmp_path / "base", weights_fingerprint(reference.state_dict()),
+               remac_cfg={"q_max": 4, "mask_embedding": True}, sampling_cfg={}, metrics={})
+    with torch.no_grad():
+        expected = sample(adapted_policy(module.peft).eval())
+    loaded, _, _, _ = load_remac(tmp_path / "remac")
+    merged = merge(loaded).eval()
+    assert merged.config.mask_embedding and merged.net.mask_embed is not None
+    assert (sample(merged) - expected).abs().max().item() <= 1e-5
+    save_policy(tmp_path / "merged", merged, stats)
+    again, _, _ = load_policy(tmp_path / "merged")
+    assert torch.equal(sample(again), sample(merged))
+    with pytest.raises(NotImplementedError, match="mask_embedding is not supported by the act"):
+        RemacModule(tiny("act"), rcfg(mask_embedding=True), total_steps=1)

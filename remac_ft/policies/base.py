@@ -189,6 +189,16 @@ class ChunkPolicy(nn.Module):
     def reset(self) -> None:
         """Clear per-episode state (none by default)."""
 
+    def enable_mask_embedding(self) -> None:
+        """Add REMAC's optional mask embedding (paper appendix) to this policy, zero-initialised.
+
+        Policies whose network takes the noisy chunk as tokens (flow, diffusion) implement it;
+        the default refuses with a clear message."""
+        raise NotImplementedError(
+            f"remac.mask_embedding is not supported by the {self.policy_type or type(self).__name__} policy "
+            f"(it needs action tokens in the network input: flow and diffusion have them)"
+        )
+
 
 def check_method(policy: ChunkPolicy, method: str) -> None:
     if method not in policy.supported_methods:

@@ -41,6 +41,10 @@ class DenoiserConfig(PolicyConfig):
     image_grid: tuple[int, int] = (3, 4)
     #: default integration / sampling steps n
     num_steps: int = 10
+    #: REMAC's optional mask embedding (paper appendix): a learned vector per token, for
+    #: "held prefix" vs "to generate", added to the action tokens. Zero-initialised, so a
+    #: policy that gains it computes exactly what it did before.
+    mask_embedding: bool = False
 
 
 class DenoiserBackbone(nn.Module):
@@ -58,16 +62,31 @@ class DenoiserBackbone(nn.Module):
         nn.init.zeros_(self.final_adaLN_modulation.weight)
         nn.init.zeros_(self.final_adaLN_modulation.bias)
         self.head = nn.Linear(dim, shape_meta.action_dim)
+        self.mask_embed = zero_embedding(dim) if cfg.mask_embedding else None
 
-    def forward(self, x: torch.Tensor, obs_tokens: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """x (B, P, D) noisy chunk, obs_tokens (B, N, dim), t (B,) time in [0, 1] -> (B, P, D)."""
+    def forward(self, x: torch.Tensor, obs_tokens: torch.Tensor, t: torch.Tensor,
+                token_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B, P, D) noisy chunk, obs_tokens (B, N, dim), t (B,) time in [0, 1] -> (B, P, D).
+
+        ``token_mask`` (B, P): 1 for rows to generate, 0 for held prefix rows (only read when
+        the mask embedding exists; None = generate every row)."""
         p = x.shape[1]
         c = self.time_embed(t)
-        h = torch.cat([obs_tokens, self.in_proj(x) + self.pos_embed[:, :p]], dim=1)
+        a = self.in_proj(x) + self.pos_embed[:, :p]
+        if self.mask_embed is not None:
+            m = torch.ones(x.shape[:2], device=x.device) if token_mask is None else token_mask
+            a = a + self.mask_embed(m.long())
+        h = torch.cat([obs_tokens, a], dim=1)
         for blk in self.blocks:
             h = blk(h, c)
         shift, scale = self.final_adaLN_modulation(F.silu(c)).chunk(2, dim=-1)
         return self.head(modulate(self.final_norm(h[:, -p:]), shift, scale))
+
+
+def zero_embedding(dim: int) -> nn.Embedding:
+    emb = nn.Embedding(2, dim)
+    nn.init.zeros_(emb.weight)
+    return emb
 
 
 def randn(shape, generator: torch.Generator | None, device, dtype=torch.float32) -> torch.Tensor:
@@ -89,6 +108,16 @@ class DenoiserPolicy(ChunkPolicy):
     @property
     def device(self) -> torch.device:
         return self.net.pos_embed.device
+
+    def enable_mask_embedding(self) -> None:
+        """Add the (zero-initialised) mask embedding, e.g. to a base trained without it."""
+        if self.net.mask_embed is None:
+            self.net.mask_embed = zero_embedding(self.config.dim).to(self.device)
+        self.config.mask_embedding = True
+
+    @staticmethod
+    def _token_mask(delay, chunk_size: int, ref: torch.Tensor) -> torch.Tensor | None:
+        return None if delay is None else delay_mask(delay.to(ref.device), chunk_size)
 
     def _check_actions(self, actions: torch.Tensor) -> None:
         if actions.shape[1:] != (self.chunk_size, self.action_dim):

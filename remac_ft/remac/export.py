@@ -72,6 +72,8 @@ def load_remac(path: Path, base_dir: Path | None = None):
             f"{base_dir} has fingerprint {fp}: the base does not match (retrained or replaced); "
             f"rerun `remac-ft fit` against this base"
         )
+    if cfg["remac"].get("mask_embedding"):
+        policy.enable_mask_embedding()  # zero-initialised; the adapter holds the trained copy
     model = load_adapter(policy, path / ADAPTER_DIR)
     model.eval()
     stats = load_file(str(path / STATS_FILE))

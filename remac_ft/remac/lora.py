@@ -18,9 +18,9 @@ from remac_ft.checkpoint import CheckpointError
 from remac_ft.policies.base import ChunkPolicy
 
 
-def lora_config(targets, rank: int, alpha: float, dropout: float) -> LoraConfig:
+def lora_config(targets, rank: int, alpha: float, dropout: float, modules_to_save=None) -> LoraConfig:
     return LoraConfig(r=int(rank), lora_alpha=float(alpha), lora_dropout=float(dropout),
-                      target_modules=targets, bias="none")
+                      target_modules=targets, bias="none", modules_to_save=modules_to_save)
 
 
 def check_targets(policy: nn.Module, targets) -> list[str]:
@@ -50,11 +50,18 @@ def check_targets(policy: nn.Module, targets) -> list[str]:
 
 
 def wrap_lora(policy: ChunkPolicy, rank: int = 4, alpha: float = 8.0, dropout: float = 0.0,
-              targets=None) -> PeftModel:
-    """LoRA on ``targets`` (default: the policy's ``default_lora_targets()``); all else frozen."""
+              targets=None, mask_embedding: bool = False) -> PeftModel:
+    """LoRA on ``targets`` (default: the policy's ``default_lora_targets()``); all else frozen.
+
+    ``mask_embedding`` adds the policy's zero-initialised mask embedding and trains it as a
+    peft ``modules_to_save`` module: disabling the adapter restores the base exactly (the
+    original, zero copy), merging keeps the trained one."""
     targets = check_targets(policy, targets if targets else policy.default_lora_targets())
-    model = get_peft_model(policy, lora_config(targets, rank, alpha, dropout))
-    return model
+    save = None
+    if mask_embedding:
+        policy.enable_mask_embedding()
+        save = ["mask_embed"]
+    return get_peft_model(policy, lora_config(targets, rank, alpha, dropout, save))
 
 
 def adapted_policy(model: PeftModel) -> ChunkPolicy:

@@ -39,10 +39,6 @@ class RemacModule(L.LightningModule):
                  dataset_size: int | None = None):
         super().__init__()
         self.cfg = remac_cfg
-        if bool(remac_cfg.mask_embedding):
-            raise NotImplementedError(
-                "remac.mask_embedding=true is not implemented in this release; leave it false"
-            )
         if not 0 <= int(remac_cfg.q_min) <= int(remac_cfg.q_max) < policy.chunk_size:
             raise ValueError(
                 f"need 0 <= remac.q_min <= remac.q_max < chunk_size ({policy.chunk_size}); "
@@ -51,7 +47,8 @@ class RemacModule(L.LightningModule):
         if str(remac_cfg.prefix_input) not in ("clean", "noisy"):
             raise ValueError(f"remac.prefix_input must be clean or noisy, got {remac_cfg.prefix_input!r}")
         targets = list(remac_cfg.target_modules) if remac_cfg.target_modules else None
-        self.peft = wrap_lora(policy, remac_cfg.lora_rank, remac_cfg.lora_alpha, remac_cfg.lora_dropout, targets)
+        self.peft = wrap_lora(policy, remac_cfg.lora_rank, remac_cfg.lora_alpha, remac_cfg.lora_dropout, targets,
+                              mask_embedding=bool(remac_cfg.mask_embedding))
         self.num_steps = int(num_steps)
         self.total_steps = int(total_steps or remac_cfg.train.max_steps)
         self.cache = None

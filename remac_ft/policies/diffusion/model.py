@@ -52,7 +52,8 @@ class DiffusionPolicy(DenoiserPolicy):
         ab = self.alphas_cumprod[k][:, None, None]
         x = ab.sqrt() * clean + (1 - ab).sqrt() * eps
         x = self._prefix_input(x, clean, delay, prefix_input)
-        pred = self.net(x, self.net.obs_encoder(obs), k.float() / self.num_train_timesteps)
+        pred = self.net(x, self.net.obs_encoder(obs), k.float() / self.num_train_timesteps,
+                        self._token_mask(delay, self.chunk_size, x))
         return TrainTerms(pred, eps, "l2", None, {"eps": eps, "k": k}, {})
 
     def _timesteps(self, n: int) -> list[int]:
@@ -79,6 +80,7 @@ class DiffusionPolicy(DenoiserPolicy):
         b, n, use_prefix, mask = self._sampling_args(obs, prefix, delay, method, num_steps, init)
         tokens = self.net.obs_encoder(obs)
         x = randn((b, self.chunk_size, self.action_dim), generator, self.device)
+        tm = None if mask is None else mask[..., 0].float()
         rtc = use_prefix and method == "rtc"
         if rtc:
             w = self._rtc_weights(rtc_weights, prefix)
@@ -103,7 +105,7 @@ class DiffusionPolicy(DenoiserPolicy):
                 x_f = s * xg.detach() + (tau_prev - tau) * (v + self._rtc_guidance_weight(tau, rtc_beta) * g / s)
                 x = x_f / s_prev
             else:
-                eps_hat = self.net(x, tokens, t)
+                eps_hat = self.net(x, tokens, t, tm)
                 x0_hat = (x - math.sqrt(1 - ab) * eps_hat) / math.sqrt(ab)
                 x = math.sqrt(ab_prev) * x0_hat + math.sqrt(1 - ab_prev) * eps_hat
         if mask is not None:

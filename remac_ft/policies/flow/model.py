@@ -27,7 +27,7 @@ class FlowPolicy(DenoiserPolicy):
         eps, t = noise["eps"], noise["t"]
         x = (1 - t[:, None, None]) * eps + t[:, None, None] * clean
         x = self._prefix_input(x, clean, delay, prefix_input)
-        pred = self.net(x, self.net.obs_encoder(obs), t)
+        pred = self.net(x, self.net.obs_encoder(obs), t, self._token_mask(delay, self.chunk_size, x))
         return TrainTerms(pred, actions - eps, "l2", None, {"eps": eps, "t": t}, {})
 
     def predict_chunk(self, obs, prefix=None, delay=0, *, method="hold", num_steps=None, init="prefix",
@@ -47,6 +47,7 @@ class FlowPolicy(DenoiserPolicy):
         x = randn((b, self.chunk_size, self.action_dim), generator, self.device)
         if mask is not None:
             x = prefix.clone() if init == "prefix" else torch.where(mask, x, prefix)
+        tm = None if mask is None else mask[..., 0].float()
         rtc = use_prefix and method == "rtc"
         if rtc:
             w = self._rtc_weights(rtc_weights, prefix)
@@ -62,7 +63,7 @@ class FlowPolicy(DenoiserPolicy):
                     (g,) = torch.autograd.grad(x1_hat, xg, w * (prefix - x1_hat.detach()))
                 x = (xg + (v + self._rtc_guidance_weight(tau, rtc_beta) * g) / n).detach()
             else:
-                x = x + self.net(x, tokens, t) / n
+                x = x + self.net(x, tokens, t, tm) / n
                 if mask is not None:
                     x = torch.where(mask, x, prefix)
         return x
