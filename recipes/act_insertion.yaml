@@ -12,13 +12,15 @@ data:
 policy:
   type: act
   chunk_size: 40  # h = 30 with d up to 10 needs P >= 40
-  dim: 64            # small enough for 2 CPU cores; state observations need no more
+  dim: 96            # insertion needs more precision than transfer cube (dim 64 reached 0.26)
   vae_layers: 1
   encoder_layers: 2
   decoder_layers: 1
 pretrain:
-  max_steps: 10000
+  max_steps: 12000
   batch_size: 32
+  ema: true          # EMA of the weights for the exported policy
+  ema_decay: 0.999
   val_every: 1000
   optim:
     lr: 2.0e-4
