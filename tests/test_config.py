@@ -68,7 +68,7 @@ def test_recipe_contents_match_the_paper_cells():
     for name in ("flow_transfer_cube", "flow_insertion", "diffusion_transfer_cube"):
         c = load_config([f"recipe={name}"])
         assert c.policy.chunk_size == 16 and c.remac.q_max == 4
-        assert c.eval.horizons == "all" and list(c.eval.delays) == [0, 1, 2, 3, 4]
+        assert list(c.eval.horizons) == [4, 8, 12] and list(c.eval.delays) == [0, 1, 2, 3, 4]
     pix = load_config(["recipe=flow_transfer_cube_pixels"])
     assert pix.task.obs == "pixels" and list(pix.task.cameras) == ["top"]
     assert list(pix.task.image_size) == [120, 160] and pix.trainer.accelerator == "auto"
@@ -219,14 +219,14 @@ def test_invalid_eval_pairs_are_errors():
     with pytest.raises(ConfigError, match=r"d >= P"):
         load_config(["recipe=act_transfer_cube", "delays=20"])
     with pytest.raises(ConfigError, match=r"d >= P"):
-        load_config(["recipe=flow_transfer_cube", "delays=16"])  # horizons=all
+        load_config(["recipe=flow_transfer_cube", "horizons=all", "delays=16"])
     with pytest.raises(ConfigError, match=r"h \+ d > P.*no execution horizon"):
-        load_config(["recipe=flow_transfer_cube", "delays=9"])  # P=16: d <= h <= 7 impossible
+        load_config(["recipe=flow_transfer_cube", "horizons=all", "delays=9"])  # P=16: d <= h <= 7 impossible
     with pytest.raises(ConfigError, match=r"h \+ d > P") as e:
         load_config(["recipe=flow_transfer_cube", "horizons=8,14", "delays=0,4"])
     assert "(d=4, h=14)" in str(e.value)
     # the same delays with every valid h, or a larger chunk, are fine
-    load_config(["recipe=flow_transfer_cube", "delays=0,4,8"])
+    load_config(["recipe=flow_transfer_cube", "horizons=all", "delays=0,4,8"])
     load_config(["recipe=act_transfer_cube", "delays=10", "policy.chunk_size=22", "remac.q_max=10"])
 
 
