@@ -13,12 +13,12 @@ old checkpoint or the new one, never half of one.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 from pathlib import Path
 
-import torch
 from safetensors.torch import load_file, save_file
 
 from remac_ft.policies.base import ChunkPolicy, ShapeMeta
@@ -34,32 +34,27 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, incomplete or does not match what reads it."""
 
 
+@contextlib.contextmanager
 def atomic_dir(final: str | Path):
-    """Context manager yielding a temporary sibling directory renamed to ``final`` on success."""
-    import contextlib
-
-    @contextlib.contextmanager
-    def _cm():
-        final_p = Path(final)
-        final_p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = final_p.with_name(f".{final_p.name}.tmp-{os.getpid()}")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir()
-        try:
-            yield tmp
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        if final_p.exists():
-            old = final_p.with_name(f".{final_p.name}.old-{os.getpid()}")
-            os.replace(final_p, old)
-            os.replace(tmp, final_p)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final_p)
-
-    return _cm()
+    """Yield a temporary sibling directory that is renamed to ``final`` on success."""
+    final_p = Path(final)
+    final_p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final_p.with_name(f".{final_p.name}.tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if final_p.exists():
+        old = final_p.with_name(f".{final_p.name}.old-{os.getpid()}")
+        os.replace(final_p, old)
+        os.replace(tmp, final_p)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, final_p)
 
 
 def write_policy_files(d: Path, policy: ChunkPolicy, stats: dict, recipe: dict | None = None,

@@ -133,7 +133,7 @@ def test_noise_and_displacement_are_seeded_and_recorded():
     kw = dict(horizon=2, delay=1, episode_len=20, action_noise_std=0.1, displace_prob=1.0, displace_max=0.05)
     e1, e2 = ClockEnv(), ClockEnv()
     l1 = run_episodes(e1, make_strategy("naive", runner(ClockPolicy(P))), [7, 8], **kw)
-    l2 = run_episodes(e2, make_strategy("naive", runner(ClockPolicy(P))), [7, 8], **kw)
+    run_episodes(e2, make_strategy("naive", runner(ClockPolicy(P))), [7, 8], **kw)
     np.testing.assert_array_equal(e1.actions, e2.actions)
     commanded = np.stack(l1[0].actions)
     noise = e1.actions[:, 0] - commanded

@@ -25,7 +25,7 @@ import torch
 from remac_ft.data.dataset import batch_obs
 from remac_ft.policies.base import ChunkPolicy, delay_mask
 from remac_ft.remac.losses import delta_loss, masked_loss
-from remac_ft.remac.lora import adapted_policy, missing_gradients, trainable_fraction, wrap_lora
+from remac_ft.remac.lora import adapted_policy, missing_gradients, wrap_lora
 from remac_ft.remac.schedules import delay_interval, sample_delays, sigma_at
 from remac_ft.training.optim import build_optimizer
 
@@ -166,10 +166,6 @@ class RemacModule(L.LightningModule):
 
     def configure_optimizers(self):
         return build_optimizer(self.peft.parameters(), self.cfg.train.optim, self.total_steps)
-
-    def on_fit_start(self):
-        n, total = trainable_fraction(self.peft)
-        self.trainable = (n, total)
 
     def lora_state(self) -> dict[str, torch.Tensor]:
         return {k: v.detach().cpu() for k, v in self.peft.named_parameters() if v.requires_grad}
