@@ -103,6 +103,20 @@ def test_not_applicable_and_missing_policy():
     assert {"sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid"} <= set(STRATEGIES)
 
 
+def test_method_names_match_the_config_check():
+    from remac_ft.config.loader import EVAL_METHODS
+
+    assert set(EVAL_METHODS) == set(STRATEGIES)
+
+
+def test_remac_naive_runs_the_finetuned_policy_without_the_prefix():
+    base, tuned = ClockPolicy(P), ClockPolicy(P)
+    run_episodes(ClockEnv(), make_strategy("remac+naive", runner(base), runner(tuned)), [0, 1], horizon=3,
+                 delay=2, episode_len=10)
+    assert not base.calls and len(tuned.calls) > 1
+    assert all(c["method"] == "none" and c["prefix"] is None for c in tuned.calls)
+
+
 def test_valid_pairs():
     assert valid_horizons(0, 8) == list(range(1, 9))
     assert valid_horizons(2, 8) == [2, 3, 4, 5, 6]
@@ -163,7 +177,7 @@ def test_shipped_policies_under_every_method(kind):
             continue
         run_episodes(ClockEnv(), strat, [0, 1, 2], horizon=3, delay=2, episode_len=10, delay_model="noisy")
         ran.append(name)
-    assert len(ran) == (4 if kind == "act" else len(STRATEGIES))
+    assert len(ran) == (5 if kind == "act" else len(STRATEGIES))
     # prefix-preserved sampling returns the held rows (< d) equal to the prefix
     strat = make_strategy("remac", remac=r)
     strat.reset(0)

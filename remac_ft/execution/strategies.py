@@ -185,6 +185,9 @@ STRATEGIES: dict[str, tuple[str, type[Strategy], str]] = {
     "remac": ("remac", Strategy, "hold"),
     "remac+rtc": ("remac", Strategy, "rtc"),
     "remac+bid": ("remac", BidirectionalDecoding, "hold"),
+    # the finetuned policy sampled as naive async does (prefix ignored): how the paper's
+    # "+LoRA" baseline is evaluated, and REMAC's weights without prefix-preserved sampling
+    "remac+naive": ("remac", Strategy, "none"),
 }
 
 

@@ -1,0 +1,328 @@
+"""The REMAC study of the benchmark: naive vs +LoRA vs REMAC, the ablations, per task and policy.
+
+    python benchmarks/remac_study.py --list                      # the studies and their cells
+    python benchmarks/remac_study.py act_tc_curve act_insertion  # run (or resume) studies
+    python benchmarks/remac_study.py --report                    # only rebuild JSON/markdown/plots
+
+A study is a set of *rows* (a trained variant evaluated with one method) over a grid of
+delays at one execution horizon. Everything it needs is made on the way, and every finished
+piece is skipped on the next call, so a long study can be stopped and resumed:
+
+1. the base policy, ``runs/<recipe>/base`` (``remac-ft pretrain recipe=<recipe>``; the
+   dataset is generated first if missing);
+2. one finetuned variant per (recipe, variant, training seed):
+   ``runs/bench/<recipe>/<variant>_s<seed>/remac`` (``run_finetune``, the code behind
+   ``remac-ft fit``), with ``base`` a link to the shared base;
+3. one evaluation per (variant, eval settings): ``.../eval_<tag>/results.json``
+   (``run_eval``, the code behind ``remac-ft eval``), on the evaluation seeds
+   ``remac_ft.seeds.eval_seeds(0, episodes)``, which never overlap the data seeds.
+
+The collected figures go to ``benchmarks/results/study_<name>.json``, ``.md`` and ``.png``.
+Variants are the paper's rows: ``lora`` (every REMAC switch off: the "+LoRA" baseline),
+``mask`` (+ prefix masking), ``curric`` (+ self-conditioned curriculum), ``remac`` (+ L_delta,
+the full method) and single-knob changes of the full method. Nothing here is a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+
+# finetune variants: remac.* overrides on top of the recipe (the recipe's REMAC is "remac")
+OFF = ["remac.prefix_mask=false", "remac.curriculum=false", "remac.delta_loss=false"]
+VARIANTS: dict[str, list[str]] = {
+    "lora": OFF,
+    "mask": ["remac.prefix_mask=true", "remac.curriculum=false", "remac.delta_loss=false"],
+    "curric": ["remac.prefix_mask=true", "remac.curriculum=true", "remac.delta_loss=false"],
+    "remac": [],
+    "sigma1": ["remac.sigma_schedule=constant", "remac.sigma_value=1.0"],
+    "sigma0": ["remac.sigma_schedule=constant", "remac.sigma_value=0.0"],
+    "qmax4": ["remac.q_max=4"],
+    "qmax2": ["remac.q_max=2"],
+    "qmin_eq_qmax": ["remac.q_min=QMAX"],  # no annealing: d = q_max for every sample
+    "noisy_prefix": ["remac.prefix_input=noisy"],
+}
+
+
+@dataclass
+class Row:
+    label: str
+    variant: str  # which finetune provides the policy ("remac" also provides the base)
+    method: str  # an eval method: naive / te / sync / bid / rtc use the base policy
+    seed: int = 0  # training seed of the variant
+    eval_overrides: tuple[str, ...] = ()  # e.g. sampling.init=noise, eval.delay_model=noisy
+
+
+@dataclass
+class Study:
+    recipe: str
+    horizon: int
+    delays: list[int]
+    rows: list[Row]
+    episodes: int = 100
+    eval_overrides: tuple[str, ...] = ()  # for every row
+    note: str = ""
+    num_envs: int = 50
+
+
+def _main_rows(extra: tuple[str, ...] = ()) -> list[Row]:
+    return [Row("naive", "remac", "naive"), Row("+LoRA", "lora", "remac+naive"),
+            Row("REMAC", "remac", "remac", eval_overrides=extra)]
+
+
+STUDIES: dict[str, Study] = {
+    "act_tc_curve": Study("act_transfer_cube", 12, list(range(9)), _main_rows(),
+                          note="ACT, transfer cube, h = 12 (the paper's cell), d = 0..8"),
+    "act_tc_seeds": Study("act_transfer_cube", 12, [4, 6, 8], [
+        *[Row(f"+LoRA s{s}", "lora", "remac+naive", seed=s) for s in (0, 1, 2)],
+        *[Row(f"REMAC s{s}", "remac", "remac", seed=s) for s in (0, 1, 2)],
+    ], note="three training seeds of +LoRA and REMAC (the base is one seed)"),
+    "act_tc_ablations": Study("act_transfer_cube", 12, [0, 4, 8], [
+        Row("naive", "remac", "naive"), Row("LoRA only", "lora", "remac+naive"),
+        Row("+ prefix mask", "mask", "remac"), Row("+ curriculum", "curric", "remac"),
+        Row("+ L_delta (REMAC)", "remac", "remac"),
+        Row("sigma = 1", "sigma1", "remac"), Row("sigma = 0", "sigma0", "remac"),
+        Row("q_max = 4", "qmax4", "remac"), Row("q_min = q_max = 8", "qmin_eq_qmax", "remac"),
+    ], note="component rows, sigma schedule and delay interval"),
+    "act_tc_h4": Study("act_transfer_cube", 4, [0, 1, 2, 3, 4], [
+        *_main_rows(), Row("te", "remac", "te"), Row("REMAC q_max = 4", "qmax4", "remac"),
+    ], note="h = 4: the regime where delay breaks naive async on this task"),
+    "act_tc_noise": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(),
+                          eval_overrides=("eval.action_noise_std=0.1",),
+                          note="Gaussian noise (std 0.1) on every executed action (RTC's Kinetix setting)"),
+    "act_insertion": Study("act_insertion", 30, [0, 5, 10], _main_rows(),
+                           note="ACT, insertion, h = 30, d in {0, 5, 10}"),
+    "flow_tc": Study("flow_transfer_cube", 8, [0, 2, 4], [
+        *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+    ], note="flow, transfer cube, h = 8"),
+    "flow_tc_h4": Study("flow_transfer_cube", 4, [0, 2, 4], [
+        *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+        Row("rtc", "remac", "rtc"), Row("remac+rtc", "remac", "remac+rtc"),
+    ], note="flow, transfer cube, h = 4"),
+    "flow_tc_ablations": Study("flow_transfer_cube", 8, [0, 4], [
+        Row("REMAC (clean prefix input)", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+        Row("REMAC, prefix_input = noisy", "noisy_prefix", "remac", eval_overrides=("sampling.init=noise",)),
+        Row("REMAC, sigma = 0", "sigma0", "remac", eval_overrides=("sampling.init=noise",)),
+        Row("REMAC, q_max = 2", "qmax2", "remac", eval_overrides=("sampling.init=noise",)),
+    ], note="flow ablations (sampling init = noise, see the flow study for prefix vs noise)"),
+    "flow_tc_delay_models": Study("flow_transfer_cube", 8, [2, 4], [
+        *[Row(f"{m}, {dm}", "remac", m, eval_overrides=(f"eval.delay_model={dm}", "sampling.init=noise"))
+          for m in ("rtc", "remac", "remac+rtc") for dm in ("fixed", "noisy", "spiky", "window_max")],
+    ], note="robustness to the delay estimate (the estimate is what prefix holding and RTC use)"),
+    "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], [
+        *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+    ], note="diffusion, transfer cube, h = 8"),
+}
+
+
+# ----------------------------------------------------------------------------- running
+
+def _cfg(args: list[str], command: str):
+    from remac_ft.config import load_config
+
+    return load_config(args, command=command)
+
+
+def base_dir(recipe: str) -> Path:
+    """runs/<recipe>/base, pretrained (dataset included) if missing."""
+    from remac_ft.checkpoint import CONFIG_FILE
+
+    run = ROOT / "runs" / recipe
+    if not (run / "base" / CONFIG_FILE).exists():
+        from remac_ft.training.pretrain import run_pretrain
+
+        print(f"[study] pretraining the base of {recipe} into {run}")
+        run_pretrain(_cfg([f"recipe={recipe}", f"run_dir={run}"], "pretrain"))
+    return run / "base"
+
+
+def variant_dir(recipe: str, variant: str, seed: int) -> Path:
+    """The finetuned variant's run directory (base linked in), finetuned if missing."""
+    from remac_ft.checkpoint import CONFIG_FILE
+    from remac_ft.remac.fit import run_finetune
+
+    run = ROOT / "runs" / "bench" / recipe / f"{variant}_s{seed}"
+    if (run / "remac" / CONFIG_FILE).exists():
+        return run
+    base = base_dir(recipe)
+    run.mkdir(parents=True, exist_ok=True)
+    link = run / "base"
+    if not link.exists():
+        link.symlink_to(Path("..") / ".." / ".." / recipe / "base")  # runs/bench/R/V -> runs/R/base
+    cfg = _cfg([f"recipe={recipe}", f"run_dir={run}", f"seed={seed}"], "fit")
+    overrides = [o.replace("QMAX", str(cfg.remac.q_max)) for o in VARIANTS[variant]]
+    cfg = _cfg([f"recipe={recipe}", f"run_dir={run}", f"seed={seed}", *overrides], "fit")
+    print(f"[study] finetuning {recipe} / {variant} (seed {seed}): {' '.join(overrides) or 'recipe REMAC'}")
+    run_finetune(cfg, base)
+    return run
+
+
+def _settings(study: Study, row: Row) -> dict:
+    return {"horizon": study.horizon, "episodes": study.episodes,
+            "overrides": sorted(study.eval_overrides + row.eval_overrides)}
+
+
+def find_cells(run: Path, settings: dict) -> dict[tuple[str, int], dict]:
+    """(method, d) -> figures, from every finished evaluation of ``run`` with these settings
+    (each evaluation directory holds a ``study.json`` saying how it was made)."""
+    cells = {}
+    for side in sorted(run.glob("eval_*/study.json")):
+        if json.loads(side.read_text()) != settings or not (side.parent / "results.json").exists():
+            continue
+        res = json.loads((side.parent / "results.json").read_text())
+        for c in res["by_delay"]:
+            cells[(c["method"], int(c["delay"]))] = {**c, "eval_dir": str(side.parent.relative_to(ROOT))}
+    return cells
+
+
+def _groups(study: Study) -> dict[tuple, list[Row]]:
+    """Rows that share a variant, seed and eval overrides are one `run_eval` call."""
+    groups: dict[tuple, list[Row]] = {}
+    for r in study.rows:
+        groups.setdefault((r.variant, r.seed, r.eval_overrides), []).append(r)
+    return groups
+
+
+def _run_dir(study: Study, row: Row) -> Path:
+    return ROOT / "runs" / "bench" / study.recipe / f"{row.variant}_s{row.seed}"
+
+
+def missing(study: Study, rows: list[Row]) -> tuple[list[str], list[int]]:
+    """The methods and delays still to evaluate for this group (cells found elsewhere reused)."""
+    have = find_cells(_run_dir(study, rows[0]), _settings(study, rows[0]))
+    todo = [(r.method, d) for r in rows for d in study.delays if (r.method, d) not in have]
+    return sorted({m for m, _ in todo}), sorted({d for _, d in todo})
+
+
+def evaluate(study: Study, rows: list[Row]) -> None:
+    import hashlib
+
+    from remac_ft.execution.evaluate import run_eval
+    from remac_ft.execution.report import write_json
+
+    methods, delays = missing(study, rows)
+    if not methods:
+        return
+    settings = _settings(study, rows[0])
+    run = variant_dir(study.recipe, rows[0].variant, rows[0].seed)
+    tag = hashlib.sha1(json.dumps([settings, methods, delays]).encode()).hexdigest()[:10]
+    out = run / f"eval_{tag}"
+    args = [f"recipe={study.recipe}", f"ckpt={run}", f"methods={','.join(methods)}",
+            "delays=" + ",".join(map(str, delays)), f"horizons={study.horizon}",
+            f"episodes={study.episodes}", f"eval.num_envs={study.num_envs}", f"out={out}",
+            *settings["overrides"]]
+    print("[study] remac-ft eval " + " ".join(args[1:]), flush=True)
+    run_eval(_cfg(args, "eval"))
+    write_json(out / "study.json", settings)
+
+
+def collect(name: str, study: Study) -> dict:
+    """Every row's per-d figures from the finished evaluations (missing cells are left out)."""
+    rows = []
+    keys = ("episodes", "successes", "success_rate", "success_ci", "mean_return", "steps_to_success",
+            "switch_change", "jerk", "mean_true_delay", "mean_est_delay", "eval_dir")
+    for r in study.rows:
+        run = _run_dir(study, r)
+        have = find_cells(run, _settings(study, r))
+        meta = {}
+        if (run / "remac" / "config.json").exists():
+            meta = json.loads((run / "remac" / "config.json").read_text()).get("metrics", {})
+        rows.append({"label": r.label, "variant": r.variant, "seed": r.seed, "method": r.method,
+                     "eval_overrides": list(r.eval_overrides),
+                     "finetune_wall_time_s": meta.get("wall_time_s") if r.method.startswith("remac") else None,
+                     "cells": {str(d): {k: have[(r.method, d)].get(k) for k in keys}
+                               for d in study.delays if (r.method, d) in have}})
+    return {"study": name, "recipe": study.recipe, "horizon": study.horizon, "delays": study.delays,
+            "episodes": study.episodes, "eval_overrides": list(study.eval_overrides), "note": study.note,
+            "variants": {v: VARIANTS[v] for v in sorted({r.variant for r in study.rows})},
+            "command": f"python benchmarks/remac_study.py {name}", "rows": rows}
+
+
+def markdown(res: dict) -> str:
+    ds = res["delays"]
+    lines = [f"### {res['study']}: {res['note']}", "",
+             f"`{res['command']}` — recipe `{res['recipe']}`, h = {res['horizon']}, "
+             f"{res['episodes']} episodes per cell" +
+             (f", {' '.join(res['eval_overrides'])}" if res["eval_overrides"] else ""), "",
+             "| row | " + " | ".join(f"d={d}" for d in ds) + " |", "|---|" + "---|" * len(ds)]
+    for r in res["rows"]:
+        cells = []
+        for d in ds:
+            c = r["cells"].get(str(d))
+            cells.append("-" if c is None else
+                         f"{c['success_rate']:.2f} [{c['success_ci'][0]:.2f}, {c['success_ci'][1]:.2f}] / {c['mean_return']:.0f}")
+        lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
+    lines += ["", "(success [95% Wilson] / average return)", ""]
+    return "\n".join(lines)
+
+
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for r in res["rows"]:
+        ds = [d for d in res["delays"] if str(d) in r["cells"]]
+        if not ds:
+            continue
+        c = [r["cells"][str(d)] for d in ds]
+        ax.plot(ds, [x["success_rate"] for x in c], marker="o", label=r["label"])
+        ax.fill_between(ds, [x["success_ci"][0] for x in c], [x["success_ci"][1] for x in c], alpha=0.12)
+    ax.set(xlabel="inference delay d (steps)", ylabel="success rate", ylim=(-0.02, 1.02),
+           title=f"{res['recipe']}, h = {res['horizon']}, {res['episodes']} episodes / cell")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report(name: str) -> dict:
+    from remac_ft.execution.report import atomic_write, write_json
+
+    res = collect(name, STUDIES[name])
+    write_json(RESULTS / f"study_{name}.json", res)
+    atomic_write(RESULTS / f"study_{name}.md", markdown(res))
+    if any(r["cells"] for r in res["rows"]):
+        plot(res, RESULTS / f"study_{name}.png")
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("studies", nargs="*", help=f"any of: {', '.join(STUDIES)}")
+    p.add_argument("--list", action="store_true", help="list the studies, their rows and status")
+    p.add_argument("--report", action="store_true", help="rebuild the reports of finished cells only")
+    a = p.parse_args(argv)
+    unknown = [s for s in a.studies if s not in STUDIES]
+    if unknown:
+        p.error(f"unknown study {', '.join(unknown)}; valid studies: {', '.join(STUDIES)}")
+    names = a.studies or list(STUDIES)
+    if a.list:
+        for n in names:
+            s = STUDIES[n]
+            print(f"{n}: {s.recipe}, h={s.horizon}, d={s.delays}, {s.episodes} episodes — {s.note}")
+            for key, rows in _groups(s).items():
+                done = not missing(s, rows)[0]
+                print(f"  [{'x' if done else ' '}] {key[0]}_s{key[1]} {' '.join(key[2])}: "
+                      + ", ".join(f"{r.label} ({r.method})" for r in rows))
+        return 0
+    for n in names:
+        if not a.report:
+            for rows in _groups(STUDIES[n]).values():
+                evaluate(STUDIES[n], rows)
+                report(n)
+        print(markdown(report(n)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
