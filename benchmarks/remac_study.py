@@ -71,6 +71,9 @@ class Study:
     num_envs: int = 50
 
 
+FLOW_H4_INIT = ("sampling.init=noise",)  # chosen from flow_tc_h4's two REMAC rows (d = 0 in particular)
+
+
 def _main_rows(extra: tuple[str, ...] = ()) -> list[Row]:
     return [Row("naive", "remac", "naive"), Row("+LoRA", "lora", "remac+naive"),
             Row("REMAC", "remac", "remac", eval_overrides=extra)]
@@ -103,8 +106,19 @@ STUDIES: dict[str, Study] = {
     ], note="flow, transfer cube, h = 8"),
     "flow_tc_h4": Study("flow_transfer_cube", 4, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+    ], note="flow, transfer cube, h = 4: the regime where delay breaks naive async"),
+    "flow_tc_h4_ablations": Study("flow_transfer_cube", 4, [0, 2, 4], [
+        Row("LoRA only", "lora", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("+ prefix mask", "mask", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("+ curriculum", "curric", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("+ L_delta (REMAC)", "remac", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("sigma = 0", "sigma0", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("sigma = 1", "sigma1", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("prefix_input = noisy", "noisy_prefix", "remac", eval_overrides=FLOW_H4_INIT),
+    ], note="flow ablations at h = 4, every row sampled with the prefix held (remac)"),
+    "flow_tc_h4_rtc": Study("flow_transfer_cube", 4, [0, 2, 4], [
         Row("rtc", "remac", "rtc"), Row("remac+rtc", "remac", "remac+rtc"),
-    ], note="flow, transfer cube, h = 4"),
+    ], note="flow, h = 4, guided inpainting on the base and on REMAC"),
     "flow_tc_ablations": Study("flow_transfer_cube", 8, [0, 4], [
         Row("REMAC (clean prefix input)", "remac", "remac", eval_overrides=("sampling.init=noise",)),
         Row("REMAC, prefix_input = noisy", "noisy_prefix", "remac", eval_overrides=("sampling.init=noise",)),
