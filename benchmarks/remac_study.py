@@ -116,6 +116,9 @@ STUDIES: dict[str, Study] = {
         Row("sigma = 1", "sigma1", "remac", eval_overrides=FLOW_H4_INIT),
         Row("prefix_input = noisy", "noisy_prefix", "remac", eval_overrides=FLOW_H4_INIT),
     ], note="flow ablations at h = 4, every row sampled with the prefix held (remac)"),
+    "flow_tc_h4_hold_prefix": Study("flow_transfer_cube", 4, [0, 2, 4], [
+        Row("LoRA only, prefix held", "lora", "remac"), Row("REMAC", "remac", "remac"),
+    ], note="control: is REMAC's gain the sampling (prefix held, A^0 = A_p) or the training?"),
     "flow_tc_h4_rtc": Study("flow_transfer_cube", 4, [0, 2, 4], [
         Row("rtc", "remac", "rtc"), Row("remac+rtc", "remac", "remac+rtc"),
     ], note="flow, h = 4, guided inpainting on the base and on REMAC"),
