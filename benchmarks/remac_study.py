@@ -83,8 +83,8 @@ STUDIES: dict[str, Study] = {
     "act_tc_curve": Study("act_transfer_cube", 12, list(range(9)), _main_rows(),
                           note="ACT, transfer cube, h = 12 (the paper's cell), d = 0..8"),
     "act_tc_seeds": Study("act_transfer_cube", 12, [4, 6, 8], [
-        *[Row(f"+LoRA s{s}", "lora", "remac+naive", seed=s) for s in (0, 1, 2)],
         *[Row(f"REMAC s{s}", "remac", "remac", seed=s) for s in (0, 1, 2)],
+        *[Row(f"+LoRA s{s}", "lora", "remac+naive", seed=s) for s in (0, 1, 2)],
     ], note="three training seeds of +LoRA and REMAC (the base is one seed)"),
     "act_tc_ablations": Study("act_transfer_cube", 12, [0, 4, 8], [
         Row("naive", "remac", "naive"), Row("LoRA only", "lora", "remac+naive"),
