@@ -51,10 +51,15 @@ def main(argv: list[str] | None = None) -> int:
             m = json.loads(cfg.read_text()).get("metrics", {})
             entry["finetunes"][cfg.parent.parent.name] = {k: m.get(k) for k in (
                 "wall_time_s", "steps", "samples_per_s", "trainable_fraction")}
-        run = load_run(str(ROOT / "runs" / "bench" / recipe / "remac_s0"))
+        variant = ROOT / "runs" / "bench" / recipe / "remac_s0"
+        if not (variant / "remac" / "config.json").exists():
+            print(f"{recipe}: no REMAC finetune at {variant} (python benchmarks/remac_study.py), skipped")
+            continue
+        run = load_run(str(variant))
         task = run.task["name"]
-        h = int(run.recipe["eval"]["horizons"][0]) if run.recipe else 8
         base_runner = PolicyRunner(*run.base)
+        hs = (run.recipe or {}).get("eval", {}).get("horizons")
+        h = int(hs[0]) if isinstance(hs, list) and hs else base_runner.chunk_size // 2
         d = min(2, base_runner.chunk_size - h)
         base_lat = chunk_latency(base_runner, task, h, d, a.repeats)
         merged_lat = chunk_latency(PolicyRunner(*run.remac), task, h, d, a.repeats)
