@@ -103,6 +103,17 @@ def test_not_applicable_and_missing_policy():
     assert {"sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid"} <= set(STRATEGIES)
 
 
+def test_remac_bid_with_prefix_init_warns_that_candidates_coincide():
+    pol = ClockPolicy(P, noise=1.0)
+    with pytest.warns(UserWarning, match="identical candidates"):
+        make_strategy("remac+bid", remac=runner(pol), init="prefix")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make_strategy("remac+bid", remac=runner(pol), init="noise")
+
+
 def test_method_names_match_the_config_check():
     from remac_ft.config.loader import EVAL_METHODS
 

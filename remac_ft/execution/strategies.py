@@ -20,6 +20,7 @@ guided sampling); one that needs a policy the run lacks raises ``MissingPolicy``
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import torch
@@ -211,4 +212,9 @@ def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunn
         kw["te_m"] = te_m
     if cls is BidirectionalDecoding:
         kw.update(samples=bid_samples, rho=bid_rho)
+        if method == "hold" and init == "prefix":
+            # A^0 = A_p leaves no noise in the sampler: all N candidates are one chunk
+            warnings.warn(f"{name} with sampling.init=prefix draws {bid_samples} identical candidates "
+                          "(prefix-initialized sampling is deterministic); use sampling.init=noise "
+                          "for BID to have a choice", stacklevel=2)
     return cls(name, runner, method, **kw)
