@@ -6,7 +6,7 @@ An evaluation that covers many methods and horizons is often run in pieces (BID 
 16 samples per query); this reads every ``results.json`` given, keeps one cell per
 (method, d, h) (a later file never silently replaces an earlier one: a duplicate is an
 error), and prints a markdown table per h plus the table pooled over the h (successes
-summed, one Wilson interval: the harness's own rule for "the mean over valid h").
+summed, one Wilson interval: the harness's own ``mean_over_horizons``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from remac_ft.execution.metrics import wilson_interval  # noqa: E402
+from remac_ft.execution.metrics import mean_over_horizons  # noqa: E402
 
 
 def load_cells(paths: list[str]) -> dict[tuple[str, int, int], dict]:
@@ -63,9 +63,7 @@ def main(argv: list[str] | None = None) -> int:
             cs = [cells[(m, d, h)] for h in horizons if (m, d, h) in cells]
             if not cs:
                 continue
-            s, n = sum(c["successes"] for c in cs), sum(c["episodes"] for c in cs)
-            pooled.setdefault(m, {})[d] = {"success_rate": s / n, "success_ci": list(wilson_interval(s, n)),
-                                           "successes": s, "episodes": n, "horizons": [c["horizon"] for c in cs]}
+            pooled.setdefault(m, {})[d] = {**mean_over_horizons(cs), "horizons": [c["horizon"] for c in cs]}
     # a method that lacks some h is labelled with the h it was pooled over, never silently
     labelled = {}
     for m, by_d in pooled.items():

@@ -28,7 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -172,9 +172,12 @@ def variant_dir(recipe: str, variant: str, seed: int) -> Path:
     link = run / "base"
     if not link.exists():
         link.symlink_to(Path("..") / ".." / ".." / recipe / "base")  # runs/bench/R/V -> runs/R/base
-    cfg = _cfg([f"recipe={recipe}", f"run_dir={run}", f"seed={seed}"], "fit")
-    overrides = [o.replace("QMAX", str(cfg.remac.q_max)) for o in VARIANTS[variant]]
-    cfg = _cfg([f"recipe={recipe}", f"run_dir={run}", f"seed={seed}", *overrides], "fit")
+    args = [f"recipe={recipe}", f"run_dir={run}", f"seed={seed}"]
+    overrides = VARIANTS[variant]
+    if any("QMAX" in o for o in overrides):  # a value relative to the recipe's q_max
+        q_max = _cfg(args, "fit").remac.q_max
+        overrides = [o.replace("QMAX", str(q_max)) for o in overrides]
+    cfg = _cfg([*args, *overrides], "fit")
     print(f"[study] finetuning {recipe} / {variant} (seed {seed}): {' '.join(overrides) or 'recipe REMAC'}")
     run_finetune(cfg, base)
     return run
