@@ -47,6 +47,16 @@ VARIANTS: dict[str, list[str]] = {
     "qmax2": ["remac.q_max=2"],
     "qmin_eq_qmax": ["remac.q_min=QMAX"],  # no annealing: d = q_max for every sample
     "noisy_prefix": ["remac.prefix_input=noisy"],
+    "long": ["remac.train.max_steps=6000"],  # twice the recipe's finetune
+    "lora_long": [*OFF, "remac.train.max_steps=6000"],
+}
+
+# base variants: overrides for the pretraining and every finetune of that base (task.* keys
+# must reach both); "" is the recipe's own base, runs/<recipe>/base
+BASES: dict[str, list[str]] = {
+    "": [],
+    "short": ["pretrain.max_steps=2000"],  # a quarter of ACT's schedule: a weaker base, as the paper's seems
+    "noqvel": ["task.obs=state_noqvel"],  # no joint velocities in the observation (as ACT's qpos)
 }
 
 
@@ -69,6 +79,7 @@ class Study:
     eval_overrides: tuple[str, ...] = ()  # for every row
     note: str = ""
     num_envs: int = 50
+    base: str = ""  # a key of BASES
 
 
 FLOW_H4_INIT = ("sampling.init=noise",)  # chosen from flow_tc_h4's two REMAC rows (d = 0 in particular)
@@ -99,11 +110,36 @@ STUDIES: dict[str, Study] = {
     "act_tc_noise": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(),
                           eval_overrides=("eval.action_noise_std=0.1",),
                           note="Gaussian noise (std 0.1) on every executed action (RTC's Kinetix setting)"),
+    "act_tc_noise_mild": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(),
+                               eval_overrides=("eval.action_noise_std=0.02",),
+                               note="milder Gaussian action noise (std 0.02 rad, a fifth of act_tc_noise)"),
+    "act_tc_displace": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(),
+                             eval_overrides=("eval.displace_prob=1.0",),
+                             note="every episode: the object moved by up to 5 cm at a random step"),
+    "act_tc_short_base": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(), base="short",
+                               note="base quality: a base pretrained 2000 steps instead of 8000"),
+    "act_tc_noqvel": Study("act_transfer_cube", 4, [0, 1, 2, 3, 4], [*_main_rows(), Row("te", "remac", "te")],
+                           base="noqvel",
+                           note="h = 4 without joint velocities in the observation: is naive's collapse a velocity feedback loop?"),
+    "act_tc_noqvel_h12": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(), base="noqvel",
+                               note="the paper's cell, base without joint velocities in the observation"),
+    "act_tc_long_finetune": Study("act_transfer_cube", 12, [0, 4, 8], [
+        Row("+LoRA, 6000 steps", "lora_long", "remac+naive"), Row("REMAC, 6000 steps", "long", "remac"),
+    ], note="training length: the finetune twice as long (3000 -> 6000 LoRA steps)"),
     "act_insertion": Study("act_insertion", 30, [0, 5, 10], _main_rows(),
                            note="ACT, insertion, h = 30, d in {0, 5, 10}"),
     "flow_tc": Study("flow_transfer_cube", 8, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="flow, transfer cube, h = 8"),
+    "flow_tc_methods": Study("flow_transfer_cube", 8, [0, 2, 4], [
+        Row("sync", "remac", "sync"), Row("te", "remac", "te"), Row("bid", "remac", "bid"),
+        Row("rtc", "remac", "rtc"), Row("remac+rtc", "remac", "remac+rtc"),
+        Row("remac+bid, init noise", "remac", "remac+bid", eval_overrides=("sampling.init=noise",)),
+    ], note="flow, transfer cube, h = 8: the other execution methods on the same seeds as flow_tc"),
+    "flow_tc_h4_methods": Study("flow_transfer_cube", 4, [0, 2, 4], [
+        Row("sync", "remac", "sync"), Row("te", "remac", "te"), Row("bid", "remac", "bid"),
+        Row("remac+bid, init noise", "remac", "remac+bid", eval_overrides=("sampling.init=noise",)),
+    ], note="flow, h = 4: the other execution methods (rtc and remac+rtc are in flow_tc_h4_rtc)"),
     "flow_tc_h4": Study("flow_transfer_cube", 4, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="flow, transfer cube, h = 4: the regime where delay breaks naive async"),
@@ -146,40 +182,49 @@ def _cfg(args: list[str], command: str):
     return load_config(args, command=command)
 
 
-def base_dir(recipe: str) -> Path:
-    """runs/<recipe>/base, pretrained (dataset included) if missing."""
+def _bench(recipe: str, base: str) -> Path:
+    """Where the variants of one base live: runs/bench/<recipe>[/base_<tag>]."""
+    return ROOT / "runs" / "bench" / recipe / (f"base_{base}" if base else "")
+
+
+def base_dir(recipe: str, base: str = "") -> Path:
+    """The base policy, pretrained (dataset included) if missing: runs/<recipe>/base for the
+    recipe's own, runs/bench/<recipe>/base_<tag>/base for a BASES variant."""
     from remac_ft.checkpoint import CONFIG_FILE
 
-    run = ROOT / "runs" / recipe
+    run = _bench(recipe, base) if base else ROOT / "runs" / recipe
     if not (run / "base" / CONFIG_FILE).exists():
         from remac_ft.training.pretrain import run_pretrain
 
-        print(f"[study] pretraining the base of {recipe} into {run}")
-        run_pretrain(_cfg([f"recipe={recipe}", f"run_dir={run}"], "pretrain"))
+        print(f"[study] pretraining the base of {recipe} into {run}: {' '.join(BASES[base]) or 'recipe'}")
+        run_pretrain(_cfg([f"recipe={recipe}", f"run_dir={run}", *BASES[base]], "pretrain"))
     return run / "base"
 
 
-def variant_dir(recipe: str, variant: str, seed: int) -> Path:
+def variant_dir(recipe: str, variant: str, seed: int, base: str = "") -> Path:
     """The finetuned variant's run directory (base linked in), finetuned if missing."""
+    import os
+
     from remac_ft.checkpoint import CONFIG_FILE
     from remac_ft.remac.fit import run_finetune
 
-    run = ROOT / "runs" / "bench" / recipe / f"{variant}_s{seed}"
+    run = _bench(recipe, base) / f"{variant}_s{seed}"
     if (run / "remac" / CONFIG_FILE).exists():
         return run
-    base = base_dir(recipe)
+    base_path = base_dir(recipe, base)
     run.mkdir(parents=True, exist_ok=True)
     link = run / "base"
     if not link.exists():
-        link.symlink_to(Path("..") / ".." / ".." / recipe / "base")  # runs/bench/R/V -> runs/R/base
-    args = [f"recipe={recipe}", f"run_dir={run}", f"seed={seed}"]
+        link.symlink_to(os.path.relpath(base_path, run))  # a relative link: runs/ may move
+    args = [f"recipe={recipe}", f"run_dir={run}", f"seed={seed}", *BASES[base]]
     overrides = VARIANTS[variant]
     if any("QMAX" in o for o in overrides):  # a value relative to the recipe's q_max
         q_max = _cfg(args, "fit").remac.q_max
         overrides = [o.replace("QMAX", str(q_max)) for o in overrides]
     cfg = _cfg([*args, *overrides], "fit")
-    print(f"[study] finetuning {recipe} / {variant} (seed {seed}): {' '.join(overrides) or 'recipe REMAC'}")
-    run_finetune(cfg, base)
+    print(f"[study] finetuning {recipe} / {variant} (seed {seed}, base {base or 'recipe'}): "
+          f"{' '.join(overrides) or 'recipe REMAC'}")
+    run_finetune(cfg, base_path)
     return run
 
 
@@ -210,7 +255,7 @@ def _groups(study: Study) -> dict[tuple, list[Row]]:
 
 
 def _run_dir(study: Study, row: Row) -> Path:
-    return ROOT / "runs" / "bench" / study.recipe / f"{row.variant}_s{row.seed}"
+    return _bench(study.recipe, study.base) / f"{row.variant}_s{row.seed}"
 
 
 def missing(study: Study, rows: list[Row]) -> tuple[list[str], list[int]]:
@@ -230,7 +275,7 @@ def evaluate(study: Study, rows: list[Row]) -> None:
     if not methods:
         return
     settings = _settings(study, rows[0])
-    run = variant_dir(study.recipe, rows[0].variant, rows[0].seed)
+    run = variant_dir(study.recipe, rows[0].variant, rows[0].seed, study.base)
     tag = hashlib.sha1(json.dumps([settings, methods, delays]).encode()).hexdigest()[:10]
     out = run / f"eval_{tag}"
     args = [f"recipe={study.recipe}", f"ckpt={run}", f"methods={','.join(methods)}",
@@ -258,7 +303,8 @@ def collect(name: str, study: Study) -> dict:
                      "finetune_wall_time_s": meta.get("wall_time_s") if r.method.startswith("remac") else None,
                      "cells": {str(d): {k: have[(r.method, d)].get(k) for k in keys}
                                for d in study.delays if (r.method, d) in have}})
-    return {"study": name, "recipe": study.recipe, "horizon": study.horizon, "delays": study.delays,
+    return {"study": name, "recipe": study.recipe, "base": BASES[study.base],
+            "horizon": study.horizon, "delays": study.delays,
             "episodes": study.episodes, "eval_overrides": list(study.eval_overrides), "note": study.note,
             "variants": {v: VARIANTS[v] for v in sorted({r.variant for r in study.rows})},
             "command": f"python benchmarks/remac_study.py {name}", "rows": rows}

@@ -148,7 +148,7 @@ main keys:
   episodes=N                     successful episodes to keep (data.episodes)
   out=DIR                        default data.dir = data/<task>_<obs>
   seed=N                         data seed (data.seed); env seeds are seed*100000 + k
-  obs=state|pixels               (task.obs)
+  obs=state|state_noqvel|pixels  (task.obs)
   cameras=top,angle              (task.cameras; pixels only)
   image_size=120x160             (task.image_size)
   workers=N                      worker processes (data.workers)
@@ -301,11 +301,7 @@ def cmd_data_generate(args: list[str]) -> int:
     cfg = load_config(args, command="data generate")
     from remac_ft.data.generate import GenerateSpec, generate
 
-    spec = GenerateSpec(
-        task=cfg.task.name, episodes=int(cfg.data.episodes), seed=int(cfg.data.seed),
-        obs_mode=cfg.task.obs, cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
-        episode_len=int(cfg.task.episode_len), noise=float(cfg.data.noise), workers=int(cfg.data.workers),
-    )
+    spec = GenerateSpec.from_config(cfg)
     out = Path(cfg.out or cfg.data.dir)
     t0 = time.time()
     try:

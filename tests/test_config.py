@@ -73,6 +73,9 @@ def test_recipe_contents_match_the_paper_cells():
     assert pix.task.obs == "pixels" and list(pix.task.cameras) == ["top"]
     assert list(pix.task.image_size) == [120, 160] and pix.trainer.accelerator == "auto"
     assert pix.data.dir == "data/transfer_cube_pixels"
+    # both state modes train on the same state recordings
+    nv = load_config(["recipe=act_transfer_cube", "obs=state_noqvel"])
+    assert nv.task.obs == "state_noqvel" and nv.data.dir == "data/transfer_cube_state"
 
 
 def test_unknown_recipe_lists_the_valid_ones():
@@ -179,7 +182,7 @@ def test_wrong_type_names_key_and_type(arg, msg):
 
 @pytest.mark.parametrize("arg, msg", [
     ("task=stacking", "task.name must be one of transfer_cube, insertion"),
-    ("obs=rgb", "task.obs must be one of state, pixels"),
+    ("obs=rgb", "task.obs must be one of state, state_noqvel, pixels"),
     ("sampling.init=zeros", "sampling.init must be one of prefix, noise"),
     ("remac.prefix_input=dirty", "remac.prefix_input must be one of clean, noisy"),
     ("remac.sigma_schedule=exp", "remac.sigma_schedule must be one of"),

@@ -92,6 +92,11 @@ def test_dataset_chunks_padding_and_normalization(tiny_dataset):
     raw = read_episode(out / f"episode_{dm.train_idx[0]}.hdf5")
     np.testing.assert_allclose(first["actions"][0].numpy() * dm.stats["action_std"].numpy()
                                + dm.stats["action_mean"].numpy(), raw.action[0], rtol=1e-5, atol=1e-5)
+    # state_noqvel reads the same recording and drops the velocity columns
+    nv = ChunkDataModule(out, "state_noqvel", 8, 4, val_fraction=0.34, split_seed=0)
+    assert nv.shape_meta.state_dim == 21
+    np.testing.assert_allclose(nv.train_set.states[0], np.concatenate(
+        [dm.train_set.states[0][:, :14], dm.train_set.states[0][:, 28:]], axis=1), rtol=0, atol=1e-6)
 
 
 def test_split_is_by_episode_and_seeded():

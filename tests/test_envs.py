@@ -27,6 +27,10 @@ def test_step_api_and_state_vector():
     assert r == 0.0 and not term and trunc  # truncated at episode_len, no success
     assert state_vector(obs, "state").shape == (state_dim("transfer_cube", "state"),)
     assert obs["qpos"].shape == (ACTION_DIM,)
+    # state_noqvel: the same vector without the joint velocities
+    full, novel = state_vector(obs, "state"), state_vector(obs, "state_noqvel")
+    assert novel.shape == (state_dim("transfer_cube", "state_noqvel"),) == (21,)
+    np.testing.assert_array_equal(novel, np.concatenate([full[:14], full[28:]]))
 
 
 def test_pixels_render_named_cameras_at_size():

@@ -86,8 +86,15 @@ class ConfigError(ValueError):
 
 # ----------------------------------------------------------------------------- constants
 
+
+def data_obs(obs: str) -> str:
+    """The recorded dataset an observation mode reads: both state modes read the same
+    state recordings (qpos, qvel and the object pose are all stored), pixels its own."""
+    return "pixels" if obs == "pixels" else "state"
+
+
 TASKS = ("transfer_cube", "insertion")
-OBS_MODES = ("state", "pixels")
+OBS_MODES = ("state", "state_noqvel", "pixels")  # remac_ft.envs.aloha.STATE_LAYOUTS
 # a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)
 CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
 SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant")
@@ -867,7 +874,7 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
 
     suffix = "_smoke" if cfg.smoke else ""
     if cfg.data.dir is None:
-        cfg.data.dir = f"data/{cfg.task.name}_{cfg.task.obs}{suffix}"
+        cfg.data.dir = f"data/{cfg.task.name}_{data_obs(cfg.task.obs)}{suffix}"
     if cfg.run_dir is None:
         cfg.run_dir = f"runs/{cfg.name}{suffix}"
 

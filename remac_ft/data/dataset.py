@@ -24,13 +24,14 @@ from remac_ft.policies.normalize import compute_stats
 
 def episode_state(ep: Episode, obs_mode: str, path: Path | str = "") -> np.ndarray:
     """Per-step policy state (T, S) -- the same layout as ``remac_ft.envs.aloha.state_vector``."""
-    if obs_mode == "state":
+    if obs_mode in ("state", "state_noqvel"):
         if ep.env_state is None:
             raise DatasetError(
                 f"{path}: episode has no /observations/env_state, which state observations need "
                 f"(episodes recorded by ACT's tools have images instead: use task.obs=pixels)"
             )
-        return np.concatenate([ep.qpos, ep.qvel, ep.env_state], axis=1).astype(np.float32)
+        parts = [ep.qpos, ep.qvel, ep.env_state] if obs_mode == "state" else [ep.qpos, ep.env_state]
+        return np.concatenate(parts, axis=1).astype(np.float32)
     return ep.qpos.astype(np.float32)
 
 

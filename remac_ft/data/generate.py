@@ -39,6 +39,18 @@ class GenerateSpec:
     workers: int = 2
     max_tries_factor: int = 4
 
+    @classmethod
+    def from_config(cls, cfg) -> "GenerateSpec":
+        """The recording a resolved recipe trains on. Both state observation modes read the
+        same state recordings (``remac_ft.config.loader.data_obs``)."""
+        from remac_ft.config.loader import data_obs
+
+        return cls(
+            task=cfg.task.name, episodes=int(cfg.data.episodes), seed=int(cfg.data.seed),
+            obs_mode=data_obs(cfg.task.obs), cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
+            episode_len=int(cfg.task.episode_len), noise=float(cfg.data.noise), workers=int(cfg.data.workers),
+        )
+
 
 _ENVS: dict = {}
 

@@ -182,8 +182,8 @@ class AlohaEnv:
         episode_len: int | None = None,
         end_effector: bool = False,
     ):
-        if obs_mode not in ("state", "pixels"):
-            raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
+        if obs_mode not in STATE_LAYOUTS:
+            raise ValueError(f"obs_mode must be one of {', '.join(STATE_LAYOUTS)}, got {obs_mode!r}")
         self.spec = task_spec(task)
         self.task_name = task
         self.obs_mode = obs_mode
@@ -262,16 +262,22 @@ class AlohaEnv:
         pass
 
 
-def state_vector(obs: dict, obs_mode: str) -> np.ndarray:
-    """The flat low-dimensional input a policy sees (one definition for data and eval).
+# The flat low-dimensional input per observation mode (one definition for data and eval).
+# state: qpos (14) + qvel (14) + object pose(s) (7 or 14); state_noqvel: the same without
+# the joint velocities (what an image policy's proprioception holds, as in ACT, plus the
+# object pose); pixels: qpos (14), as in ACT, with the images alongside.
+STATE_LAYOUTS: dict[str, tuple[str, ...]] = {
+    "state": ("qpos", "qvel", "env_state"),
+    "state_noqvel": ("qpos", "env_state"),
+    "pixels": ("qpos",),
+}
 
-    state mode: qpos (14) + qvel (14) + object pose(s) (7 or 14); pixels mode: qpos (14),
-    as in ACT, with the images alongside.
-    """
-    if obs_mode == "state":
-        return np.concatenate([obs["qpos"], obs["qvel"], obs["env_state"]]).astype(np.float32)
-    return np.asarray(obs["qpos"], dtype=np.float32)
+
+def state_vector(obs: dict, obs_mode: str) -> np.ndarray:
+    """The flat low-dimensional input a policy sees, laid out by ``STATE_LAYOUTS``."""
+    return np.concatenate([np.asarray(obs[k]).ravel() for k in STATE_LAYOUTS[obs_mode]]).astype(np.float32)
 
 
 def state_dim(task: str, obs_mode: str) -> int:
-    return QPOS_DIM * 2 + task_spec(task).env_state_dim if obs_mode == "state" else QPOS_DIM
+    sizes = {"qpos": QPOS_DIM, "qvel": QPOS_DIM, "env_state": task_spec(task).env_state_dim}
+    return sum(sizes[k] for k in STATE_LAYOUTS[obs_mode])

@@ -11,6 +11,7 @@ import lightning as L
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import OmegaConf
 
+from remac_ft.config.loader import data_obs
 from remac_ft.data.episodes import DatasetError, episode_files
 
 
@@ -19,7 +20,7 @@ def resolved(cfg) -> dict:
 
 
 def data_dir(cfg) -> Path:
-    return Path(cfg.data.dir or f"data/{cfg.task.name}_{cfg.task.obs}")
+    return Path(cfg.data.dir or f"data/{cfg.task.name}_{data_obs(cfg.task.obs)}")
 
 
 def ensure_dataset(cfg) -> Path:
@@ -33,11 +34,7 @@ def ensure_dataset(cfg) -> Path:
         have = 0
     if have < int(cfg.data.episodes):
         print(f"[remac-ft] dataset {d} has {have} of {cfg.data.episodes} episodes: generating")
-        spec = GenerateSpec(
-            task=cfg.task.name, episodes=int(cfg.data.episodes), seed=int(cfg.data.seed),
-            obs_mode=cfg.task.obs, cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
-            episode_len=int(cfg.task.episode_len), noise=float(cfg.data.noise), workers=int(cfg.data.workers),
-        )
+        spec = GenerateSpec.from_config(cfg)
         m = generate(spec, d)
         print(f"[remac-ft] demos: tried {len(m['tried'])}, kept {len(m['kept'])}")
     return d
