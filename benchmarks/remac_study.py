@@ -47,6 +47,7 @@ VARIANTS: dict[str, list[str]] = {
     "qmax2": ["remac.q_max=2"],
     "qmin_eq_qmax": ["remac.q_min=QMAX"],  # no annealing: d = q_max for every sample
     "noisy_prefix": ["remac.prefix_input=noisy"],
+    "no_anneal": ["remac.anneal_delays=false"],  # d ~ U{q_min..q_max} throughout (not the paper's)
     "long": ["remac.train.max_steps=6000"],  # twice the recipe's finetune
     "lora_long": [*OFF, "remac.train.max_steps=6000"],
 }
@@ -123,6 +124,14 @@ STUDIES: dict[str, Study] = {
                            note="h = 4 without joint velocities in the observation: is naive's collapse a velocity feedback loop?"),
     "act_tc_noqvel_h12": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(), base="noqvel",
                                note="the paper's cell, base without joint velocities in the observation"),
+    "act_tc_no_anneal": Study("act_transfer_cube", 12, [0, 4, 8], [
+        Row("naive", "remac", "naive"), Row("REMAC (annealed interval)", "remac", "remac"),
+        Row("REMAC, whole interval from the start", "no_anneal", "remac"),
+    ], note="the first rows of a chunk are trained least under the annealed delay interval"),
+    "act_tc_noqvel_no_anneal": Study("act_transfer_cube", 4, [0, 1, 2, 3, 4], [
+        Row("naive", "remac", "naive"), Row("REMAC (annealed interval)", "remac", "remac"),
+        Row("REMAC, whole interval from the start", "no_anneal", "remac"),
+    ], base="noqvel", note="h = 4, base without joint velocities: the annealed interval at small d"),
     "act_tc_long_finetune": Study("act_transfer_cube", 12, [0, 4, 8], [
         Row("+LoRA, 6000 steps", "lora_long", "remac+naive"), Row("REMAC, 6000 steps", "long", "remac"),
     ], note="training length: the finetune twice as long (3000 -> 6000 LoRA steps)"),
@@ -168,6 +177,11 @@ STUDIES: dict[str, Study] = {
         *[Row(f"{m}, {dm}", "remac", m, eval_overrides=(f"eval.delay_model={dm}", "sampling.init=noise"))
           for m in ("rtc", "remac", "remac+rtc") for dm in ("fixed", "noisy", "spiky", "window_max")],
     ], note="robustness to the delay estimate (the estimate is what prefix holding and RTC use)"),
+    "diffusion_tc_ablations": Study("diffusion_transfer_cube", 8, [0, 4], [
+        Row("LoRA only", "lora", "remac"), Row("+ prefix mask", "mask", "remac"),
+        Row("+ curriculum", "curric", "remac"), Row("+ L_delta (REMAC)", "remac", "remac"),
+        Row("sigma = 1", "sigma1", "remac"),
+    ], note="diffusion: which REMAC component costs success at d = 0 (every row sampled with the prefix held)"),
     "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="diffusion, transfer cube, h = 8"),

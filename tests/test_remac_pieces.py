@@ -55,6 +55,7 @@ def test_delay_interval_widens_from_qmax_to_qmin():
     assert delay_interval(0.5, 0, 4) == (2, 4)
     assert delay_interval(1.0, 0, 4) == (0, 4)
     assert delay_interval(1.0, 1, 8) == (1, 8)
+    assert delay_interval(0.0, 0, 4, anneal=False) == (0, 4)  # the whole interval from the start
     with pytest.raises(ValueError):
         delay_interval(0.0, 5, 4)
 
@@ -65,6 +66,7 @@ def test_sample_delays_stay_in_interval_and_cover_it():
     assert d.min().item() == 2 and d.max().item() == 4
     assert set(d.tolist()) == {2, 3, 4}
     assert (sample_delays(100, 0.0, 0, 4, generator=g) == 4).all()
+    assert set(sample_delays(500, 0.0, 0, 4, generator=g, anneal=False).tolist()) == {0, 1, 2, 3, 4}
 
 
 def test_sigma_schedules_known_values():

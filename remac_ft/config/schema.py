@@ -80,6 +80,7 @@ class RemacConfig:
     # delay sampling: d ~ U{q..q_max}, q annealed linearly from q_max to q_min
     q_min: int = 0
     q_max: int = 4
+    anneal_delays: bool = True  # false: d ~ U{q_min..q_max} from the start (not the paper's)
     # sigma schedule of the self-conditioned curriculum
     sigma_schedule: str = "piecewise_linear"  # piecewise_linear | linear | cosine | constant
     sigma_warmup: float = 0.2  # piecewise_linear: sigma = 1 until this fraction of training

@@ -100,8 +100,9 @@ class RemacModule(L.LightningModule):
         logs: dict[str, float | torch.Tensor] = {}
 
         if cfg.prefix_mask:
-            d = sample_delays(B, progress, int(cfg.q_min), int(cfg.q_max), device=dev)
-            logs["q"] = float(delay_interval(progress, int(cfg.q_min), int(cfg.q_max))[0])
+            anneal = bool(getattr(cfg, "anneal_delays", True))
+            d = sample_delays(B, progress, int(cfg.q_min), int(cfg.q_max), device=dev, anneal=anneal)
+            logs["q"] = float(delay_interval(progress, int(cfg.q_min), int(cfg.q_max), anneal)[0])
         else:
             d = torch.zeros(B, dtype=torch.long, device=dev)
         logs["d_mean"] = d.float().mean()

@@ -18,18 +18,26 @@ import torch
 SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant")
 
 
-def delay_interval(progress: float, q_min: int, q_max: int) -> tuple[int, int]:
-    """[q, q_max] at training progress in [0, 1]: q = round(q_max - (q_max - q_min) * progress)."""
+def delay_interval(progress: float, q_min: int, q_max: int, anneal: bool = True) -> tuple[int, int]:
+    """[q, q_max] at training progress in [0, 1]: q = round(q_max - (q_max - q_min) * progress).
+
+    ``anneal=False`` (an option, not the paper's) keeps the whole [q_min, q_max] from the
+    start. Under the annealed interval a chunk row i enters the masked loss only when
+    d <= i, so the first rows are trained least (row 0 only once q reaches 0, at the end):
+    the option measures what that costs at small delays.
+    """
     if not 0 <= q_min <= q_max:
         raise ValueError(f"need 0 <= q_min <= q_max, got q_min={q_min}, q_max={q_max}")
+    if not anneal:
+        return int(q_min), int(q_max)
     p = min(max(float(progress), 0.0), 1.0)
     q = int(round(q_max - (q_max - q_min) * p))
     return q, int(q_max)
 
 
 def sample_delays(batch: int, progress: float, q_min: int, q_max: int,
-                  generator: torch.Generator | None = None, device=None) -> torch.Tensor:
-    lo, hi = delay_interval(progress, q_min, q_max)
+                  generator: torch.Generator | None = None, device=None, anneal: bool = True) -> torch.Tensor:
+    lo, hi = delay_interval(progress, q_min, q_max, anneal)
     return torch.randint(lo, hi + 1, (batch,), generator=generator, device=device)
 
 
