@@ -146,9 +146,9 @@ STUDIES: dict[str, Study] = {
         Row("remac+bid, init noise", "remac", "remac+bid", eval_overrides=("sampling.init=noise",)),
     ], note="flow, transfer cube, h = 8: the other execution methods on the same seeds as flow_tc"),
     "flow_tc_h4_methods": Study("flow_transfer_cube", 4, [0, 2, 4], [
-        Row("sync", "remac", "sync"), Row("te", "remac", "te"), Row("bid", "remac", "bid"),
-        Row("remac+bid, init noise", "remac", "remac+bid", eval_overrides=("sampling.init=noise",)),
-    ], note="flow, h = 4: the other execution methods (rtc and remac+rtc are in flow_tc_h4_rtc)"),
+        Row("sync", "remac", "sync"), Row("te", "remac", "te"),
+    ], note="flow, h = 4: sync and te (rtc, remac+rtc in flow_tc_h4_rtc; bid at h = 4 costs ~7 s an "
+            "episode on 2 cores and has 50-episode cells in the asynchronous-evaluation section)"),
     "flow_tc_h4": Study("flow_transfer_cube", 4, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="flow, transfer cube, h = 4: the regime where delay breaks naive async"),
@@ -175,7 +175,7 @@ STUDIES: dict[str, Study] = {
     ], note="flow ablations (sampling init = noise, see the flow study for prefix vs noise)"),
     "flow_tc_delay_models": Study("flow_transfer_cube", 8, [2, 4], [
         *[Row(f"{m}, {dm}", "remac", m, eval_overrides=(f"eval.delay_model={dm}", "sampling.init=noise"))
-          for m in ("rtc", "remac", "remac+rtc") for dm in ("fixed", "noisy", "spiky", "window_max")],
+          for m in ("rtc", "remac") for dm in ("fixed", "noisy", "spiky", "window_max")],
     ], note="robustness to the delay estimate (the estimate is what prefix holding and RTC use)"),
     "diffusion_tc_ablations": Study("diffusion_transfer_cube", 8, [0, 4], [
         Row("LoRA only", "lora", "remac"), Row("+ prefix mask", "mask", "remac"),
