@@ -133,6 +133,10 @@ def test_logged_terms_and_identity_in_training():
     assert {"L_m", "L_delta", "sigma", "q", "d_mean", "self_cond_frac"} <= set(logs)
     assert torch.allclose(logs["L_m"], logs["L_delta"], atol=1e-6)  # SPEC: L_delta == L_m
     assert logs["q"] == 4.0 and float(logs["d_mean"]) == 4.0  # interval starts at [q_max, q_max]
+    # remac.anneal_delays=false: the whole [q_min, q_max] from the first step
+    whole = RemacModule(tiny("flow"), rcfg(anneal_delays=False), num_steps=3, total_steps=10, dataset_size=B)
+    _, logs = whole.compute_losses(make_batch())
+    assert logs["q"] == 0.0 and float(logs["d_mean"]) < 4.0
 
 
 def test_plain_lora_baseline_uses_the_ordinary_loss():
