@@ -132,6 +132,10 @@ STUDIES: dict[str, Study] = {
         Row("naive", "remac", "naive"), Row("REMAC (annealed interval)", "remac", "remac"),
         Row("REMAC, whole interval from the start", "no_anneal", "remac"),
     ], base="noqvel", note="h = 4, base without joint velocities: the annealed interval at small d"),
+    "act_tc_noqvel_noise": Study("act_transfer_cube", 12, [0, 4, 8], _main_rows(), base="noqvel",
+                                 eval_overrides=("eval.action_noise_std=0.01",),
+                                 note="Gaussian action noise (std 0.01, chosen on eval.seed=1 episodes: the "
+                                      "base keeps 0.80 there) on the base without joint velocities"),
     "act_tc_long_finetune": Study("act_transfer_cube", 12, [0, 4, 8], [
         Row("+LoRA, 6000 steps", "lora_long", "remac+naive"), Row("REMAC, 6000 steps", "long", "remac"),
     ], note="training length: the finetune twice as long (3000 -> 6000 LoRA steps)"),
@@ -143,8 +147,8 @@ STUDIES: dict[str, Study] = {
     "flow_tc_methods": Study("flow_transfer_cube", 8, [0, 2, 4], [
         Row("sync", "remac", "sync"), Row("te", "remac", "te"), Row("bid", "remac", "bid"),
         Row("rtc", "remac", "rtc"), Row("remac+rtc", "remac", "remac+rtc"),
-        Row("remac+bid, init noise", "remac", "remac+bid", eval_overrides=("sampling.init=noise",)),
-    ], note="flow, transfer cube, h = 8: the other execution methods on the same seeds as flow_tc"),
+    ], note="flow, transfer cube, h = 8: the other execution methods on the same seeds as flow_tc "
+            "(remac+bid with init noise is not run: BID costs ~7 s an episode on 2 cores)"),
     "flow_tc_h4_methods": Study("flow_transfer_cube", 4, [0, 2, 4], [
         Row("sync", "remac", "sync"), Row("te", "remac", "te"),
     ], note="flow, h = 4: sync and te (rtc, remac+rtc in flow_tc_h4_rtc; bid at h = 4 costs ~7 s an "
