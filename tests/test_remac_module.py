@@ -121,6 +121,11 @@ def test_self_conditioning_only_for_gamma_zero_and_cached():
     assert 0 < n_self < B and calls == [n_self]  # A~ only for the gamma = 0 samples
     module.compute_losses(make_batch())
     assert sum(calls) <= B  # a second pass reuses the cache for seen indices
+    # a validation batch has its own indices 0..B-1: it must neither read nor fill the cache
+    before, filled = module.cache.clone(), module.cached.clone()
+    val = make_batch(seed=1)
+    module.validation_step(val, 0)
+    assert torch.equal(module.cache, before) and torch.equal(module.cached, filled)
     module_all_gt = RemacModule(tiny("flow"), rcfg(sigma_schedule="constant", sigma_value=1.0), num_steps=3,
                                 total_steps=10, dataset_size=B)
     _, logs = module_all_gt.compute_losses(make_batch())

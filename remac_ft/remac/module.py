@@ -91,7 +91,11 @@ class RemacModule(L.LightningModule):
         with self.frozen_base() as base:
             return base.predict_chunk(obs, None, 0, method="none", num_steps=self.num_steps)
 
-    def compute_losses(self, batch: dict) -> tuple[torch.Tensor, dict]:
+    def compute_losses(self, batch: dict, use_cache: bool = True) -> tuple[torch.Tensor, dict]:
+        """The loss of one batch. ``use_cache=False`` for batches that are not from the
+        training set: the A~ cache is indexed by *training* example, and a validation
+        batch's ``index`` counts validation examples (reading or filling the cache with
+        it would pair observations with another example's A~)."""
         cfg = self.cfg
         obs, actions, is_pad = batch_obs(batch), batch["actions"], batch["is_pad"]
         B, P, _ = actions.shape
@@ -114,7 +118,7 @@ class RemacModule(L.LightningModule):
             gamma = torch.rand(B, device=dev) < sigma
             self_idx = (~gamma).nonzero().flatten()
             if len(self_idx):
-                index = batch.get("index")
+                index = batch.get("index") if use_cache else None
                 a_tilde = self.base_samples(_index(obs, self_idx), index[self_idx] if index is not None else None)
                 clean = actions.clone()
                 clean[self_idx] = a_tilde.to(actions.dtype)  # sg(): A~ carries no gradient
@@ -150,7 +154,7 @@ class RemacModule(L.LightningModule):
         return loss
 
     def validation_step(self, batch, batch_idx):
-        loss, logs = self.compute_losses(batch)
+        loss, logs = self.compute_losses(batch, use_cache=False)
         self.log("val/loss", loss, prog_bar=True, sync_dist=True)
         self.log("val/L_m", logs["L_m"], sync_dist=True)
 
