@@ -47,6 +47,7 @@ VARIANTS: dict[str, list[str]] = {
     "qmax2": ["remac.q_max=2"],
     "qmin_eq_qmax": ["remac.q_min=QMAX"],  # no annealing: d = q_max for every sample
     "noisy_prefix": ["remac.prefix_input=noisy"],
+    "remac_fix": [],  # the recipe's REMAC trained after the A~-cache fix (validation no longer writes it)
     "no_anneal": ["remac.anneal_delays=false"],  # d ~ U{q_min..q_max} throughout (not the paper's)
     "long": ["remac.train.max_steps=6000"],  # twice the recipe's finetune
     "lora_long": [*OFF, "remac.train.max_steps=6000"],
@@ -186,6 +187,16 @@ STUDIES: dict[str, Study] = {
         Row("+ curriculum", "curric", "remac"), Row("+ L_delta (REMAC)", "remac", "remac"),
         Row("sigma = 1", "sigma1", "remac"),
     ], note="diffusion: which REMAC component costs success at d = 0 (every row sampled with the prefix held)"),
+    "diffusion_tc_cache_fix": Study("diffusion_transfer_cube", 8, [0, 4], [
+        Row("naive", "remac", "naive"), Row("REMAC, A~ cache bug", "remac", "remac"),
+        Row("REMAC, cache fixed", "remac_fix", "remac"),
+    ], note="diffusion REMAC retrained after the fix of the self-conditioning cache"),
+    "flow_tc_cache_fix": Study("flow_transfer_cube", 8, [0, 4], [
+        Row("naive", "remac", "naive"),
+        Row("REMAC, A~ cache bug, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+        Row("REMAC, cache fixed, init noise", "remac_fix", "remac", eval_overrides=("sampling.init=noise",)),
+        Row("REMAC, cache fixed (A^0 = A_p)", "remac_fix", "remac"),
+    ], note="flow REMAC retrained after the fix of the self-conditioning cache"),
     "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="diffusion, transfer cube, h = 8"),
