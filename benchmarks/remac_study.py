@@ -197,9 +197,8 @@ STUDIES: dict[str, Study] = {
         Row("REMAC, cache fixed, init noise", "remac_fix", "remac", eval_overrides=("sampling.init=noise",)),
         Row("REMAC, cache fixed (A^0 = A_p)", "remac_fix", "remac"),
     ], note="flow REMAC retrained after the fix of the self-conditioning cache"),
-    "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], [
-        *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
-    ], note="diffusion, transfer cube, h = 8"),
+    "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], _main_rows(),
+                          note="diffusion, transfer cube, h = 8 (its sampler always starts from noise)"),
 }
 
 

@@ -1,6 +1,7 @@
 """Strategies (RTC weights, BID selection, applicability) and delay models."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -107,8 +108,6 @@ def test_remac_bid_with_prefix_init_warns_that_candidates_coincide():
     pol = ClockPolicy(P, noise=1.0)
     with pytest.warns(UserWarning, match="identical candidates"):
         make_strategy("remac+bid", remac=runner(pol), init="prefix")
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         make_strategy("remac+bid", remac=runner(pol), init="noise")

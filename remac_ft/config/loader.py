@@ -78,6 +78,7 @@ import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from remac_ft.config.schema import RecipeConfig
+from remac_ft.envs.layouts import STATE_LAYOUTS, data_obs
 
 
 class ConfigError(ValueError):
@@ -86,15 +87,8 @@ class ConfigError(ValueError):
 
 # ----------------------------------------------------------------------------- constants
 
-
-def data_obs(obs: str) -> str:
-    """The recorded dataset an observation mode reads: both state modes read the same
-    state recordings (qpos, qvel and the object pose are all stored), pixels its own."""
-    return "pixels" if obs == "pixels" else "state"
-
-
 TASKS = ("transfer_cube", "insertion")
-OBS_MODES = ("state", "state_noqvel", "pixels")  # remac_ft.envs.aloha.STATE_LAYOUTS
+OBS_MODES = tuple(STATE_LAYOUTS)
 # a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)
 CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
 SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant")

@@ -15,7 +15,7 @@ from typing import Any, List, Optional
 @dataclass
 class TaskConfig:
     name: str = "transfer_cube"  # transfer_cube | insertion
-    obs: str = "state"  # state | state_noqvel | pixels (remac_ft.envs.aloha.STATE_LAYOUTS)
+    obs: str = "state"  # state | state_noqvel | pixels (remac_ft.envs.layouts.STATE_LAYOUTS)
     cameras: List[str] = field(default_factory=lambda: ["top"])
     image_size: List[int] = field(default_factory=lambda: [120, 160])
     episode_len: int = 400

@@ -18,21 +18,20 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from remac_ft.data.episodes import DatasetError, Episode, episode_files, read_episode
+from remac_ft.envs.layouts import STATE_LAYOUTS
 from remac_ft.policies.base import ShapeMeta
 from remac_ft.policies.normalize import compute_stats
 
 
 def episode_state(ep: Episode, obs_mode: str, path: Path | str = "") -> np.ndarray:
     """Per-step policy state (T, S) -- the same layout as ``remac_ft.envs.aloha.state_vector``."""
-    if obs_mode in ("state", "state_noqvel"):
-        if ep.env_state is None:
-            raise DatasetError(
-                f"{path}: episode has no /observations/env_state, which state observations need "
-                f"(episodes recorded by ACT's tools have images instead: use task.obs=pixels)"
-            )
-        parts = [ep.qpos, ep.qvel, ep.env_state] if obs_mode == "state" else [ep.qpos, ep.env_state]
-        return np.concatenate(parts, axis=1).astype(np.float32)
-    return ep.qpos.astype(np.float32)
+    layout = STATE_LAYOUTS[obs_mode]
+    if "env_state" in layout and ep.env_state is None:
+        raise DatasetError(
+            f"{path}: episode has no /observations/env_state, which state observations need "
+            f"(episodes recorded by ACT's tools have images instead: use task.obs=pixels)"
+        )
+    return np.concatenate([getattr(ep, k) for k in layout], axis=1).astype(np.float32)
 
 
 @dataclass

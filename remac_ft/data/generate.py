@@ -42,8 +42,8 @@ class GenerateSpec:
     @classmethod
     def from_config(cls, cfg) -> "GenerateSpec":
         """The recording a resolved recipe trains on. Both state observation modes read the
-        same state recordings (``remac_ft.config.loader.data_obs``)."""
-        from remac_ft.config.loader import data_obs
+        same state recordings (``remac_ft.envs.layouts.data_obs``)."""
+        from remac_ft.envs.layouts import data_obs
 
         return cls(
             task=cfg.task.name, episodes=int(cfg.data.episodes), seed=int(cfg.data.seed),

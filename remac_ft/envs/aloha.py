@@ -26,6 +26,8 @@ from dm_control.rl import control  # noqa: E402
 from dm_control.suite import base  # noqa: E402
 from gym_aloha.constants import ASSETS_DIR, DT, START_ARM_POSE  # noqa: E402
 from gym_aloha.tasks.sim import InsertionTask, TransferCubeTask  # noqa: E402
+
+from remac_ft.envs.layouts import STATE_LAYOUTS  # noqa: E402
 from gym_aloha.tasks.sim_end_effector import (  # noqa: E402
     InsertionEndEffectorTask,
     TransferCubeEndEffectorTask,
@@ -260,17 +262,6 @@ class AlohaEnv:
 
     def close(self) -> None:
         pass
-
-
-# The flat low-dimensional input per observation mode (one definition for data and eval).
-# state: qpos (14) + qvel (14) + object pose(s) (7 or 14); state_noqvel: the same without
-# the joint velocities (what an image policy's proprioception holds, as in ACT, plus the
-# object pose); pixels: qpos (14), as in ACT, with the images alongside.
-STATE_LAYOUTS: dict[str, tuple[str, ...]] = {
-    "state": ("qpos", "qvel", "env_state"),
-    "state_noqvel": ("qpos", "env_state"),
-    "pixels": ("qpos",),
-}
 
 
 def state_vector(obs: dict, obs_mode: str) -> np.ndarray:

@@ -104,7 +104,7 @@ class RemacModule(L.LightningModule):
         logs: dict[str, float | torch.Tensor] = {}
 
         if cfg.prefix_mask:
-            anneal = bool(getattr(cfg, "anneal_delays", True))
+            anneal = bool(cfg.anneal_delays)
             d = sample_delays(B, progress, int(cfg.q_min), int(cfg.q_max), device=dev, anneal=anneal)
             logs["q"] = float(delay_interval(progress, int(cfg.q_min), int(cfg.q_max), anneal)[0])
         else:

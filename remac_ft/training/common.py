@@ -11,7 +11,7 @@ import lightning as L
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import OmegaConf
 
-from remac_ft.config.loader import data_obs
+from remac_ft.envs.layouts import data_obs
 from remac_ft.data.episodes import DatasetError, episode_files
 
 

@@ -1,0 +1,21 @@
+"""What a policy's flat state holds in each observation mode (no MuJoCo import, so the config
+loader and the dataset can use it).
+
+state: qpos (14) + qvel (14) + object pose(s) (7 or 14); state_noqvel: the same without the
+joint velocities (what an image policy's proprioception holds, as in ACT, plus the object
+pose); pixels: qpos (14), as in ACT, with the images alongside. Every recorded episode stores
+qpos, qvel and the object pose, so both state modes read the same recordings.
+"""
+
+from __future__ import annotations
+
+STATE_LAYOUTS: dict[str, tuple[str, ...]] = {
+    "state": ("qpos", "qvel", "env_state"),
+    "state_noqvel": ("qpos", "env_state"),
+    "pixels": ("qpos",),
+}
+
+
+def data_obs(obs: str) -> str:
+    """The recording an observation mode reads: ``data/<task>_state`` or ``_pixels``."""
+    return "pixels" if obs == "pixels" else "state"
