@@ -47,7 +47,8 @@ VARIANTS: dict[str, list[str]] = {
     "qmax2": ["remac.q_max=2"],
     "qmin_eq_qmax": ["remac.q_min=QMAX"],  # no annealing: d = q_max for every sample
     "noisy_prefix": ["remac.prefix_input=noisy"],
-    "remac_fix": [],  # the recipe's REMAC trained after the A~-cache fix (validation no longer writes it)
+    "remac_fix": [],  # ACT: the recipe's REMAC retrained after the A~-cache fix (act_tc_cache_fix)
+    "sc_prefix": ["remac.self_cond_rows=prefix"],  # A~ only in the prefix input (not the paper's)
     "no_anneal": ["remac.anneal_delays=false"],  # d ~ U{q_min..q_max} throughout (not the paper's)
     "long": ["remac.train.max_steps=6000"],  # twice the recipe's finetune
     "lora_long": [*OFF, "remac.train.max_steps=6000"],
@@ -157,6 +158,10 @@ STUDIES: dict[str, Study] = {
     "flow_tc_h4": Study("flow_transfer_cube", 4, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="flow, transfer cube, h = 4: the regime where delay breaks naive async"),
+    "flow_tc_h4_noqvel": Study("flow_transfer_cube", 4, [0, 2, 4], [
+        *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+        Row("te", "remac", "te"),
+    ], base="noqvel", note="flow, h = 4, base without joint velocities: is flow's collapse the velocity feedback too?"),
     "flow_tc_h4_ablations": Study("flow_transfer_cube", 4, [0, 2, 4], [
         Row("LoRA only", "lora", "remac", eval_overrides=FLOW_H4_INIT),
         Row("+ prefix mask", "mask", "remac", eval_overrides=FLOW_H4_INIT),
@@ -187,16 +192,15 @@ STUDIES: dict[str, Study] = {
         Row("+ curriculum", "curric", "remac"), Row("+ L_delta (REMAC)", "remac", "remac"),
         Row("sigma = 1", "sigma1", "remac"),
     ], note="diffusion: which REMAC component costs success at d = 0 (every row sampled with the prefix held)"),
-    "diffusion_tc_cache_fix": Study("diffusion_transfer_cube", 8, [0, 4], [
-        Row("naive", "remac", "naive"), Row("REMAC, A~ cache bug", "remac", "remac"),
-        Row("REMAC, cache fixed", "remac_fix", "remac"),
-    ], note="diffusion REMAC retrained after the fix of the self-conditioning cache"),
-    "flow_tc_cache_fix": Study("flow_transfer_cube", 8, [0, 4], [
-        Row("naive", "remac", "naive"),
-        Row("REMAC, A~ cache bug, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
-        Row("REMAC, cache fixed, init noise", "remac_fix", "remac", eval_overrides=("sampling.init=noise",)),
-        Row("REMAC, cache fixed (A^0 = A_p)", "remac_fix", "remac"),
-    ], note="flow REMAC retrained after the fix of the self-conditioning cache"),
+    "act_tc_cache_fix": Study("act_transfer_cube", 12, [0, 4, 8], [
+        Row("naive", "remac", "naive"), Row("REMAC, trained before the A~ cache fix", "remac", "remac"),
+        Row("REMAC, retrained after it", "remac_fix", "remac"),
+    ], note="ACT's REMAC variants were trained before the fix of the self-conditioning cache: does it matter?"),
+    "diffusion_tc_self_cond_rows": Study("diffusion_transfer_cube", 8, [0, 2, 4], [
+        Row("naive", "remac", "naive"), Row("REMAC (A~ in every row, SPEC eq. 4)", "remac", "remac"),
+        Row("REMAC, A~ only in the prefix input", "sc_prefix", "remac"),
+    ], note="diffusion: with the eps target, a self-conditioned sample is trained to reproduce A~; "
+            "self-conditioning only the prefix rows keeps the ground truth in the trained rows"),
     "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], _main_rows(),
                           note="diffusion, transfer cube, h = 8 (its sampler always starts from noise)"),
 }

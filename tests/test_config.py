@@ -185,6 +185,7 @@ def test_wrong_type_names_key_and_type(arg, msg):
     ("obs=rgb", "task.obs must be one of state, state_noqvel, pixels"),
     ("sampling.init=zeros", "sampling.init must be one of prefix, noise"),
     ("remac.prefix_input=dirty", "remac.prefix_input must be one of clean, noisy"),
+    ("remac.self_cond_rows=some", "remac.self_cond_rows must be one of all, prefix"),
     ("remac.sigma_schedule=exp", "remac.sigma_schedule must be one of"),
     ("delay_model=gauss", "eval.delay_model must be one of"),
     ("methods=naive,tee", "did you mean te"),

@@ -132,6 +132,35 @@ def test_self_conditioning_only_for_gamma_zero_and_cached():
     assert float(logs["self_cond_frac"]) == 0.0
 
 
+@pytest.mark.parametrize("rows", ["all", "prefix"])
+def test_self_cond_rows_decides_which_rows_take_the_base_sample(rows):
+    # sigma = 0: every sample self-conditions; at step 0 the annealed interval is [q_max, q_max]
+    module = RemacModule(tiny("flow"), rcfg(sigma_schedule="constant", sigma_value=0.0, self_cond_rows=rows),
+                         num_steps=3, total_steps=10, dataset_size=B)
+    seen, orig_terms, orig_base = {}, module.policy.training_terms, module.base_samples
+
+    def terms_spy(obs, actions, *, clean=None, **k):
+        seen["clean"] = clean.detach().clone()
+        return orig_terms(obs, actions, clean=clean, **k)
+
+    def base_spy(*a, **k):
+        seen["a_tilde"] = orig_base(*a, **k).detach().clone()
+        return seen["a_tilde"]
+
+    module.policy.training_terms, module.base_samples = terms_spy, base_spy
+    batch = make_batch()
+    _, logs = module.compute_losses(batch)
+    d = int(logs["q"])
+    assert d == 4 and float(logs["self_cond_frac"]) == 1.0
+    clean, a_tilde, actions = seen["clean"], seen["a_tilde"], batch["actions"]
+    assert torch.equal(clean[:, :d], a_tilde[:, :d])  # the prefix input is the base's sample
+    if rows == "all":
+        assert torch.equal(clean[:, d:], a_tilde[:, d:])  # SPEC eq. 4: the whole chunk
+    else:
+        assert torch.equal(clean[:, d:], actions[:, d:])  # trained rows keep the ground truth
+        assert not torch.equal(a_tilde[:, d:], actions[:, d:])
+
+
 def test_logged_terms_and_identity_in_training():
     module = RemacModule(tiny("flow"), rcfg(), num_steps=3, total_steps=10, dataset_size=B)
     _, logs = module.compute_losses(make_batch())

@@ -93,6 +93,7 @@ OBS_MODES = tuple(STATE_LAYOUTS)
 CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
 SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant")
 PREFIX_INPUTS = ("clean", "noisy")
+SELF_COND_ROWS = ("all", "prefix")
 SAMPLING_INITS = ("prefix", "noise")
 DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
 EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive")
@@ -581,6 +582,10 @@ def validate(cfg: DictConfig) -> None:
     _positive("remac.lora_rank", r.lora_rank)
     _one_of("remac.sigma_schedule", r.sigma_schedule, SIGMA_SCHEDULES)
     _one_of("remac.prefix_input", r.prefix_input, PREFIX_INPUTS)
+    _one_of("remac.self_cond_rows", r.self_cond_rows, SELF_COND_ROWS)
+    if r.self_cond_rows == "prefix" and r.curriculum and not r.prefix_mask:
+        raise ConfigError("remac.self_cond_rows=prefix needs remac.prefix_mask=true (without a "
+                          "delay there is no prefix to self-condition); set remac.self_cond_rows=all")
     if not 0.0 <= r.sigma_warmup <= r.sigma_end <= 1.0:
         raise ConfigError(
             f"remac.sigma_warmup <= remac.sigma_end must both lie in [0, 1]; got {r.sigma_warmup}, {r.sigma_end}"

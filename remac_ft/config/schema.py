@@ -86,6 +86,10 @@ class RemacConfig:
     sigma_warmup: float = 0.2  # piecewise_linear: sigma = 1 until this fraction of training
     sigma_end: float = 0.8  # piecewise_linear: sigma reaches 0 at this fraction
     sigma_value: float = 1.0  # constant: the fixed sigma
+    # which rows of a gamma = 0 sample take A~: "all" (SPEC eq. 4, the paper's) or "prefix"
+    # (only rows < d, the model's prefix input; rows >= d keep the ground truth). Not the
+    # paper's: with diffusion's eps target, "all" trains those samples to reproduce A~.
+    self_cond_rows: str = "all"
     prefix_input: str = "clean"  # clean | noisy
     mask_embedding: bool = False
     cache_self_cond: bool = True  # keep one base sample A~ per training example (the base is frozen)

@@ -121,7 +121,14 @@ class RemacModule(L.LightningModule):
                 index = batch.get("index") if use_cache else None
                 a_tilde = self.base_samples(_index(obs, self_idx), index[self_idx] if index is not None else None)
                 clean = actions.clone()
-                clean[self_idx] = a_tilde.to(actions.dtype)  # sg(): A~ carries no gradient
+                a_tilde = a_tilde.to(actions.dtype)  # sg(): A~ carries no gradient
+                if str(cfg.self_cond_rows) == "prefix":
+                    # only the prefix input (rows < d) is the base's sample; rows >= d, which
+                    # the loss trains, keep the ground truth as their clean end
+                    rows = delay_mask(d[self_idx], P) < 0.5  # True where row < d
+                    clean[self_idx] = torch.where(rows[..., None], a_tilde, actions[self_idx])
+                else:
+                    clean[self_idx] = a_tilde
             logs["sigma"] = sigma
             logs["self_cond_frac"] = 1.0 - gamma.float().mean()
 
