@@ -161,7 +161,14 @@ STUDIES: dict[str, Study] = {
     "flow_tc_h4_noqvel": Study("flow_transfer_cube", 4, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
         Row("te", "remac", "te"),
+        Row("LoRA only, prefix held, init noise", "lora", "remac", eval_overrides=("sampling.init=noise",)),
     ], base="noqvel", note="flow, h = 4, base without joint velocities: is flow's collapse the velocity feedback too?"),
+    "flow_tc_h4_noqvel_seeds": Study("flow_transfer_cube", 4, [0, 2, 4], [
+        *[Row(f"REMAC s{s}, init noise", "remac", "remac", seed=s, eval_overrides=("sampling.init=noise",))
+          for s in (0, 1, 2)],
+        *[Row(f"LoRA only s{s}, prefix held, init noise", "lora", "remac", seed=s,
+              eval_overrides=("sampling.init=noise",)) for s in (0, 1, 2)],
+    ], base="noqvel", note="three training seeds of the flow h = 4 cells without joint velocities"),
     "flow_tc_h4_ablations": Study("flow_transfer_cube", 4, [0, 2, 4], [
         Row("LoRA only", "lora", "remac", eval_overrides=FLOW_H4_INIT),
         Row("+ prefix mask", "mask", "remac", eval_overrides=FLOW_H4_INIT),
@@ -201,6 +208,15 @@ STUDIES: dict[str, Study] = {
         Row("REMAC, A~ only in the prefix input", "sc_prefix", "remac"),
     ], note="diffusion: with the eps target, a self-conditioned sample is trained to reproduce A~; "
             "self-conditioning only the prefix rows keeps the ground truth in the trained rows"),
+    "diffusion_tc_seeds": Study("diffusion_transfer_cube", 8, [0, 2, 4], [
+        *[Row(f"REMAC s{s}", "remac", "remac", seed=s) for s in (0, 1, 2)],
+        *[Row(f"+LoRA s{s}", "lora", "remac+naive", seed=s) for s in (0, 1, 2)],
+    ], note="three training seeds of diffusion +LoRA and REMAC (the base is one seed)"),
+    "flow_tc_h4_self_cond_rows": Study("flow_transfer_cube", 4, [0, 2, 4], [
+        Row("LoRA only", "lora", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("REMAC (A~ in every row, SPEC eq. 4)", "remac", "remac", eval_overrides=FLOW_H4_INIT),
+        Row("REMAC, A~ only in the prefix input", "sc_prefix", "remac", eval_overrides=FLOW_H4_INIT),
+    ], note="flow, h = 4, prefix held, init noise: which rows of a self-conditioned sample take A~"),
     "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], _main_rows(),
                           note="diffusion, transfer cube, h = 8 (its sampler always starts from noise)"),
 }
