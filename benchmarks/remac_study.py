@@ -194,6 +194,11 @@ STUDIES: dict[str, Study] = {
         *[Row(f"{m}, {dm}", "remac", m, eval_overrides=(f"eval.delay_model={dm}", "sampling.init=noise"))
           for m in ("rtc", "remac") for dm in ("fixed", "noisy", "spiky", "window_max")],
     ], note="robustness to the delay estimate (the estimate is what prefix holding and RTC use)"),
+    "flow_tc_h4_noqvel_delay_models": Study("flow_transfer_cube", 4, [2, 4], [
+        *[Row(f"{m}, {dm}", "remac", m, eval_overrides=(f"eval.delay_model={dm}", "sampling.init=noise"))
+          for m in ("naive", "rtc", "remac") for dm in ("fixed", "noisy", "spiky", "window_max")],
+    ], base="noqvel", note="robustness to the delay estimate where delay hurts the base: flow, h = 4, "
+                           "without joint velocities (naive does not use the estimate; window_max also jitters the true delay)"),
     "diffusion_tc_ablations": Study("diffusion_transfer_cube", 8, [0, 4], [
         Row("LoRA only", "lora", "remac"), Row("+ prefix mask", "mask", "remac"),
         Row("+ curriculum", "curric", "remac"), Row("+ L_delta (REMAC)", "remac", "remac"),
