@@ -143,6 +143,9 @@ STUDIES: dict[str, Study] = {
     ], note="training length: the finetune twice as long (3000 -> 6000 LoRA steps)"),
     "act_insertion": Study("act_insertion", 30, [0, 5, 10], _main_rows(),
                            note="ACT, insertion, h = 30, d in {0, 5, 10}"),
+    "flow_insertion": Study("flow_insertion", 8, [0, 2, 4], [
+        *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
+    ], note="flow, insertion, h = 8 (flow's chunk is 16 steps: the paper's h = 30 does not fit)"),
     "flow_tc": Study("flow_transfer_cube", 8, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="flow, transfer cube, h = 8"),
