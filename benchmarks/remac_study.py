@@ -146,6 +146,8 @@ STUDIES: dict[str, Study] = {
     "flow_insertion": Study("flow_insertion", 8, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="flow, insertion, h = 8 (flow's chunk is 16 steps: the paper's h = 30 does not fit)"),
+    "diffusion_insertion": Study("diffusion_insertion", 8, [0, 2, 4], _main_rows(),
+                                 note="diffusion, insertion, h = 8 (16-step chunk: the paper's h = 30 does not fit)"),
     "flow_tc": Study("flow_transfer_cube", 8, [0, 2, 4], [
         *_main_rows(), Row("REMAC, init noise", "remac", "remac", eval_overrides=("sampling.init=noise",)),
     ], note="flow, transfer cube, h = 8"),

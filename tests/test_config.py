@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 RECIPE_FILES = sorted(p.stem for p in (REPO / "recipes").glob("*.yaml"))
 EXPECTED = {
     "act_transfer_cube", "flow_transfer_cube", "diffusion_transfer_cube", "act_insertion",
-    "flow_insertion", "act_transfer_cube_pixels", "flow_transfer_cube_pixels",
+    "flow_insertion", "diffusion_insertion", "act_transfer_cube_pixels", "flow_transfer_cube_pixels",
 }
 
 
