@@ -26,13 +26,13 @@ from dm_control.rl import control  # noqa: E402
 from dm_control.suite import base  # noqa: E402
 from gym_aloha.constants import ASSETS_DIR, DT, START_ARM_POSE  # noqa: E402
 from gym_aloha.tasks.sim import InsertionTask, TransferCubeTask  # noqa: E402
-
-from remac_ft.envs.layouts import STATE_LAYOUTS  # noqa: E402
 from gym_aloha.tasks.sim_end_effector import (  # noqa: E402
     InsertionEndEffectorTask,
     TransferCubeEndEffectorTask,
 )
 from gym_aloha.utils import sample_box_pose, sample_insertion_pose  # noqa: E402
+
+from remac_ft.envs.layouts import STATE_LAYOUTS  # noqa: E402
 
 ACTION_DIM = 14
 QPOS_DIM = 14

@@ -110,6 +110,7 @@ class RemacModule(L.LightningModule):
         else:
             d = torch.zeros(B, dtype=torch.long, device=dev)
         logs["d_mean"] = d.float().mean()
+        m_d = delay_mask(d, P)  # 1 where row >= d: the rows the loss trains
 
         clean = actions
         if cfg.curriculum:
@@ -125,8 +126,8 @@ class RemacModule(L.LightningModule):
                 if str(cfg.self_cond_rows) == "prefix":
                     # only the prefix input (rows < d) is the base's sample; rows >= d, which
                     # the loss trains, keep the ground truth as their clean end
-                    rows = delay_mask(d[self_idx], P) < 0.5  # True where row < d
-                    clean[self_idx] = torch.where(rows[..., None], a_tilde, actions[self_idx])
+                    prefix_rows = m_d[self_idx, :, None] == 0
+                    clean[self_idx] = torch.where(prefix_rows, a_tilde, actions[self_idx])
                 else:
                     clean[self_idx] = a_tilde
             logs["sigma"] = sigma
@@ -135,7 +136,7 @@ class RemacModule(L.LightningModule):
         prefix_d = d if cfg.prefix_mask else None
         terms = self.policy.training_terms(obs, actions, clean=clean, delay=prefix_d,
                                            prefix_input=str(cfg.prefix_input))
-        mask = delay_mask(d, P) * (~is_pad).float()
+        mask = m_d * (~is_pad).float()
         L_m = masked_loss(terms.pred, terms.target, mask, terms.norm)
         loss = float(cfg.lambda_m) * L_m
         logs["L_m"] = L_m.detach()
