@@ -74,7 +74,8 @@ commands:
   ls              list the recipes
   validate        load and check a config, print it resolved (runs nothing)
   data generate   record scripted demonstrations into a dataset directory
-  data info       describe a dataset directory
+  data info       describe a dataset directory (HDF5 episodes or a LeRobot v3 dataset)
+  data export     write HDF5 episodes as a LeRobotDataset v3 directory
   pretrain        train the base policy of a recipe        -> RUN/base
   fit             pretrain if needed, REMAC-finetune, eval -> RUN/remac, RUN/eval_fit
   merge           fold the LoRA adapter into a plain checkpoint
@@ -165,14 +166,39 @@ usage: remac-ft data info path=DIR
        remac-ft data info recipe=NAME
 
 Print the episodes of a dataset directory: count, lengths, array shapes, attributes
-and the generation manifest (tried / kept / scripted successes).
+and the generation manifest (tried / kept / scripted successes); for a LeRobot v3
+dataset its info.json features. Then the statistics the recipe would train with: the
+episode split and the training split's normalization (with sha256 digests to compare
+two directories, e.g. HDF5 and its LeRobot export).
 
 main keys:
   path=DIR          the dataset directory (data.dir); default from the recipe
+  format=auto|hdf5|lerobot   (data.format; auto: LeRobot when DIR/meta/info.json exists)
+  obs=state|state_noqvel|pixels   which state layout the statistics are of (task.obs)
 
 examples:
   remac-ft data info path=data/transfer_cube_state
-  remac-ft data info recipe=act_transfer_cube
+  remac-ft data info recipe=flow_transfer_cube path=data/transfer_cube_lerobot
+""",
+    "data export": """\
+usage: remac-ft data export format=lerobot path=SRC out=DST [fps=N]
+
+Write the HDF5 episodes of SRC as a LeRobotDataset v3 directory DST (meta/info.json,
+meta/stats.json, meta/tasks.parquet, meta/episodes/, data/chunk-000/file-000.parquet and
+videos/observation.images.<camera>/chunk-000/file-000.mp4 for pixel episodes) that
+LeRobotDataset(repo_id, root=DST) opens. Features: observation.state (qpos),
+observation.velocity (qvel), observation.environment_state (object pose), action,
+next.reward. Written to a temporary directory and renamed at the end.
+
+main keys:
+  format=lerobot    (data.format) the target format
+  path=SRC          the HDF5 dataset directory (data.dir); default from the recipe
+  out=DST           the new dataset's directory (must not exist or be empty)
+  fps=N             (data.fps) default: 1/dt of the episodes (50 for the ALOHA sim)
+
+examples:
+  remac-ft data export format=lerobot path=data/transfer_cube_state out=data/transfer_cube_lerobot
+  remac-ft pretrain recipe=flow_transfer_cube data.dir=data/transfer_cube_lerobot
 """,
     "pretrain": f"""\
 usage: remac-ft pretrain recipe=NAME [key=value ...]
@@ -253,7 +279,7 @@ examples:
 }
 HELP["validate"] = HELP["validate"].replace("{sections}", _sections())
 
-COMMANDS = ("ls", "validate", "data generate", "data info", "pretrain", "fit", "merge", "eval")
+COMMANDS = ("ls", "validate", "data generate", "data info", "data export", "pretrain", "fit", "merge", "eval")
 
 
 # ----------------------------------------------------------------------------- commands
@@ -317,13 +343,52 @@ def cmd_data_generate(args: list[str]) -> int:
 
 def cmd_data_info(args: list[str]) -> int:
     cfg = load_config(args, command="data info")
+    from remac_ft.data.dataset import dataset_format
+
+    d = Path(cfg.data.dir)
+    if dataset_format(d, str(cfg.data.format)) == "lerobot":
+        _info_lerobot(d)
+    else:
+        _info_hdf5(d)
+    from remac_ft.data.episodes import DatasetError
+    from remac_ft.data.summary import format_statistics, split_statistics
+
+    try:
+        s = split_statistics(d, cfg.task.obs, str(cfg.data.format), cfg.task.name, float(cfg.data.val_fraction),
+                             int(cfg.data.split_seed), tuple(cfg.task.cameras))
+    except DatasetError as e:
+        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})")
+        return 0
+    print(format_statistics(s, cfg.task.obs, float(cfg.data.val_fraction), int(cfg.data.split_seed)))
+    return 0
+
+
+def _info_lerobot(d: Path) -> None:
+    from remac_ft.data.lerobot.reader import read_episode_table, read_info
+
+    info = read_info(d)
+    eps = read_episode_table(d)
+    lengths = [int(n) for n in eps["length"]]
+    print(f"dataset:   {d} (LeRobotDataset {info['codebase_version']}, robot_type {info.get('robot_type')}, "
+          f"{info['fps']} fps)")
+    print(f"episodes:  {len(lengths)}")
+    print(f"lengths:   min {min(lengths)}, mean {sum(lengths) / len(lengths):.1f}, max {max(lengths)} "
+          f"(total {sum(lengths)} steps)")
+    print("features:")
+    for k, f in info["features"].items():
+        print(f"  {k:<34}{f.get('dtype')} {list(f.get('shape', []))}")
+    tasks = sorted({t for ts in eps.get("tasks", []) for t in (ts or [])})
+    if tasks:
+        print("tasks:     " + "; ".join(tasks))
+
+
+def _info_hdf5(d: Path) -> None:
     import json
 
     import numpy as np
 
     from remac_ft.data.episodes import episode_files, read_episode
 
-    d = Path(cfg.data.dir)
     files = episode_files(d)
     lengths = [len(read_episode(f, load_images=False)) for f in files]
     first = read_episode(files[0])
@@ -349,6 +414,27 @@ def cmd_data_info(args: list[str]) -> int:
               f"wall time {m.get('wall_time_s', 0.0):.1f} s")
     else:
         print("manifest:  none (episodes not made by `remac-ft data generate`)")
+
+
+def cmd_data_export(args: list[str]) -> int:
+    cfg = load_config(args, command="data export")
+    fmt = str(cfg.data.format)
+    if fmt == "hdf5":
+        raise UsageError("`data export` writes format=lerobot (its source is HDF5 episodes); got format=hdf5")
+    if not cfg.out:
+        raise UsageError("`remac-ft data export` needs out=DIR, the new dataset's directory "
+                         "(see `remac-ft data export --help`)")
+    from remac_ft.data.lerobot import is_lerobot_root
+    from remac_ft.data.lerobot.writer import export_lerobot
+
+    src = Path(cfg.data.dir)
+    if is_lerobot_root(src):
+        raise UsageError(f"{src} is already a LeRobot dataset; path= names the HDF5 episodes to export")
+    t0 = time.time()
+    info = export_lerobot(src, Path(cfg.out), fps=cfg.data.fps)
+    cams = [k for k, f in info["features"].items() if f["dtype"] == "video"]
+    print(f"exported {info['total_episodes']} episodes ({info['total_frames']} frames, {info['fps']} fps"
+          f"{', videos ' + ', '.join(cams) if cams else ''}) in {time.time() - t0:.1f} s -> {cfg.out}")
     return 0
 
 
@@ -369,6 +455,7 @@ HANDLERS = {
     "validate": cmd_validate,
     "data generate": cmd_data_generate,
     "data info": cmd_data_info,
+    "data export": cmd_data_export,
     "pretrain": _run("remac_ft.training.pretrain", "run_pretrain", "pretrain"),
     "fit": _run("remac_ft.remac.fit", "run_fit", "fit"),
     "merge": _run("remac_ft.remac.merge", "run_merge", "merge", require_ckpt=True),
@@ -384,7 +471,7 @@ def _split_command(argv: list[str]) -> tuple[str, list[str]]:
             return "data", argv[1:]
         cmd = f"data {argv[1]}"
         if cmd not in HANDLERS:
-            raise UsageError(f"unknown data command '{argv[1]}'; use `data generate` or `data info`")
+            raise UsageError(f"unknown data command '{argv[1]}'; use `data generate`, `data info` or `data export`")
         return cmd, argv[2:]
     if argv[0] not in HANDLERS:
         import difflib
@@ -414,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         command, args = _split_command(argv)
         if command == "data":
-            sys.stdout.write(HELP["data generate"] + "\n" + HELP["data info"])
+            sys.stdout.write(HELP["data generate"] + "\n" + HELP["data info"] + "\n" + HELP["data export"])
             return 0 if args else 2
         if any(a in ("-h", "--help") for a in args):
             sys.stdout.write(HELP[command])

@@ -47,7 +47,9 @@ seed=N          eval.seed                    eval
 workers=N       data.workers                 data generate
 workers=N       eval.workers                 eval
 noise=X         data.noise                   data generate
-path=DIR        data.dir                     data info
+path=DIR        data.dir                     data info, data export
+format=F        data.format                  data info, data export
+fps=N           data.fps                     data export
 =============== ============================ ===========================================
 
 (*) when ``policy=TYPE`` changes the type, the recipe's policy keys that the new type's
@@ -99,6 +101,7 @@ DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
 EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive")
 LR_SCHEDULES = ("cosine", "constant")
 LOGGERS = ("csv", "wandb", "none")
+DATA_FORMATS = ("auto", "hdf5", "lerobot")  # remac_ft.data.dataset.DATA_FORMATS
 MAX_SEED = 20_000  # remac_ft.seeds: data and eval seeds live in [0, 20000)
 
 #: the file a run directory keeps its resolved recipe in (``save_resolved``)
@@ -119,7 +122,8 @@ COMMAND_ALIASES = {
     "data generate": {"episodes": "data.episodes", "seed": "data.seed", "workers": "data.workers",
                       "noise": "data.noise"},
     "eval": {"episodes": "eval.episodes", "seed": "eval.seed", "workers": "eval.workers"},
-    "data info": {"path": "data.dir"},
+    "data info": {"path": "data.dir", "format": "data.format"},
+    "data export": {"path": "data.dir", "format": "data.format", "fps": "data.fps"},
 }
 _AMBIGUOUS = {"episodes": ("data.episodes", "eval.episodes")}
 
@@ -566,6 +570,9 @@ def validate(cfg: DictConfig) -> None:
     _positive("data.workers", cfg.data.workers, zero_ok=True)
     if not 0.0 <= cfg.data.val_fraction < 1.0:
         raise ConfigError(f"data.val_fraction must be in [0, 1), got {cfg.data.val_fraction}")
+    _one_of("data.format", cfg.data.format, DATA_FORMATS)
+    if cfg.data.fps is not None:
+        _positive("data.fps", cfg.data.fps)
     for key in ("data.seed", "eval.seed"):
         v = OmegaConf.select(cfg, key)
         if not 0 <= v < MAX_SEED:

@@ -30,6 +30,9 @@ class DataConfig:
     workers: int = 2
     val_fraction: float = 0.1
     split_seed: int = 0
+    # auto: a LeRobotDataset v3 root (meta/info.json) or HDF5 episode files; `data export`: the target
+    format: str = "auto"  # auto | hdf5 | lerobot
+    fps: Optional[int] = None  # `data export`: frames per second (default: the episodes' 1/dt)
 
 
 @dataclass

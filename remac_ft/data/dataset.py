@@ -1,4 +1,4 @@
-"""Chunk datasets over HDF5 episodes, the episode split, normalization and a DataModule.
+"""Chunk datasets over episodes (HDF5 files or a LeRobot v3 dataset), the episode split, normalization and a DataModule.
 
 A sample is the observation at t and the actions t..t+P-1; steps past the episode end are
 padded with the last action and flagged in ``is_pad`` so that every loss excludes them.
@@ -43,12 +43,39 @@ class LoadedEpisodes:
     files: list[Path]
 
 
+DATA_FORMATS = ("auto", "hdf5", "lerobot")
+
+
+def dataset_format(directory: str | Path, fmt: str = "auto") -> str:
+    """``hdf5`` (episode_*.hdf5 files) or ``lerobot`` (a v3 root); ``auto`` looks for meta/info.json."""
+    from remac_ft.data.lerobot import is_lerobot_root
+
+    if fmt not in DATA_FORMATS:
+        raise DatasetError(f"data.format must be one of {', '.join(DATA_FORMATS)}; got {fmt!r}")
+    if fmt == "auto":
+        return "lerobot" if is_lerobot_root(directory) else "hdf5"
+    return fmt
+
+
+def _episodes(directory, obs_mode: str, cameras: tuple[str, ...], fmt: str, image_size, task, load_images: bool):
+    """(name, Episode) pairs of a dataset directory in either format."""
+    if dataset_format(directory, fmt) == "lerobot":
+        from remac_ft.data.lerobot.reader import read_lerobot
+
+        eps, names, _ = read_lerobot(directory, obs_mode, cameras, image_size, task, load_images)
+        return [(Path(directory) / n.replace(" ", "_"), ep) for n, ep in zip(names, eps)]
+    pix = obs_mode == "pixels" and load_images
+    return ((f, read_episode(f, cameras=tuple(cameras) if pix else (), load_images=pix))
+            for f in episode_files(directory))
+
+
 def load_episodes(directory: str | Path, obs_mode: str, cameras: tuple[str, ...] = (),
-                  action_dim: int = 14) -> LoadedEpisodes:
-    files = episode_files(directory)
-    out = LoadedEpisodes([], [], [], [], files)
-    for f in files:
-        ep = read_episode(f, cameras=tuple(cameras) if obs_mode == "pixels" else (), load_images=obs_mode == "pixels")
+                  action_dim: int = 14, fmt: str = "auto", image_size=None, task: str | None = None,
+                  load_images: bool = True) -> LoadedEpisodes:
+    """Every episode of ``directory`` (HDF5 files or a LeRobot v3 root, see ``dataset_format``);
+    a LeRobot dataset's frames are resized to ``image_size``."""
+    out = LoadedEpisodes([], [], [], [], [])
+    for f, ep in _episodes(directory, obs_mode, cameras, fmt, image_size, task, load_images):
         if ep.action.ndim != 2 or ep.action.shape[1] != action_dim:
             raise DatasetError(
                 f"{f}: action array has shape {ep.action.shape}, expected (T, {action_dim}); "
@@ -59,12 +86,13 @@ def load_episodes(directory: str | Path, obs_mode: str, cameras: tuple[str, ...]
             raise DatasetError(f"{f}: {len(st)} observations but {len(ep.action)} actions")
         if out.states and st.shape[1] != out.states[0].shape[1]:
             raise DatasetError(
-                f"{f}: observation size {st.shape[1]} differs from {files[0].name}'s "
+                f"{f}: observation size {st.shape[1]} differs from {out.files[0].name}'s "
                 f"{out.states[0].shape[1]}; episodes of different tasks or observation modes are mixed"
             )
+        out.files.append(Path(f))
         out.states.append(st)
         out.actions.append(ep.action)
-        if obs_mode == "pixels":
+        if obs_mode == "pixels" and load_images:
             out.images.append(np.stack([ep.images[c] for c in cameras], axis=1))
         else:
             out.images.append(None)
@@ -125,7 +153,8 @@ class ChunkDataModule(L.LightningDataModule):
     def __init__(self, directory: str | Path, obs_mode: str, chunk_size: int, batch_size: int,
                  cameras: tuple[str, ...] = (), image_size: tuple[int, int] = (120, 160),
                  val_fraction: float = 0.1, split_seed: int = 0, num_workers: int = 0,
-                 seed: int = 0, stats: dict | None = None, action_dim: int = 14):
+                 seed: int = 0, stats: dict | None = None, action_dim: int = 14, fmt: str = "auto",
+                 task: str | None = None):
         super().__init__()
         self.directory = Path(directory)
         self.obs_mode = obs_mode
@@ -135,7 +164,9 @@ class ChunkDataModule(L.LightningDataModule):
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.seed = seed
-        self.eps = load_episodes(self.directory, obs_mode, self.cameras, action_dim)
+        self.format = dataset_format(self.directory, fmt)
+        self.eps = load_episodes(self.directory, obs_mode, self.cameras, action_dim, fmt=self.format,
+                                 image_size=self.image_size, task=task)
         self.train_idx, self.val_idx = split_episodes(len(self.eps.actions), val_fraction, split_seed)
         if stats is None:
             stats = compute_stats(

@@ -24,10 +24,14 @@ def data_dir(cfg) -> Path:
 
 
 def ensure_dataset(cfg) -> Path:
-    """The recipe's dataset directory, generated first if it is missing or short."""
+    """The recipe's dataset directory, generated first if it is missing or short (HDF5 only:
+    a LeRobot dataset is read as it is, all its episodes)."""
+    from remac_ft.data.dataset import dataset_format
     from remac_ft.data.generate import GenerateSpec, generate
 
     d = data_dir(cfg)
+    if dataset_format(d, str(cfg.data.format)) == "lerobot":
+        return d
     try:
         have = len(episode_files(d))
     except DatasetError:

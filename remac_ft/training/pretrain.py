@@ -29,6 +29,7 @@ def make_datamodule(cfg, train_cfg, stats=None, chunk_size: int | None = None) -
         cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
         val_fraction=float(cfg.data.val_fraction), split_seed=int(cfg.data.split_seed),
         num_workers=int(train_cfg.num_workers), seed=int(cfg.seed), stats=stats,
+        fmt=str(cfg.data.format), task=str(cfg.task.name),
     )
 
 
