@@ -52,8 +52,9 @@ def dataset_format(directory: str | Path, fmt: str = "auto") -> str:
 
     if fmt not in DATA_FORMATS:
         raise DatasetError(f"data.format must be one of {', '.join(DATA_FORMATS)}; got {fmt!r}")
-    if fmt == "auto":
-        return "lerobot" if is_lerobot_root(directory) else "hdf5"
+    if fmt == "auto":  # a meta/ folder without info.json is a broken v3 copy: read it and say so
+        d = Path(directory)
+        return "lerobot" if is_lerobot_root(d) or (d / "meta").is_dir() else "hdf5"
     return fmt
 
 
