@@ -5,8 +5,12 @@ Runs in a separate virtualenv that has ``lerobot`` (built by ``tools/lerobot_ven
 remac-ft is not imported, the originals are read with h5py), never in CI:
 
     remac-ft data export format=lerobot path=data/transfer_cube_state out=data/transfer_cube_lerobot
-    /work/venv-lerobot/bin/python benchmarks/lerobot_roundtrip.py \
+    /work/venv-lerobot-full/bin/python benchmarks/lerobot_roundtrip.py \
         --root data/transfer_cube_lerobot --hdf5 data/transfer_cube_state [--backend pyav]
+
+The other direction: ``--write DIR --episodes N`` records the first N HDF5 episodes with
+LeRobot's own writer (``LeRobotDataset.create`` / ``add_frame`` / ``save_episode``), for
+remac-ft to read back (``remac-ft data info path=DIR``, ``benchmarks/lerobot_stats.py``).
 
 Prints, per sampled frame, the largest difference of each feature from the HDF5 original
 (states and actions must be exactly equal; camera frames within the codec's error), and
@@ -31,13 +35,19 @@ FIELDS = {"observation.state": "observations/qpos", "observation.velocity": "obs
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--root", required=True, help="the exported v3 dataset")
+    ap.add_argument("--root", help="the exported v3 dataset (to read)")
     ap.add_argument("--hdf5", required=True, help="the HDF5 episodes it was exported from")
     ap.add_argument("--repo-id", default="local/remac_ft_export")
     ap.add_argument("--frames", type=int, default=12, help="frames to compare, spread over the episodes")
     ap.add_argument("--chunk", type=int, default=16, help="action chunk length P for the padding check")
     ap.add_argument("--backend", default=None, help="LeRobot video backend (torchcodec | pyav)")
+    ap.add_argument("--write", default=None, help="write the HDF5 episodes with LeRobot's writer into this dir")
+    ap.add_argument("--episodes", type=int, default=3, help="--write: how many episodes")
     args = ap.parse_args()
+    if args.write:
+        return write_with_lerobot(args)
+    if not args.root:
+        ap.error("give --root DIR (read) or --write DIR")
 
     import lerobot
     import torch
@@ -107,6 +117,43 @@ def main() -> int:
     print(json.dumps({"frames_compared": len(picks), "worst": worst, "failures": failures}))
     print("OK" if not failures else f"FAILED: {len(failures)} mismatches")
     return 0 if not failures else 1
+
+
+def write_with_lerobot(args) -> int:
+    """Record HDF5 episodes through LeRobot's own dataset writer."""
+    import lerobot
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    motors = [f"{s}_{j}" for s in ("left", "right") for j in
+              ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper")]
+    files = sorted(Path(args.hdf5).glob("episode_*.hdf5"), key=lambda p: int(p.stem.split("_")[-1]))[:args.episodes]
+    with h5py.File(files[0], "r") as h:
+        features = {k: {"dtype": "float32", "shape": tuple(h[p].shape[1:]),
+                        "names": motors if h[p].shape[1] == 14 and "env" not in p else None}
+                    for k, p in FIELDS.items() if p in h}
+        cams = list(h["observations/images"]) if "observations/images" in h else []
+        for c in cams:
+            features[f"observation.images.{c}"] = {"dtype": "video", "shape": tuple(h[f"observations/images/{c}"].shape[1:]),
+                                                   "names": ["height", "width", "channels"]}
+        task = str(h.attrs.get("task", "transfer_cube"))
+    text = {"transfer_cube": "Pick up the cube with the right arm and transfer it to the left arm."}.get(task, task)
+    t0 = time.time()
+    ds = LeRobotDataset.create(args.repo_id, fps=50, root=args.write, robot_type="aloha", features=features,
+                               use_videos=bool(cams))
+    for f in files:
+        with h5py.File(f, "r") as h:
+            arrays = {k: h[p][()].astype(np.float32) for k, p in FIELDS.items() if p in h}
+            imgs = {c: h[f"observations/images/{c}"][()] for c in cams}
+        for t in range(len(arrays["action"])):
+            frame = {k: v[t] for k, v in arrays.items()}
+            frame.update({f"observation.images.{c}": v[t] for c, v in imgs.items()})
+            frame["task"] = text
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    print(f"lerobot {lerobot.__version__}: wrote {len(files)} episodes ({ds.num_frames} frames, cameras {cams}) "
+          f"with LeRobotDataset.create/add_frame/save_episode in {time.time() - t0:.1f} s -> {args.write}")
+    return 0
 
 
 if __name__ == "__main__":

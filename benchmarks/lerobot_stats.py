@@ -42,8 +42,11 @@ def main() -> int:
               f"({time.time() - t0:.1f} s)")
     a, b = out["hdf5"], out["lerobot"]
     diff = max(float((a["stats"][k] - b["stats"][k]).abs().max()) for k in KEYS)
-    same = diff == 0.0 and a["train"] == b["train"] and a["raw_digest"] == b["raw_digest"] and a["seeds"] == b["seeds"]
-    print(f"largest statistics difference {diff:g}; split, data and seeds {'identical' if same else 'DIFFER'}")
+    has_seeds = any(x >= 0 for x in b["seeds"])  # a dataset LeRobot wrote has no remac-ft seeds
+    same = diff == 0.0 and a["train"] == b["train"] and a["raw_digest"] == b["raw_digest"] and (
+        a["seeds"] == b["seeds"] or not has_seeds)
+    print(f"largest statistics difference {diff:g}; split, data{' and seeds' if has_seeds else ''} "
+          f"{'identical' if same else 'DIFFER'}{'' if has_seeds else ' (the v3 dataset carries no seeds)'}")
     for c in args.ckpt:
         st = load_file(f"{c}/stats.safetensors")
         d = max(float(np.abs(st[k].numpy() - a["stats"][k].numpy()).max()) for k in KEYS)
