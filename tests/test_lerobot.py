@@ -265,3 +265,24 @@ def test_cli_export_info_and_atomicity(state_export, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["exp"]
     assert main(["data", "export", f"path={src}"]) == 2  # no out=
     assert main(["data", "export", "format=parquet", f"path={src}", "out=x"]) == 2
+
+
+def test_reads_episodes_spread_over_several_data_files(state_export, tmp_path):
+    """As LeRobot writes past its file-size limit: episodes 2-3 in data/chunk-000/file-001."""
+    src, v3, _ = state_export
+    d = tmp_path / "split"
+    shutil.copytree(v3, d)
+    data = pq.read_table(d / "data/chunk-000/file-000.parquet")
+    pq.write_table(data.slice(0, 55), d / "data/chunk-000/file-000.parquet")
+    pq.write_table(data.slice(55), d / "data/chunk-000/file-001.parquet")
+    eps = pq.read_table(d / "meta/episodes/chunk-000/file-000.parquet").to_pydict()
+    eps["data/file_index"] = [0, 0, 1, 1]
+    pq.write_table(pa.table(eps), d / "meta/episodes/chunk-000/file-000.parquet")
+    got = load_episodes(d, "state", task="transfer_cube")
+    want = load_episodes(src, "state")
+    assert all(np.array_equal(a, b) for a, b in zip(got.states, want.states))
+    assert all(np.array_equal(a, b) for a, b in zip(got.actions, want.actions))
+    eps["data/file_index"] = [0, 0, 0, 1]  # episode 2 is not in file-000
+    pq.write_table(pa.table(eps), d / "meta/episodes/chunk-000/file-000.parquet")
+    with pytest.raises(DatasetError, match="episode 2 has 0 frames"):
+        load_episodes(d, "state", task="transfer_cube")
