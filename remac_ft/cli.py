@@ -230,6 +230,9 @@ main keys:
   remac.prefix_mask, remac.curriculum, remac.delta_loss  (all false = the +LoRA baseline)
   remac.train.max_steps, remac.train.batch_size, remac.train.optim.lr
   sampling.num_steps, sampling.init=prefix|noise
+  remac.method=remac|ttrtc  (ttrtc: training-time RTC -> RUN/ttrtc, evaluated as `ttrtc`)
+  remac.preset=paper|best   (fills the keys you leave unset; paper = the paper's method)
+  remac.prefix_time=chunk|clean  (clean: held prefix rows carry tau = 1; flow, diffusion)
 
 {COMMON_KEYS}
 
@@ -237,12 +240,14 @@ examples:
   remac-ft fit recipe=act_transfer_cube
   remac-ft fit recipe=flow_transfer_cube smoke=true
   remac-ft fit recipe=flow_transfer_cube remac.curriculum=false run_dir=runs/flow_no_curriculum
+  remac-ft fit recipe=flow_transfer_cube remac.method=ttrtc
 """,
     "merge": """\
 usage: remac-ft merge ckpt=RUN [out=DIR]
 
-Fold the LoRA adapter of RUN (or RUN/remac) into the base weights and write a plain
-checkpoint of the original policy class (default RUN/merged); checks the outputs match.
+Fold the LoRA adapter of RUN (or RUN/remac, else RUN/ttrtc) into the base weights and
+write a plain checkpoint of the original policy class (default RUN/merged; for
+ckpt=RUN/ttrtc, RUN/merged_ttrtc); checks the outputs match.
 
 main keys:
   ckpt=RUN     a run directory holding remac/ (or the adapter directory itself)

@@ -1,8 +1,10 @@
 """What `ckpt=` may point at, and how evaluation loads it.
 
-Accepted: a run directory (``<run>/base`` and optionally ``<run>/remac``), a REMAC output
-directory (``<run>/remac``), a policy checkpoint (``<run>/base``), or a merged checkpoint
-(``<run>/merged``, a plain policy checkpoint whose config records it came from REMAC).
+Accepted: a run directory (``<run>/base`` and optionally ``<run>/remac`` and
+``<run>/ttrtc``), a REMAC or training-time RTC output directory, a policy checkpoint
+(``<run>/base``), or a merged checkpoint (``<run>/merged``, a plain policy checkpoint whose
+config records the finetune it came from). The finetuned policies load merged, one per
+method: ``remac`` (the REMAC finetune) and ``ttrtc``.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from remac_ft.checkpoint import CONFIG_FILE, RECIPE_FILE, CheckpointError, load_policy
-from remac_ft.remac.export import REMAC_DIR, is_remac_dir, load_remac_merged
+from remac_ft.remac.export import REMAC_DIR, TTRTC_DIR, finetune_method, is_remac_dir, load_remac_merged
 
 
 @dataclass
@@ -21,6 +23,8 @@ class LoadedRun:
     base: tuple | None = None  # (policy, stats)
     remac: tuple | None = None  # (merged policy, stats)
     q_max: int | None = None
+    ttrtc: tuple | None = None  # (merged training-time RTC policy, stats)
+    ttrtc_q_max: int | None = None
     task: dict = field(default_factory=dict)
     data_seeds: list[int] = field(default_factory=list)
     recipe: dict | None = None
@@ -40,19 +44,24 @@ def _policy_entry(d: Path, run: LoadedRun) -> None:
     policy, stats, cfg = load_policy(d)
     run.data_seeds = run.data_seeds or list(cfg.get("data_seeds", []))
     run.recipe = run.recipe or _recipe(d)
-    if "remac" in cfg:  # a merged REMAC checkpoint
-        run.remac = (policy, stats)
-        run.q_max = int(cfg.get("q_max", cfg["remac"].get("q_max")))
-        run.sampling = cfg.get("sampling")
+    if "remac" in cfg:  # a merged REMAC (or training-time RTC) checkpoint
+        _finetuned(run, cfg["remac"], (policy, stats), int(cfg.get("q_max", cfg["remac"].get("q_max"))))
+        run.sampling = run.sampling or cfg.get("sampling")
     else:
         run.base = (policy, stats)
 
 
+def _finetuned(run: LoadedRun, remac_cfg: dict, entry: tuple, q_max: int) -> None:
+    if finetune_method(remac_cfg) == "ttrtc":
+        run.ttrtc, run.ttrtc_q_max = entry, q_max
+    else:
+        run.remac, run.q_max = entry, q_max
+
+
 def _remac_entry(d: Path, run: LoadedRun) -> None:
     policy, stats, cfg = load_remac_merged(d)
-    run.remac = (policy, stats)
-    run.q_max = int(cfg["remac"]["q_max"])
-    run.sampling = cfg.get("sampling")
+    _finetuned(run, cfg["remac"], (policy, stats), int(cfg["remac"]["q_max"]))
+    run.sampling = run.sampling or cfg.get("sampling")
     run.recipe = run.recipe or _recipe(d)
     base_dir = (d / cfg["base"]).resolve()
     if run.base is None and (base_dir / CONFIG_FILE).exists():
@@ -69,14 +78,15 @@ def load_run(path: str | Path) -> LoadedRun:
             _policy_entry(p, run)
     elif (p / "base" / CONFIG_FILE).exists():
         _policy_entry(p / "base", run)
-        if is_remac_dir(p / REMAC_DIR):
-            _remac_entry(p / REMAC_DIR, run)
+        for sub in (REMAC_DIR, TTRTC_DIR):
+            if is_remac_dir(p / sub):
+                _remac_entry(p / sub, run)
     else:
         raise CheckpointError(
             f"{p} is neither a run directory (with base/) nor a checkpoint (with {CONFIG_FILE}); "
             f"train one with `remac-ft pretrain recipe=...` or `remac-ft fit recipe=...`"
         )
-    some = run.base or run.remac
+    some = run.base or run.remac or run.ttrtc
     sm = some[0].shape_meta
     task = dict((run.recipe or {}).get("task") or {})
     task.setdefault("name", "transfer_cube")

@@ -8,6 +8,8 @@ Merge order (later wins)::
       <- recipe YAML (recipes/NAME.yaml, or recipe=path/to/file.yaml)
       <- smoke shrinking (only when smoke=true, from the recipe or the command line)
       <- command-line overrides, in the order given
+      <- remac.preset: its keys that neither the recipe nor the command line set
+         (remac_ft.config.presets; "paper" = the defaults)
       -> derived defaults (data.dir, run_dir) -> checks
 
 Recipes are searched in ``$REMAC_FT_RECIPES`` (one or more directories separated by
@@ -79,6 +81,7 @@ from typing import Any
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
+from remac_ft.config.presets import PRESETS, preset_keys
 from remac_ft.config.schema import RecipeConfig
 from remac_ft.envs.layouts import STATE_LAYOUTS, data_obs
 
@@ -98,7 +101,9 @@ PREFIX_INPUTS = ("clean", "noisy")
 SELF_COND_ROWS = ("all", "prefix")
 SAMPLING_INITS = ("prefix", "noise")
 DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
-EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive")
+EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc")
+FINETUNE_METHODS = ("remac", "ttrtc")
+PREFIX_TIMES = ("chunk", "clean")
 LR_SCHEDULES = ("cosine", "constant")
 LOGGERS = ("csv", "wandb", "none")
 DATA_FORMATS = ("auto", "hdf5", "lerobot")  # remac_ft.data.dataset.DATA_FORMATS
@@ -587,6 +592,17 @@ def validate(cfg: DictConfig) -> None:
 
     r = cfg.remac
     _positive("remac.lora_rank", r.lora_rank)
+    _one_of("remac.method", r.method, FINETUNE_METHODS)
+    _one_of("remac.preset", r.preset, tuple(PRESETS))
+    _one_of("remac.prefix_time", r.prefix_time, PREFIX_TIMES)
+    if r.method == "ttrtc" or r.prefix_time == "clean":
+        fields = _policy_field_defaults(cfg.policy.get("type"))
+        if fields is not None and "prefix_time" not in fields:
+            what = "remac.method=ttrtc" if r.method == "ttrtc" else "remac.prefix_time=clean"
+            raise ConfigError(
+                f"{what} needs per-token time conditioning, which the {cfg.policy.type} policy does not "
+                f"have (flow and diffusion do); use remac.method=remac with remac.prefix_time=chunk"
+            )
     _one_of("remac.sigma_schedule", r.sigma_schedule, SIGMA_SCHEDULES)
     _one_of("remac.prefix_input", r.prefix_input, PREFIX_INPUTS)
     _one_of("remac.self_cond_rows", r.self_cond_rows, SELF_COND_ROWS)
@@ -878,6 +894,8 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
             continue
         _set(cfg, key, value, from_str=True)
 
+    _apply_preset(cfg, recipe_set | {k for k, _ in pairs})
+
     suffix = "_smoke" if cfg.smoke else ""
     if cfg.data.dir is None:
         cfg.data.dir = f"data/{cfg.task.name}_{data_obs(cfg.task.obs)}{suffix}"
@@ -886,6 +904,23 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
 
     validate(cfg)
     return cfg
+
+
+def _apply_preset(cfg: DictConfig, explicit: set[str]) -> None:
+    """Fill the keys of ``remac.preset`` that the recipe and the command line left unset.
+    ``remac.prefix_time`` only applies to policies with a denoising time (their config has a
+    ``prefix_time`` field); for the others (ACT) the preset leaves it at "chunk"."""
+    try:
+        keys = preset_keys(str(cfg.remac.preset))
+    except ValueError as ex:
+        raise ConfigError(str(ex)) from None
+    fields = _policy_field_defaults(cfg.policy.get("type"))
+    for key, value in keys.items():
+        if key in explicit:
+            continue
+        if key == "remac.prefix_time" and fields is not None and "prefix_time" not in fields:
+            continue
+        OmegaConf.update(cfg, key, value, merge=False)
 
 
 def resolved_dict(cfg: DictConfig) -> dict:

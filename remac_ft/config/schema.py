@@ -69,6 +69,15 @@ class TrainerConfig:
 
 @dataclass
 class RemacConfig:
+    # which finetune: "remac" (the paper's method, shaped by the switches below) or "ttrtc"
+    # (training-time RTC, SPEC section 9: d ~ U{q_min..q_max}, clean prefix rows at the clean
+    # time, loss on rows >= d; ignores the curriculum, delta and annealing switches; writes
+    # RUN/ttrtc, evaluated as the `ttrtc` method)
+    method: str = "remac"
+    # a named set of the keys below and sampling.init (remac_ft.config.presets): "paper"
+    # = the defaults, exactly the paper's method; "best" = our provisional recipe. The
+    # preset fills only the keys the recipe and the command line leave unset.
+    preset: str = "paper"
     # LoRA
     lora_rank: int = 4
     lora_alpha: float = 8.0
@@ -95,6 +104,10 @@ class RemacConfig:
     self_cond_rows: str = "all"
     prefix_input: str = "clean"  # clean | noisy
     mask_embedding: bool = False
+    # the time the clean prefix rows carry, in training and in prefix-held sampling: "chunk"
+    # (the chunk's time, the paper's) or "clean" (per-token time, flow tau = 1: flow and
+    # diffusion only; not the paper's)
+    prefix_time: str = "chunk"
     cache_self_cond: bool = True  # keep one base sample A~ per training example (the base is frozen)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(max_steps=3000, val_every=500))
 

@@ -79,14 +79,15 @@ def _load(path: str):
 def _runners(run, device: str):
     base = PolicyRunner(*run.base, device=device) if run.base is not None else None
     remac = PolicyRunner(*run.remac, device=device) if run.remac is not None else None
-    return base, remac
+    ttrtc = getattr(run, "ttrtc", None)
+    return base, remac, (PolicyRunner(*ttrtc, device=device) if ttrtc is not None else None)
 
 
 def _out_dir(cfg, ckpt: str) -> Path:
     """cfg.out; else beside the evaluated run (ckpt is a run directory); else <run_dir>/eval."""
     if _get(cfg, "out", None):
         return Path(cfg.out)
-    if ckpt and any((Path(ckpt) / sub).is_dir() for sub in ("base", "remac")):
+    if ckpt and any((Path(ckpt) / sub).is_dir() for sub in ("base", "remac", "ttrtc")):
         return Path(ckpt) / "eval"
     if _get(cfg, "run_dir", None):
         return Path(cfg.run_dir) / "eval"
@@ -109,7 +110,7 @@ def run_eval(cfg, run=None) -> dict:
         if not ckpt:
             raise ValueError("eval needs ckpt=RUN (a run directory or a policy checkpoint)")
         run = _load(ckpt)
-    base, remac = _runners(run, str(_get(cfg, "device", "cpu")))
+    base, remac, ttrtc = _runners(run, str(_get(cfg, "device", "cpu")))
 
     recipe = _get(cfg, "name", "custom")
     recipe = "NAME" if recipe == "custom" else recipe
@@ -120,14 +121,19 @@ def run_eval(cfg, run=None) -> dict:
                 f"method {m!r} needs a REMAC policy, but {ckpt or 'the run'} has none: finetune one with "
                 f"`remac-ft fit recipe={recipe} run_dir={ckpt or 'RUN'}` first"
             )
+        if role == "ttrtc" and ttrtc is None:
+            raise MissingPolicy(
+                f"method {m!r} needs a training-time RTC policy, but {ckpt or 'the run'} has none: finetune one "
+                f"with `remac-ft fit recipe={recipe} run_dir={ckpt or 'RUN'} remac.method=ttrtc` first"
+            )
         if role == "base" and base is None:
             raise MissingPolicy(
                 f"method {m!r} needs the base (pretrained) policy, but {ckpt or 'the run'} has only a REMAC "
                 f"checkpoint: pass the run directory (with base/) or train one with `remac-ft pretrain recipe=NAME`"
             )
-    sizes = {r.chunk_size for r in (base, remac) if r is not None}
+    sizes = {r.chunk_size for r in (base, remac, ttrtc) if r is not None}
     if len(sizes) != 1:
-        raise ValueError(f"the base and REMAC policies have different chunk sizes {sorted(sizes)}")
+        raise ValueError(f"the base and finetuned policies have different chunk sizes {sorted(sizes)}")
     chunk_size = sizes.pop()
 
     task = dict(getattr(run, "task", None) or {})
@@ -140,7 +146,7 @@ def run_eval(cfg, run=None) -> dict:
         msgs.append(f"task.name={cfg.task.name} differs from the run's task {task['name']}; "
                     f"evaluating on {task['name']}")
     want = state_dim(task["name"], task["obs"])
-    for r in (base, remac):
+    for r in (base, remac, ttrtc):
         if r is not None and r.policy.shape_meta.state_dim != want:
             raise ValueError(
                 f"the policy takes state_dim={r.policy.shape_meta.state_dim} but {task['name']} with "
@@ -158,20 +164,22 @@ def run_eval(cfg, run=None) -> dict:
 
     todo, skipped = plan_cells(delays, horizons, chunk_size)
     q_max = getattr(run, "q_max", None)
+    trained_q_max = {"remac": q_max, "ttrtc": getattr(run, "ttrtc_q_max", None)}
     skw = {"num_steps": _get(cfg.sampling, "num_steps", None), "init": _get(cfg.sampling, "init", "prefix"),
            "te_m": float(e.te_m), "bid_samples": int(e.bid_samples), "bid_rho": float(e.bid_rho),
            "rtc_beta": float(e.rtc_beta)}
     strategies, not_applicable = {}, {}
     for m in methods:
         try:
-            strategies[m] = make_strategy(m, base, remac, **skw)
+            strategies[m] = make_strategy(m, base, remac, ttrtc=ttrtc, **skw)
         except NotApplicable as ex:
             not_applicable[m] = str(ex)
             msgs.append(str(ex))
-        if strategy_policy(m) == "remac" and q_max is not None:
-            over = sorted({d for d, _ in todo if d > q_max})
+        role_q_max = trained_q_max.get(strategy_policy(m))
+        if role_q_max is not None:
+            over = sorted({d for d, _ in todo if d > role_q_max})
             if over:
-                msgs.append(f"{m}: delays {over} exceed the REMAC policy's trained q_max={q_max}")
+                msgs.append(f"{m}: delays {over} exceed the {strategy_policy(m)} policy's trained q_max={role_q_max}")
     for s in skipped:
         msgs.append(f"skipped (d={s['delay']}, h={s['horizon']}): {s['reason']}")
     for msg in msgs:
@@ -228,7 +236,7 @@ def run_eval(cfg, run=None) -> dict:
     res = {
         "ckpt": ckpt, "task": task, "chunk_size": chunk_size, "q_max": q_max,
         "policies": {k: (None if r is None else r.policy.policy_type or type(r.policy).__name__)
-                     for k, r in (("base", base), ("remac", remac))},
+                     for k, r in (("base", base), ("remac", remac), ("ttrtc", ttrtc))},
         "methods": methods, "delays": delays, "horizons": horizons, "config": ecfg,
         "seeds": {"first": seeds[0], "count": len(seeds)},
         "cells": cells, "by_delay": by_delay, "skipped": skipped,

@@ -14,7 +14,9 @@ executor (``remac_ft.execution.executor``) runs all of them on one harness:
 
 ``make_strategy(name, base, remac, ...)`` builds one by name. A method that cannot apply to
 a policy raises ``NotApplicable`` (BID on a deterministic policy, RTC on one without
-guided sampling); one that needs a policy the run lacks raises ``MissingPolicy``.
+guided sampling); one that needs a policy the run lacks raises ``MissingPolicy``. Each
+method runs on one of the run's policies: the base, the REMAC finetune or the
+training-time RTC finetune (``ttrtc``).
 """
 
 from __future__ import annotations
@@ -189,24 +191,28 @@ STRATEGIES: dict[str, tuple[str, type[Strategy], str]] = {
     # the finetuned policy sampled as naive async does (prefix ignored): how the paper's
     # "+LoRA" baseline is evaluated, and REMAC's weights without prefix-preserved sampling
     "remac+naive": ("remac", Strategy, "none"),
+    # training-time RTC (SPEC section 9): its own finetune (RUN/ttrtc), sampled with the
+    # prefix held; the held rows carry the clean time because its policy says so
+    "ttrtc": ("ttrtc", Strategy, "hold"),
 }
+ROLE_NAMES = {"base": "base", "remac": "REMAC", "ttrtc": "training-time RTC (remac.method=ttrtc)"}
 
 
 def strategy_policy(name: str) -> str:
-    """Which policy a method runs on: "base" or "remac"."""
+    """Which policy a method runs on: "base", "remac" or "ttrtc"."""
     if name not in STRATEGIES:
         raise ValueError(f"unknown method {name!r}; valid methods: {', '.join(STRATEGIES)}")
     return STRATEGIES[name][0]
 
 
 def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunner | None = None, *,
-                  num_steps: int | None = None, init: str = "prefix", te_m: float = 0.01,
+                  ttrtc: PolicyRunner | None = None, num_steps: int | None = None, init: str = "prefix", te_m: float = 0.01,
                   bid_samples: int = 16, bid_rho: float = 0.9, rtc_beta: float = 5.0) -> Strategy:
     role = strategy_policy(name)
     _, cls, method = STRATEGIES[name]
-    runner = base if role == "base" else remac
+    runner = {"base": base, "remac": remac, "ttrtc": ttrtc}[role]
     if runner is None:
-        raise MissingPolicy(f"method {name!r} needs a {'REMAC' if role == 'remac' else 'base'} policy")
+        raise MissingPolicy(f"method {name!r} needs a {ROLE_NAMES[role]} policy")
     kw = {"num_steps": num_steps, "init": init, "rtc_beta": rtc_beta}
     if cls is TemporalEnsemble:
         kw["te_m"] = te_m

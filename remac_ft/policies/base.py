@@ -199,6 +199,17 @@ class ChunkPolicy(nn.Module):
             f"(it needs action tokens in the network input: flow and diffusion have them)"
         )
 
+    def enable_prefix_time(self) -> None:
+        """Per-token time conditioning: rows given clean (the held prefix) carry the clean time.
+
+        Training-time RTC and ``remac.prefix_time=clean`` need it; policies with a denoising
+        time per action token (flow, diffusion) implement it; the default refuses."""
+        raise NotImplementedError(
+            f"per-token time (remac.method=ttrtc, remac.prefix_time=clean) is not supported by the "
+            f"{self.policy_type or type(self).__name__} policy: it needs a denoising time per action "
+            f"token (flow and diffusion have one; ACT has no time)"
+        )
+
 
 def check_method(policy: ChunkPolicy, method: str) -> None:
     if method not in policy.supported_methods:

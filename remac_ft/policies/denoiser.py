@@ -6,6 +6,11 @@ sequence; every block is modulated by the embedded time through adaLN-Zero; a li
 head reads the action tokens out. Flow reads the output as a velocity, diffusion as the
 noise.
 
+Per-token time: each action token may carry its own time (``token_t``), so that rows the
+model receives clean (a held prefix) can say so, as training-time RTC needs (SPEC section
+9). A policy uses it when its config says ``prefix_time="clean"``; with the default
+"chunk" nothing changes, and a checkpoint trained before per-token time loads as is.
+
 ``DenoiserPolicy`` holds what both policies do the same way: build the backbone, draw
 noise reproducibly, put the clean prefix into the training input, check the sampling
 arguments, and pick the LoRA targets.
@@ -21,7 +26,10 @@ from torch import nn
 
 from remac_ft.policies.base import ChunkPolicy, PolicyConfig, ShapeMeta, check_method, delay_mask
 from remac_ft.policies.encoders import ObsEncoder
-from remac_ft.policies.layers import AdaLNBlock, TimestepEmbedding, modulate
+from remac_ft.policies.layers import AdaLNBlock, TimestepEmbedding, modulate, token_modulation
+
+
+PREFIX_TIMES = ("chunk", "clean")
 
 
 @dataclass
@@ -45,6 +53,11 @@ class DenoiserConfig(PolicyConfig):
     #: "held prefix" vs "to generate", added to the action tokens. Zero-initialised, so a
     #: policy that gains it computes exactly what it did before.
     mask_embedding: bool = False
+    #: the time the held prefix rows carry: "chunk" (every action token has the chunk's
+    #: time, as pretrained) or "clean" (per-token time: rows the model receives clean, the
+    #: prefix held in sampling or put clean into the training input, carry the clean time,
+    #: flow tau = 1 / diffusion k = 0; training-time RTC and REMAC's remac.prefix_time).
+    prefix_time: str = "chunk"
 
 
 class DenoiserBackbone(nn.Module):
@@ -65,21 +78,33 @@ class DenoiserBackbone(nn.Module):
         self.mask_embed = zero_embedding(dim) if cfg.mask_embedding else None
 
     def forward(self, x: torch.Tensor, obs_tokens: torch.Tensor, t: torch.Tensor,
-                token_mask: torch.Tensor | None = None) -> torch.Tensor:
+                token_mask: torch.Tensor | None = None, token_t: torch.Tensor | None = None) -> torch.Tensor:
         """x (B, P, D) noisy chunk, obs_tokens (B, N, dim), t (B,) time in [0, 1] -> (B, P, D).
 
         ``token_mask`` (B, P): 1 for rows to generate, 0 for held prefix rows (only read when
-        the mask embedding exists; None = generate every row)."""
+        the mask embedding exists; None = generate every row). ``token_t`` (B, P): a time per
+        action token (per-token time conditioning: the time embedding and every adaLN
+        modulation are then per token; the observation tokens keep the chunk's time ``t``).
+        None = every token has ``t``, exactly today's computation; ``token_t`` equal to ``t``
+        in every row computes the same function."""
         p = x.shape[1]
-        c = self.time_embed(t)
         a = self.in_proj(x) + self.pos_embed[:, :p]
         if self.mask_embed is not None:
             m = torch.ones(x.shape[:2], device=x.device) if token_mask is None else token_mask
             a = a + self.mask_embed(m.long())
         h = torch.cat([obs_tokens, a], dim=1)
+        if token_t is None:
+            c, index, head_index = self.time_embed(t), None, None
+        else:
+            if token_t.shape != x.shape[:2]:
+                raise ValueError(f"token_t must be (B, P) = {tuple(x.shape[:2])}, got {tuple(token_t.shape)}")
+            times = torch.cat([t.to(token_t.dtype)[:, None].expand(-1, obs_tokens.shape[1]), token_t], dim=1)
+            # embed each distinct time once (a step of sampling has two: tau and "clean")
+            values, index = torch.unique(times, return_inverse=True)
+            c, head_index = self.time_embed(values), index[:, -p:]
         for blk in self.blocks:
-            h = blk(h, c)
-        shift, scale = self.final_adaLN_modulation(F.silu(c)).chunk(2, dim=-1)
+            h = blk(h, c, index)
+        shift, scale = token_modulation(self.final_adaLN_modulation, c, head_index).chunk(2, dim=-1)
         return self.head(modulate(self.final_norm(h[:, -p:]), shift, scale))
 
 
@@ -100,9 +125,13 @@ class DenoiserPolicy(ChunkPolicy):
 
     supported_methods = ("none", "hold", "rtc")
     stochastic = True
+    #: the network time of a clean row (flow: tau = 1; diffusion: k / T = 0)
+    clean_time: float = 1.0
 
     def __init__(self, config: DenoiserConfig, shape_meta: ShapeMeta):
         super().__init__(config, shape_meta)
+        if config.prefix_time not in PREFIX_TIMES:
+            raise ValueError(f"policy.prefix_time must be one of {', '.join(PREFIX_TIMES)}, got {config.prefix_time!r}")
         self.net = DenoiserBackbone(config, shape_meta)
 
     @property
@@ -114,6 +143,25 @@ class DenoiserPolicy(ChunkPolicy):
         if self.net.mask_embed is None:
             self.net.mask_embed = zero_embedding(self.config.dim).to(self.device)
         self.config.mask_embedding = True
+
+    def enable_prefix_time(self) -> None:
+        """Per-token time from now on: held / clean prefix rows carry the clean time."""
+        self.config.prefix_time = "clean"
+
+    def _token_times(self, t: torch.Tensor, clean_rows: torch.Tensor | None) -> torch.Tensor | None:
+        """(B, P) per-token times: ``clean_time`` where ``clean_rows`` (B, P) is true,
+        else the chunk's ``t`` (B,); None (one time per chunk) when the policy keeps the
+        chunk's time or no row is clean."""
+        if self.config.prefix_time != "clean" or clean_rows is None or not bool(clean_rows.any()):
+            return None
+        clean = torch.tensor(self.clean_time, dtype=t.dtype, device=t.device)
+        return torch.where(clean_rows, clean, t[:, None].expand(clean_rows.shape))
+
+    def _training_clean_rows(self, delay, prefix_input: str, x: torch.Tensor) -> torch.Tensor | None:
+        """The rows of a training input that are the clean chunk (rows < d with prefix_input=clean)."""
+        if delay is None or prefix_input != "clean":
+            return None
+        return delay_mask(delay.to(x.device), x.shape[1]) == 0
 
     @staticmethod
     def _token_mask(delay, chunk_size: int, ref: torch.Tensor) -> torch.Tensor | None:

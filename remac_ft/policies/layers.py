@@ -5,6 +5,10 @@ Everything that carries weights is an explicit ``nn.Linear`` (attention projecti
 adapts it like any other linear layer and ``merge`` folds it back exactly. We avoid
 ``nn.MultiheadAttention`` (peft support is experimental; adapting ``out_proj`` silently
 trains nothing) and ``nn.TransformerEncoderLayer`` (its eval fast path bypasses LoRA).
+
+The adaLN blocks take one time per sequence or one per token (training-time RTC's clean
+prefix rows carry their own time); per-token modulation is computed once per distinct
+time and gathered, so it costs what one time per sequence costs.
 """
 
 from __future__ import annotations
@@ -83,7 +87,20 @@ class TransformerBlock(nn.Module):
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    return x * (1 + scale[:, None]) + shift[:, None]
+    """x (B, N, dim); shift/scale (B, dim) per sequence or (B, N, dim) per token."""
+    return x * (1 + _per_token(scale)) + _per_token(shift)
+
+
+def _per_token(v: torch.Tensor) -> torch.Tensor:
+    return v[:, None] if v.dim() == 2 else v
+
+
+def token_modulation(layer: nn.Linear, c: torch.Tensor, index: torch.Tensor | None) -> torch.Tensor:
+    """adaLN parameters ``layer(silu(c))``: (B, k dim) from c (B, dim) when ``index`` is None;
+    else c holds the embeddings of the U distinct times, ``index`` (B, N) says which time
+    each token has, and the result is (B, N, k dim), computed once per distinct time."""
+    mod = layer(F.silu(c))
+    return mod if index is None else mod[index]
 
 
 class AdaLNBlock(nn.Module):
@@ -104,10 +121,12 @@ class AdaLNBlock(nn.Module):
         nn.init.zeros_(self.adaLN_modulation.weight)
         nn.init.zeros_(self.adaLN_modulation.bias)
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        sh1, sc1, g1, sh2, sc2, g2 = self.adaLN_modulation(F.silu(c)).chunk(6, dim=-1)
-        x = x + g1[:, None] * self.attn(modulate(self.norm1(x), sh1, sc1))
-        return x + g2[:, None] * self.mlp(modulate(self.norm2(x), sh2, sc2))
+    def forward(self, x: torch.Tensor, c: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """c (B, dim): one time per sequence. With ``index`` (B, N): per-token times, c (U, dim)
+        the embeddings of the distinct times and index[b, n] the row of c token n has."""
+        sh1, sc1, g1, sh2, sc2, g2 = token_modulation(self.adaLN_modulation, c, index).chunk(6, dim=-1)
+        x = x + _per_token(g1) * self.attn(modulate(self.norm1(x), sh1, sc1))
+        return x + _per_token(g2) * self.mlp(modulate(self.norm2(x), sh2, sc2))
 
 
 def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:

@@ -9,7 +9,9 @@
     recipe.yaml           the resolved recipe
 
 The base is referenced, not copied, and checked by content fingerprint when loaded: an
-adapter never silently meets a different base.
+adapter never silently meets a different base. A training-time RTC finetune
+(``remac.method=ttrtc``) has the same layout in ``<run_dir>/ttrtc/``, so one run can hold
+both and one evaluation compare them.
 """
 
 from __future__ import annotations
@@ -26,7 +28,26 @@ from remac_ft.checkpoint import (
 from remac_ft.remac.lora import load_adapter, merge, save_adapter
 
 REMAC_DIR = "remac"
+TTRTC_DIR = "ttrtc"
 ADAPTER_DIR = "adapter"
+#: remac.method -> the run subdirectory its finetune writes
+FINETUNE_DIRS = {"remac": REMAC_DIR, "ttrtc": TTRTC_DIR}
+
+
+def finetune_dir(method: str) -> str:
+    if method not in FINETUNE_DIRS:
+        raise ValueError(f"remac.method must be one of {', '.join(FINETUNE_DIRS)}, got {method!r}")
+    return FINETUNE_DIRS[method]
+
+
+def finetune_method(remac_cfg: dict) -> str:
+    """The method a saved finetune ran ("remac" for adapters saved before ttrtc existed)."""
+    return str(remac_cfg.get("method", "remac"))
+
+
+def uses_prefix_time(remac_cfg: dict) -> bool:
+    """Whether the finetuned policy conditions the held prefix rows on the clean time."""
+    return finetune_method(remac_cfg) == "ttrtc" or remac_cfg.get("prefix_time", "chunk") == "clean"
 
 
 def save_remac(path: Path, peft_model, stats: dict, base_dir: Path, base_fingerprint: str, remac_cfg: dict,
@@ -74,6 +95,8 @@ def load_remac(path: Path, base_dir: Path | None = None):
         )
     if cfg["remac"].get("mask_embedding"):
         policy.enable_mask_embedding()  # zero-initialised; the adapter holds the trained copy
+    if uses_prefix_time(cfg["remac"]):
+        policy.enable_prefix_time()  # no weights: how the held rows' time is given
     model = load_adapter(policy, path / ADAPTER_DIR)
     model.eval()
     stats = load_file(str(path / STATS_FILE))

@@ -11,7 +11,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import OmegaConf
 
 from remac_ft.checkpoint import CONFIG_FILE, load_policy, weights_fingerprint
-from remac_ft.remac.export import REMAC_DIR, save_remac
+from remac_ft.remac.export import finetune_dir, save_remac
 from remac_ft.remac.lora import trainable_fraction
 from remac_ft.remac.module import RemacModule
 from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
@@ -37,7 +37,8 @@ def base_dir_of(cfg) -> Path:
 
 
 def run_finetune(cfg, base_dir: Path | None = None) -> Path:
-    """REMAC-finetune the base at ``base_dir`` (default <run_dir>/base); writes <run_dir>/remac."""
+    """REMAC-finetune the base at ``base_dir`` (default <run_dir>/base); writes <run_dir>/remac
+    (``remac.method=ttrtc``: training-time RTC, <run_dir>/ttrtc)."""
     run_dir = Path(cfg.run_dir)
     base_dir = Path(base_dir or base_dir_of(cfg))
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
@@ -49,12 +50,14 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
     module = RemacModule(policy, cfg.remac, num_steps=int(cfg.sampling.num_steps),
                          total_steps=int(train_cfg.max_steps), dataset_size=len(dm.train_set))
     n_train, n_total = trainable_fraction(module.peft)
-    print(f"[remac-ft] REMAC finetune of {base_dir}: {n_train} trainable of {n_total} parameters "
+    method = str(cfg.remac.method)
+    sub = finetune_dir(method)
+    print(f"[remac-ft] {'REMAC' if method == 'remac' else method} finetune of {base_dir}: {n_train} trainable of {n_total} parameters "
           f"({100 * n_train / n_total:.2f}%), {train_cfg.max_steps} steps")
-    trainer, ckpt_dir = make_trainer(cfg, train_cfg, run_dir, "remac", callbacks=[LoraRankCheck()])
+    trainer, ckpt_dir = make_trainer(cfg, train_cfg, run_dir, sub, callbacks=[LoraRankCheck()])
     with Stopwatch() as sw:
         trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir))
-    out = run_dir / REMAC_DIR
+    out = run_dir / sub
     if trainer.is_global_zero:
         steps = int(trainer.global_step)
         metrics = {
@@ -69,7 +72,7 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
                    remac_cfg=OmegaConf.to_container(cfg.remac, resolve=True),
                    sampling_cfg=OmegaConf.to_container(cfg.sampling, resolve=True),
                    metrics=metrics, recipe=resolved(cfg))
-        print(f"[remac-ft] REMAC adapter written to {out} ({metrics['wall_time_s']} s)")
+        print(f"[remac-ft] {method} adapter written to {out} ({metrics['wall_time_s']} s)")
     return out
 
 
@@ -90,7 +93,7 @@ def run_fit(cfg) -> dict:
     ecfg = cfg.copy()
     OmegaConf.set_struct(ecfg, False)
     ecfg.ckpt = str(run_dir)
-    ecfg.eval.methods = ["naive", "remac"]
+    ecfg.eval.methods = ["naive", str(cfg.remac.method)]  # the harness names the methods alike
     ecfg.out = str(run_dir / "eval_fit")
     res = run_eval(ecfg)
     result["eval"] = str(ecfg.out)

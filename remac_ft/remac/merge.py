@@ -9,21 +9,29 @@ import torch
 
 from remac_ft.checkpoint import CheckpointError, read_config, save_policy
 from remac_ft.policies.base import ChunkPolicy
-from remac_ft.remac.export import REMAC_DIR, is_remac_dir, load_remac
+from remac_ft.remac.export import REMAC_DIR, TTRTC_DIR, is_remac_dir, load_remac
 from remac_ft.remac.lora import adapted_policy, merge
 
 TOLERANCE = 1e-5
 
 
 def find_remac_dir(path: str | Path) -> Path:
+    """The adapter directory at ``path``: itself, else RUN/remac, else RUN/ttrtc (pass
+    ckpt=RUN/ttrtc to merge a run's training-time RTC finetune when it also has remac/)."""
     p = Path(path)
-    for cand in (p, p / REMAC_DIR):
+    for cand in (p, p / REMAC_DIR, p / TTRTC_DIR):
         if is_remac_dir(cand):
             return cand
     raise CheckpointError(
-        f"{p} holds no REMAC adapter (looked for {p}/config.json and {p}/{REMAC_DIR}/config.json "
-        f"with kind=remac); run `remac-ft fit recipe=...` first"
+        f"{p} holds no REMAC adapter (looked for {p}/config.json, {p}/{REMAC_DIR}/config.json and "
+        f"{p}/{TTRTC_DIR}/config.json with kind=remac); run `remac-ft fit recipe=...` first"
     )
+
+
+def default_merged_dir(adapter_dir: Path) -> Path:
+    """RUN/merged for RUN/remac; RUN/merged_<name> for any other adapter (RUN/ttrtc)."""
+    name = "merged" if adapter_dir.name == REMAC_DIR else f"merged_{adapter_dir.name}"
+    return adapter_dir.parent / name
 
 
 def probe_batch(policy: ChunkPolicy, batch: int = 8, seed: int = 0) -> dict:
@@ -53,7 +61,7 @@ def run_merge(cfg) -> Path:
         raise CheckpointError("merge needs ckpt=RUN_DIR (a run with a REMAC adapter)")
     remac_dir = find_remac_dir(cfg.ckpt)
     model, stats, rcfg, base_dir = load_remac(remac_dir)
-    out = Path(cfg.out) if cfg.out else remac_dir.parent / "merged"
+    out = Path(cfg.out) if cfg.out else default_merged_dir(remac_dir)
     probe = probe_batch(adapted_policy(model))
     chunk_a, pred_a, noise = policy_outputs(adapted_policy(model), probe)
     merged = merge(model)

@@ -12,7 +12,9 @@ One training step, per sample b of the batch:
 4. L = lambda_m L_m + lambda_delta L_delta over m_d and the non-padded steps.
 
 With every switch off (prefix_mask, curriculum, delta_loss = false) this is plain LoRA
-finetuning with the ordinary loss: the paper's "+LoRA" baseline.
+finetuning with the ordinary loss: the paper's "+LoRA" baseline. ``remac.method=ttrtc``
+replaces the step by training-time RTC's (``remac_ft.remac.ttrtc``); ``remac.method=ttrtc``
+and ``remac.prefix_time=clean`` switch the policy to per-token time before LoRA wraps it.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from remac_ft.policies.base import ChunkPolicy, delay_mask
 from remac_ft.remac.losses import delta_loss, masked_loss
 from remac_ft.remac.lora import adapted_policy, missing_gradients, wrap_lora
 from remac_ft.remac.schedules import delay_interval, sample_delays, sigma_at
+from remac_ft.remac.ttrtc import METHOD as TTRTC, ttrtc_loss
 from remac_ft.training.optim import build_optimizer
 
 
@@ -46,13 +49,20 @@ class RemacModule(L.LightningModule):
             )
         if str(remac_cfg.prefix_input) not in ("clean", "noisy"):
             raise ValueError(f"remac.prefix_input must be clean or noisy, got {remac_cfg.prefix_input!r}")
+        self.method = str(getattr(remac_cfg, "method", "remac"))
+        prefix_time = str(getattr(remac_cfg, "prefix_time", "chunk"))
+        if self.method not in ("remac", TTRTC) or prefix_time not in ("chunk", "clean"):
+            raise ValueError(f"remac.method must be remac or ttrtc and remac.prefix_time chunk or clean; "
+                             f"got {self.method!r}, {prefix_time!r}")
+        if self.method == TTRTC or prefix_time == "clean":
+            policy.enable_prefix_time()
         targets = list(remac_cfg.target_modules) if remac_cfg.target_modules else None
         self.peft = wrap_lora(policy, remac_cfg.lora_rank, remac_cfg.lora_alpha, remac_cfg.lora_dropout, targets,
                               mask_embedding=bool(remac_cfg.mask_embedding))
         self.num_steps = int(num_steps)
         self.total_steps = int(total_steps or remac_cfg.train.max_steps)
         self.cache = None
-        if bool(getattr(remac_cfg, "cache_self_cond", True)) and dataset_size:
+        if bool(getattr(remac_cfg, "cache_self_cond", True)) and dataset_size and self.method != TTRTC:
             self.cache = torch.zeros(int(dataset_size), policy.chunk_size, policy.action_dim)
             self.cached = torch.zeros(int(dataset_size), dtype=torch.bool)
         self._checked_grads = False
@@ -97,6 +107,8 @@ class RemacModule(L.LightningModule):
         batch's ``index`` counts validation examples (reading or filling the cache with
         it would pair observations with another example's A~)."""
         cfg = self.cfg
+        if self.method == TTRTC:
+            return ttrtc_loss(self.policy, batch, int(cfg.q_min), int(cfg.q_max), float(cfg.lambda_m))
         obs, actions, is_pad = batch_obs(batch), batch["actions"], batch["is_pad"]
         B, P, _ = actions.shape
         dev = actions.device

@@ -31,6 +31,7 @@ def squaredcos_alphas_cumprod(num_timesteps: int, max_beta: float = 0.999) -> to
 class DiffusionPolicy(DenoiserPolicy):
     policy_type = "diffusion"
     config_class = DiffusionConfig
+    clean_time = 0.0  # k = 0: the least noisy training step
 
     def __init__(self, config: DiffusionConfig, shape_meta: ShapeMeta):
         super().__init__(config, shape_meta)
@@ -52,8 +53,9 @@ class DiffusionPolicy(DenoiserPolicy):
         ab = self.alphas_cumprod[k][:, None, None]
         x = ab.sqrt() * clean + (1 - ab).sqrt() * eps
         x = self._prefix_input(x, clean, delay, prefix_input)
-        pred = self.net(x, self.net.obs_encoder(obs), k.float() / self.num_train_timesteps,
-                        self._token_mask(delay, self.chunk_size, x))
+        t = k.float() / self.num_train_timesteps
+        tt = self._token_times(t, self._training_clean_rows(delay, prefix_input, x))
+        pred = self.net(x, self.net.obs_encoder(obs), t, self._token_mask(delay, self.chunk_size, x), tt)
         return TrainTerms(pred, eps, "l2", None, {"eps": eps, "k": k}, {})
 
     def _timesteps(self, n: int) -> list[int]:
@@ -68,7 +70,8 @@ class DiffusionPolicy(DenoiserPolicy):
 
         "hold": x[:, :d] = prefix[:, :d] before every step and at the end (the clean prefix,
         as in training with prefix_input="clean"); always starts from noise, ``init`` is
-        accepted for interface compatibility and ignored.
+        accepted for interface compatibility and ignored. With ``config.prefix_time="clean"``
+        the held rows carry the clean time k = 0 (per-token time), the others k / T.
         "rtc": DDIM with eta = 0 *is* an Euler step of the rectified flow in the coordinates
         x_f = s x, s = 1 / (sqrt(abar) + sqrt(1 - abar)), at flow time
         tau = s sqrt(abar), with velocity v = x0_hat - eps_hat. So we apply RTC's guidance
@@ -81,6 +84,7 @@ class DiffusionPolicy(DenoiserPolicy):
         tokens = self.net.obs_encoder(obs)
         x = randn((b, self.chunk_size, self.action_dim), generator, self.device)
         tm = None if mask is None else mask[..., 0].float()
+        held = None if mask is None else ~mask[..., 0]  # rows < d: held at the clean prefix
         rtc = use_prefix and method == "rtc"
         if rtc:
             w = self._rtc_weights(rtc_weights, prefix)
@@ -105,7 +109,7 @@ class DiffusionPolicy(DenoiserPolicy):
                 x_f = s * xg.detach() + (tau_prev - tau) * (v + self._rtc_guidance_weight(tau, rtc_beta) * g / s)
                 x = x_f / s_prev
             else:
-                eps_hat = self.net(x, tokens, t, tm)
+                eps_hat = self.net(x, tokens, t, tm, self._token_times(t, held))
                 x0_hat = (x - math.sqrt(1 - ab) * eps_hat) / math.sqrt(ab)
                 x = math.sqrt(ab_prev) * x0_hat + math.sqrt(1 - ab_prev) * eps_hat
         if mask is not None:

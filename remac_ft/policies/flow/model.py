@@ -27,7 +27,8 @@ class FlowPolicy(DenoiserPolicy):
         eps, t = noise["eps"], noise["t"]
         x = (1 - t[:, None, None]) * eps + t[:, None, None] * clean
         x = self._prefix_input(x, clean, delay, prefix_input)
-        pred = self.net(x, self.net.obs_encoder(obs), t, self._token_mask(delay, self.chunk_size, x))
+        tt = self._token_times(t, self._training_clean_rows(delay, prefix_input, x))
+        pred = self.net(x, self.net.obs_encoder(obs), t, self._token_mask(delay, self.chunk_size, x), tt)
         return TrainTerms(pred, actions - eps, "l2", None, {"eps": eps, "t": t}, {})
 
     def predict_chunk(self, obs, prefix=None, delay=0, *, method="hold", num_steps=None, init="prefix",
@@ -36,7 +37,8 @@ class FlowPolicy(DenoiserPolicy):
 
         "hold": A <- m * (A + v / n) + (1 - m) * A_p (written with ``torch.where`` so the
         held rows equal the prefix bit for bit); A^0 = A_p (``init="prefix"``) or noise with
-        the held rows set to the prefix (``init="noise"``).
+        the held rows set to the prefix (``init="noise"``). With ``config.prefix_time="clean"``
+        the held rows carry tau = 1 (per-token time), the others the step's tau.
         "rtc": start from noise; each step v_guided = v + c * J^T (W * (A_p - x1_hat)) with
         x1_hat = x + (1 - tau) v, J = d x1_hat / d x (one vector-Jacobian product),
         c = min(beta, (1 - tau) / (tau r_tau^2)). ``delay`` is not used: ``rtc_weights``
@@ -48,6 +50,7 @@ class FlowPolicy(DenoiserPolicy):
         if mask is not None:
             x = prefix.clone() if init == "prefix" else torch.where(mask, x, prefix)
         tm = None if mask is None else mask[..., 0].float()
+        held = None if mask is None else ~mask[..., 0]  # rows < d: held at the clean prefix
         rtc = use_prefix and method == "rtc"
         if rtc:
             w = self._rtc_weights(rtc_weights, prefix)
@@ -55,6 +58,7 @@ class FlowPolicy(DenoiserPolicy):
         for i in range(n):
             tau = i / n
             t = torch.full((b,), tau, device=self.device)
+            tt = self._token_times(t, held)
             if rtc:
                 with torch.enable_grad():
                     xg = x.detach().requires_grad_(True)
@@ -63,7 +67,7 @@ class FlowPolicy(DenoiserPolicy):
                     (g,) = torch.autograd.grad(x1_hat, xg, w * (prefix - x1_hat.detach()))
                 x = (xg + (v + self._rtc_guidance_weight(tau, rtc_beta) * g) / n).detach()
             else:
-                x = x + self.net(x, tokens, t, tm) / n
+                x = x + self.net(x, tokens, t, tm, tt) / n
                 if mask is not None:
                     x = torch.where(mask, x, prefix)
         return x
