@@ -86,6 +86,36 @@ def test_merge_refuses_a_base_that_does_not_match(flow_run, tmp_path):
     assert not (tmp_path / "m").exists()  # nothing half-written
 
 
+def test_ttrtc_finetune_merges_and_runs_in_the_harness(flow_run, demos, tmp_path):
+    """remac.method=ttrtc -> RUN/ttrtc beside RUN/remac; merge -> RUN/merged_ttrtc; eval `ttrtc`."""
+    import shutil
+
+    from remac_ft.execution.evaluate import run_eval
+    from remac_ft.runs import load_run
+
+    run, _ = flow_run
+    shutil.copytree(run / "base", tmp_path / "base")
+    shutil.copytree(run / "remac", tmp_path / "remac")
+    cfg = cfg_for(demos, tmp_path, "remac.train.max_steps=3", "remac.method=ttrtc")
+    out = run_finetune(cfg)
+    assert out == tmp_path / "ttrtc" and (tmp_path / "lightning_ttrtc").is_dir()
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["remac"]["method"] == "ttrtc" and saved["metrics"]["steps"] == 3
+    loaded = load_run(tmp_path)
+    assert loaded.remac is not None and loaded.ttrtc is not None
+    assert loaded.ttrtc[0].config.prefix_time == "clean" and loaded.remac[0].config.prefix_time == "chunk"
+    cfg.ckpt, cfg.out = str(out), None
+    merged = run_merge(cfg)
+    assert merged == tmp_path / "merged_ttrtc"
+    assert json.loads((merged / "config.json").read_text())["policy"]["prefix_time"] == "clean"
+    assert load_run(merged).ttrtc is not None
+    ecfg = load_config([f"ckpt={tmp_path}", "smoke=true", "methods=naive,ttrtc,remac", "delays=1",
+                        "horizons=4", f"out={tmp_path / 'eval'}", "task.episode_len=60"], command="eval")
+    res = run_eval(ecfg)
+    assert [c["method"] for c in res["cells"]] == ["naive", "ttrtc", "remac"]
+    assert res["policies"]["ttrtc"] == "flow" and all(c["episodes"] == 2 for c in res["cells"])
+
+
 def test_pretrain_resumes_from_last_checkpoint(demos, tmp_path):
     cfg = cfg_for(demos, tmp_path, "pretrain.max_steps=4", "pretrain.val_every=2", recipe="act_transfer_cube")
     run_pretrain(cfg)
