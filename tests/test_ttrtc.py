@@ -291,3 +291,15 @@ def test_preset_leaves_explicit_keys_and_resolves_once(tmp_path):
         load_config(["recipe=act_transfer_cube", "remac.method=ttrtc"], command="fit")
     with pytest.raises(ConfigError, match="remac.preset must be one of paper, best"):
         load_config(["recipe=flow_transfer_cube", "remac.preset=fastest"], command="fit")
+
+
+def test_ttrtc_harness_method_holds_the_prefix_from_noise():
+    from remac_ft.execution.strategies import MissingPolicy, make_strategy, strategy_policy
+    from remac_ft.policies.runner import PolicyRunner
+
+    r = PolicyRunner(make("flow", prefix_time="clean"), stats())
+    s = make_strategy("ttrtc", ttrtc=r, init="prefix")
+    assert strategy_policy("ttrtc") == "ttrtc" and s.method == "hold" and s.init == "noise"
+    assert make_strategy("remac", remac=r, init="prefix").init == "prefix"
+    with pytest.raises(MissingPolicy, match="training-time RTC"):
+        make_strategy("ttrtc", base=r, remac=r)

@@ -3,7 +3,7 @@
 Modules (imported on use, so ``import remac_ft.execution`` loads no simulator):
 
 * ``delays``: valid (d, h) pairs and the delay models (fixed, noisy, spiky, window_max);
-* ``strategies``: sync, naive, te, bid, rtc, remac, remac+rtc, remac+bid, remac+naive behind one interface;
+* ``strategies``: sync, naive, te, bid, rtc, remac, remac+rtc, remac+bid, remac+naive, ttrtc behind one interface;
 * ``executor``: the simulated async protocol over lockstep episodes (``run_episodes``);
 * ``metrics``: success with Wilson intervals, returns, steps to success, smoothness;
 * ``evaluate``: ``run_eval(cfg)``, the function behind ``remac-ft eval``;

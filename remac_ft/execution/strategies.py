@@ -196,6 +196,9 @@ STRATEGIES: dict[str, tuple[str, type[Strategy], str]] = {
     "ttrtc": ("ttrtc", Strategy, "hold"),
 }
 ROLE_NAMES = {"base": "base", "remac": "REMAC", "ttrtc": "training-time RTC (remac.method=ttrtc)"}
+# methods whose definition fixes the start of prefix-held sampling (SPEC section 9: the
+# rows after the held prefix integrate from noise), whatever sampling.init says
+FIXED_INIT = {"ttrtc": "noise"}
 
 
 def strategy_policy(name: str) -> str:
@@ -213,7 +216,7 @@ def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunn
     runner = {"base": base, "remac": remac, "ttrtc": ttrtc}[role]
     if runner is None:
         raise MissingPolicy(f"method {name!r} needs a {ROLE_NAMES[role]} policy")
-    kw = {"num_steps": num_steps, "init": init, "rtc_beta": rtc_beta}
+    kw = {"num_steps": num_steps, "init": FIXED_INIT.get(name, init), "rtc_beta": rtc_beta}
     if cls is TemporalEnsemble:
         kw["te_m"] = te_m
     if cls is BidirectionalDecoding:
