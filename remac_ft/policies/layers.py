@@ -100,7 +100,7 @@ def token_modulation(layer: nn.Linear, c: torch.Tensor, index: torch.Tensor | No
     else c holds the embeddings of the U distinct times, ``index`` (B, N) says which time
     each token has, and the result is (B, N, k dim), computed once per distinct time."""
     mod = layer(F.silu(c))
-    return mod if index is None else mod[index]
+    return mod if index is None else F.embedding(index, mod)  # a row gather, cheaper than mod[index]
 
 
 class AdaLNBlock(nn.Module):
