@@ -101,6 +101,7 @@ def test_ttrtc_finetune_merges_and_runs_in_the_harness(flow_run, demos, tmp_path
     assert out == tmp_path / "ttrtc" and (tmp_path / "lightning_ttrtc").is_dir()
     saved = json.loads((out / "config.json").read_text())
     assert saved["remac"]["method"] == "ttrtc" and saved["metrics"]["steps"] == 3
+    assert saved["remac"]["prefix_time"] == "clean"  # what the finetune used, not the key's default
     loaded = load_run(tmp_path)
     assert loaded.remac is not None and loaded.ttrtc is not None
     assert loaded.ttrtc[0].config.prefix_time == "clean" and loaded.remac[0].config.prefix_time == "chunk"

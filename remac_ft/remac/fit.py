@@ -69,7 +69,9 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
             "world_size": int(trainer.world_size),
         }
         save_remac(out, module.peft, stats, base_dir, fingerprint,
-                   remac_cfg=OmegaConf.to_container(cfg.remac, resolve=True),
+                   remac_cfg={**OmegaConf.to_container(cfg.remac, resolve=True),
+                              # the time the prefix rows carried (ttrtc implies "clean")
+                              "prefix_time": getattr(policy.config, "prefix_time", "chunk")},
                    sampling_cfg=OmegaConf.to_container(cfg.sampling, resolve=True),
                    metrics=metrics, recipe=resolved(cfg))
         print(f"[remac-ft] {method} adapter written to {out} ({metrics['wall_time_s']} s)")
