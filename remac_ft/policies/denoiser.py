@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from remac_ft.policies.base import ChunkPolicy, PolicyConfig, ShapeMeta, check_method, delay_mask
