@@ -8,7 +8,10 @@ For each recipe's policy it prints
 * inference latency per chunk (ms) at batch 1 and 16 (plain sampling);
 * a REMAC step vs a plain-LoRA step on the same batch (target <= 2x), with the
   self-conditioning cache warm (steady state) and cold (every A~ computed);
-* merged-model latency / base latency (target <= 1.02) and the trainable-parameter fraction.
+* merged-model latency / base latency (target <= 1.02) and the trainable-parameter fraction;
+* for policies with per-token time (flow, diffusion): a training-time RTC step vs a plain
+  LoRA step, and prefix-held sampling at batch 1 (d = 2) with the held rows at the clean
+  time vs at the chunk's time (what per-token time adds to a merged policy's latency).
 Timings are medians of repeated runs; nothing here is a pass/fail test.
 """
 
@@ -122,7 +125,31 @@ def bench_recipe(name: str, repeats: int) -> dict:
         tb = median_time(lambda: base.predict_chunk(obs1, num_steps=int(cfg.sampling.num_steps)), repeats)
         tm = median_time(lambda: merged.predict_chunk(obs1, num_steps=int(cfg.sampling.num_steps)), repeats)
     res.update({"base_latency_ms_b1": 1e3 * tb, "merged_latency_ms_b1": 1e3 * tm, "merged_over_base": tm / tb})
+    if hasattr(base.config, "prefix_time"):
+        res.update(per_token_costs(base, obs1, module_step, rc, (ptype, p, sm), int(cfg.sampling.num_steps),
+                                   t_plain, repeats))
     return res
+
+
+def per_token_costs(base, obs1, module_step, rc, spec, n: int, t_plain: float, repeats: int) -> dict:
+    tt = rc.copy()
+    tt.method = "ttrtc"
+    t_tt = median_time(module_step(RemacModule(build_policy(*spec), tt, num_steps=n, total_steps=100)), repeats)
+    prefix = torch.randn(1, base.chunk_size, base.action_dim, generator=torch.Generator().manual_seed(0))
+
+    def held():
+        base.predict_chunk(obs1, prefix, 2, method="hold", init="noise", num_steps=n)
+
+    times = {}
+    with torch.no_grad():
+        for mode in ("chunk", "clean", "chunk", "clean"):  # interleaved: the machine's load drifts
+            base.config.prefix_time = mode
+            times.setdefault(mode, []).append(median_time(held, repeats))
+    base.config.prefix_time = "chunk"
+    chunk, clean = min(times["chunk"]), min(times["clean"])
+    return {"ttrtc_step_ms": 1e3 * t_tt, "ttrtc_over_lora": t_tt / t_plain,
+            "held_latency_ms_b1_chunk_time": 1e3 * chunk, "held_latency_ms_b1_clean_time": 1e3 * clean,
+            "clean_time_over_chunk_time": clean / chunk}
 
 
 def main(argv=None) -> int:
