@@ -27,6 +27,9 @@ wrong type is an error that names the key and the type. List keys take a comma l
 (``120x160``). ``eval.horizons`` is ``all`` or a list of h. ``policy.KEY=VALUE`` sets any
 key of the policy section; the section is checked by the policy class's own config
 (``PolicyConfig.from_dict``) after merging.
+``policy.module=mypkg.policy`` (or a path to a ``.py`` file) is imported first, so that a
+policy it registers can be named by ``policy.type``; installed packages can instead declare
+their policies under the entry-point group ``remac_ft.policies``.
 
 Aliases (top-level shortcuts)
 -----------------------------
@@ -176,7 +179,10 @@ def _schema_keys() -> dict[str, Any]:
 
 
 SCHEMA_KEYS = _schema_keys()
-_POLICY_KEYS = ("policy.type", "policy.chunk_size")  # the policy keys every policy has
+_POLICY_KEYS = ("policy.type", "policy.chunk_size", "policy.module")  # the policy keys every policy has
+#: keys of the policy section that are not the policy config's fields: the type, and the
+#: module that registers it (``policy.module=mypkg.policy``; see remac_ft.policies.registry)
+POLICY_META_KEYS = ("type", "module")
 _GROUPS = {k.rsplit(".", i)[0] for k in SCHEMA_KEYS for i in range(1, k.count(".") + 1)}
 
 
@@ -479,14 +485,33 @@ def _policy_config_class(policy_type: str):
         cls = registry.policy_class(policy_type)
     except ImportError:
         return None
-    except ValueError:
-        from remac_ft.policies.registry import POLICY_REGISTRY
-        if not POLICY_REGISTRY:
+    except registry.PolicyPluginError as e:
+        raise ConfigError(str(e)) from None
+    except ValueError as e:
+        if not registry.POLICY_REGISTRY:
             return None
-        raise ConfigError(
-            f"unknown policy type '{policy_type}' (policy.type); registered: {', '.join(sorted(POLICY_REGISTRY))}"
-        ) from None
+        raise ConfigError(f"policy.type: {e}") from None
     return cls.config_class
+
+
+def _import_policy_module(recipe_data: dict | None, pairs: list[tuple[str, Any]]) -> None:
+    """``policy.module=mypkg.policy`` (recipe or command line; the last one wins): import it
+    before anything looks the policy type up, so the module's ``@register_policy`` runs."""
+    spec = ((recipe_data or {}).get("policy") or {}).get("module") if isinstance(
+        (recipe_data or {}).get("policy"), dict) else None
+    for key, value in pairs:
+        if key == "policy.module":
+            spec = value
+    if spec is None or (isinstance(spec, str) and spec.strip().lower() in _NULLS):
+        return
+    if not isinstance(spec, str):
+        raise ConfigError(f"policy.module expects a module name or a .py path, got {spec!r}")
+    from remac_ft.policies import registry
+
+    try:
+        registry.import_policy_module(spec)
+    except registry.PolicyPluginError as e:
+        raise ConfigError(str(e)) from None
 
 
 def _policy_field_defaults(policy_type) -> dict | None:
@@ -639,7 +664,8 @@ def validate(cfg: DictConfig) -> None:
     if cc is not None:
         _check_policy_types(cfg, cc)
         try:
-            cc.from_dict({k: v for k, v in OmegaConf.to_container(cfg.policy, resolve=True).items() if k != "type"})
+            cc.from_dict({k: v for k, v in OmegaConf.to_container(cfg.policy, resolve=True).items()
+                          if k not in POLICY_META_KEYS})
         except ConfigError:
             raise
         except (ValueError, TypeError) as ex:
@@ -787,7 +813,7 @@ def _set_policy_type(cfg: DictConfig, new_type: str) -> None:
     for k, v in old.items():
         if k == "type":
             continue
-        if k == "chunk_size" or (defaults is not None and k in defaults):
+        if k in ("chunk_size", "module") or (defaults is not None and k in defaults):
             keep[k] = v
     cfg.policy = keep
     OmegaConf.set_struct(cfg.policy, False)
@@ -856,8 +882,9 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
             recipe_path = _resolved_from_run(ckpt)
 
     recipe_set: set[str] = set()
+    data = _read_yaml(recipe_path) if recipe_path is not None else None
+    _import_policy_module(data, pairs)
     if recipe_path is not None:
-        data = _read_yaml(recipe_path)
         where = f" (in {recipe_path})"
         flat = _flatten(data)
         for key, _ in flat:

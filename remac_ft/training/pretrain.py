@@ -14,7 +14,9 @@ from remac_ft.training.module import PolicyTrainingModule
 
 
 def policy_kwargs(cfg) -> tuple[str, dict]:
+    """(policy type, its config fields): the section without ``type`` and ``module``."""
     p = dict(cfg.policy)
+    p.pop("module", None)
     return p.pop("type"), p
 
 
