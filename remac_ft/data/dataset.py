@@ -21,6 +21,7 @@ from remac_ft.data.episodes import DatasetError, Episode, episode_files, read_ep
 from remac_ft.envs.layouts import STATE_LAYOUTS
 from remac_ft.policies.base import ShapeMeta
 from remac_ft.policies.normalize import compute_stats
+from remac_ft.training.resume import ResumableLoader
 
 
 def episode_state(ep: Episode, obs_mode: str, path: Path | str = "") -> np.ndarray:
@@ -196,8 +197,12 @@ class ChunkDataModule(L.LightningDataModule):
         return self.eps.seeds
 
     def train_dataloader(self):
-        g = torch.Generator().manual_seed(self.seed)
-        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, drop_last=len(self.train_set) > self.batch_size,
+        drop_last = len(self.train_set) > self.batch_size
+        trainer = getattr(self, "trainer", None)
+        if trainer is None or trainer.world_size == 1:  # resumable mid-epoch (the same order)
+            return ResumableLoader(self.train_set, self.batch_size, drop_last, self.seed, self.num_workers)
+        g = torch.Generator().manual_seed(self.seed)  # DDP: Lightning puts in a DistributedSampler
+        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, drop_last=drop_last,
                           generator=g, num_workers=self.num_workers, persistent_workers=self.num_workers > 0)
 
     def val_dataloader(self):

@@ -54,9 +54,10 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
     sub = finetune_dir(method)
     print(f"[remac-ft] {'REMAC' if method == 'remac' else method} finetune of {base_dir}: {n_train} trainable of {n_total} parameters "
           f"({100 * n_train / n_total:.2f}%), {train_cfg.max_steps} steps")
-    trainer, ckpt_dir = make_trainer(cfg, train_cfg, run_dir, sub, callbacks=[LoraRankCheck()])
+    trainer, ckpt_dir = make_trainer(cfg, train_cfg, run_dir, sub, callbacks=[LoraRankCheck()],
+                                     validates=dm.val_set is not None)
     with Stopwatch() as sw:
-        trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir))
+        trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir), weights_only=True)
     out = run_dir / sub
     if trainer.is_global_zero:
         steps = int(trainer.global_step)

@@ -192,5 +192,20 @@ class RemacModule(L.LightningModule):
     def configure_optimizers(self):
         return build_optimizer(self.peft.parameters(), self.cfg.train.optim, self.total_steps)
 
+    def on_save_checkpoint(self, checkpoint):
+        if self.cache is not None:  # A~ drawn so far: a resume must not redraw them (exact resume)
+            checkpoint["remac_self_cond_cache"] = {"cache": self.cache, "cached": self.cached}
+
+    def on_load_checkpoint(self, checkpoint):
+        saved = checkpoint.get("remac_self_cond_cache")
+        if self.cache is not None and saved is not None:
+            if saved["cache"].shape != self.cache.shape:
+                raise ValueError(
+                    f"cannot resume: the checkpoint's A~ cache is {tuple(saved['cache'].shape)}, this run's "
+                    f"{tuple(self.cache.shape)} (other data or chunk size); start a new run_dir"
+                )
+            self.cache.copy_(saved["cache"])
+            self.cached.copy_(saved["cached"])
+
     def lora_state(self) -> dict[str, torch.Tensor]:
         return {k: v.detach().cpu() for k, v in self.peft.named_parameters() if v.requires_grad}

@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 
 from remac_ft.envs.layouts import data_obs
 from remac_ft.data.episodes import DatasetError, episode_files
+from remac_ft.training.resume import RngState
 
 
 def resolved(cfg) -> dict:
@@ -60,16 +61,22 @@ def make_logger(cfg, run_dir: Path, name: str):
     raise ValueError(f"logger must be csv, wandb or none, got {kind!r}")
 
 
-def make_trainer(cfg, train_cfg, run_dir: Path, name: str, callbacks=()) -> tuple[L.Trainer, Path]:
+def make_trainer(cfg, train_cfg, run_dir: Path, name: str, callbacks=(),
+                 validates: bool = True) -> tuple[L.Trainer, Path]:
+    """The Trainer and its checkpoint folder. Checkpoints (``step=N.ckpt``, ``last.ckpt``)
+    are taken every ``val_every`` steps where the next step begins: after validation when
+    the run ``validates`` (it draws random numbers), else after the training step; with
+    ``RngState`` and a ``ResumableLoader`` a resume is then exact (remac_ft.training.resume)."""
     ckpt_dir = run_dir / f"lightning_{name}"
     every = max(1, int(train_cfg.val_every))
-    ckpt = ModelCheckpoint(dirpath=str(ckpt_dir), filename="step{step}", save_last=True, save_top_k=1,
-                           every_n_train_steps=every)
+    # filename "{step}": Lightning prefixes the metric name itself (step=500.ckpt)
+    when = {"save_on_train_epoch_end": False} if validates else {"every_n_train_steps": every}
+    ckpt = ModelCheckpoint(dirpath=str(ckpt_dir), filename="{step}", save_last=True, save_top_k=1, **when)
     trainer = L.Trainer(
         max_steps=int(train_cfg.max_steps), max_epochs=-1,
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, strategy=cfg.trainer.strategy,
         num_nodes=int(cfg.trainer.num_nodes), precision=cfg.trainer.precision,
-        logger=make_logger(cfg, run_dir, name), callbacks=[ckpt, *callbacks],
+        logger=make_logger(cfg, run_dir, name), callbacks=[ckpt, RngState(), *callbacks],
         val_check_interval=every, check_val_every_n_epoch=None, limit_val_batches=10,
         num_sanity_val_steps=0, log_every_n_steps=int(cfg.trainer.log_every_n_steps),
         gradient_clip_val=float(train_cfg.optim.grad_clip) or None,

@@ -43,12 +43,12 @@ def run_pretrain(cfg) -> Path:
     ptype, kw = policy_kwargs(cfg)
     policy = build_policy(ptype, kw, dm.shape_meta)
     module = PolicyTrainingModule(policy, cfg.pretrain, int(cfg.pretrain.max_steps))
-    trainer, ckpt_dir = make_trainer(cfg, cfg.pretrain, run_dir, "pretrain")
+    trainer, ckpt_dir = make_trainer(cfg, cfg.pretrain, run_dir, "pretrain", validates=dm.val_set is not None)
     n_params = sum(p.numel() for p in policy.parameters())
     print(f"[remac-ft] pretrain {ptype} ({n_params / 1e6:.2f} M parameters) on {dm.directory} "
           f"({len(dm.train_idx)} train / {len(dm.val_idx)} val episodes) for {cfg.pretrain.max_steps} steps")
     with Stopwatch() as sw:
-        trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir))
+        trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir), weights_only=True)
     out = run_dir / "base"
     if trainer.is_global_zero:
         steps = int(trainer.global_step)

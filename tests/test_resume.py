@@ -1,0 +1,97 @@
+"""A run interrupted mid-epoch and resumed with resume=true ends bit-identical to a run that
+was never interrupted (pretraining and REMAC), and checkpoints are named step=N.ckpt."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+
+import lightning as L
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from remac_ft.config.loader import load_config
+from remac_ft.data.generate import GenerateSpec, generate
+from remac_ft.remac import fit as fit_mod
+from remac_ft.training import pretrain as pretrain_mod
+
+# 400 samples in the training episode, batch 64: 6 batches an epoch. 10 steps with a
+# checkpoint every 4 steps and a crash after step 4: the resume starts mid-epoch (4 % 6)
+# and crosses an epoch boundary (step 6).
+STEPS, EVERY, CRASH = 10, 4, 4
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("resumedata") / "tc"
+    generate(GenerateSpec(task="transfer_cube", episodes=2, seed=0, workers=1), out, progress=False)
+    return out
+
+
+def cfg_for(demos, run_dir, *extra):
+    return load_config(["recipe=flow_transfer_cube", "smoke=true", f"data.dir={demos}", f"run_dir={run_dir}",
+                        "logger=none", f"pretrain.max_steps={STEPS}", f"pretrain.val_every={EVERY}",
+                        "pretrain.batch_size=64", f"remac.train.max_steps={STEPS}", f"remac.train.val_every={EVERY}",
+                        "remac.train.batch_size=64", *extra], command="fit")
+
+
+class Crash(Exception):
+    pass
+
+
+class CrashAfter(L.Callback):
+    def __init__(self, step: int):
+        self.step = step
+
+    def on_train_batch_start(self, trainer, module, batch, batch_idx):
+        if trainer.global_step == self.step:
+            raise Crash(f"simulated crash after step {self.step}")
+
+
+def _crashing(monkeypatch, module):
+    real = module.make_trainer
+
+    def make_trainer(*a, callbacks=(), **kw):
+        return real(*a, callbacks=[*callbacks, CrashAfter(CRASH)], **kw)
+
+    monkeypatch.setattr(module, "make_trainer", make_trainer)
+
+
+def _interrupted_then_resumed(monkeypatch, module, run_fn, demos, run_dir):
+    with monkeypatch.context() as m:
+        _crashing(m, module)
+        with pytest.raises(Crash):
+            run_fn(cfg_for(demos, run_dir))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_fn(cfg_for(demos, run_dir, "resume=true"))
+    assert not [w for w in caught if "not resumable" in str(w.message)]
+
+
+@pytest.fixture(scope="module")
+def straight(demos, tmp_path_factory):
+    run = tmp_path_factory.mktemp("straight")
+    cfg = cfg_for(demos, run)
+    pretrain_mod.run_pretrain(cfg)
+    fit_mod.run_finetune(cfg)
+    return run
+
+
+def test_pretrain_resume_mid_epoch_is_exact(straight, demos, tmp_path, monkeypatch):
+    ckpts = sorted(p.name for p in (straight / "lightning_pretrain").glob("*.ckpt"))
+    assert ckpts == ["last.ckpt", f"step={2 * EVERY}.ckpt"]  # one "step" prefix, not "stepstep"
+    _interrupted_then_resumed(monkeypatch, pretrain_mod, pretrain_mod.run_pretrain, demos, tmp_path)
+    a = load_file(str(straight / "base" / "model.safetensors"))
+    b = load_file(str(tmp_path / "base" / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_remac_resume_mid_epoch_is_exact(straight, demos, tmp_path, monkeypatch):
+    shutil.copytree(straight / "base", tmp_path / "base")
+    _interrupted_then_resumed(monkeypatch, fit_mod, fit_mod.run_finetune, demos, tmp_path)
+    name = "remac/adapter/adapter_model.safetensors"
+    a, b = load_file(str(straight / name)), load_file(str(tmp_path / name))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    ckpt = torch.load(tmp_path / "lightning_remac" / "last.ckpt", weights_only=True, map_location="cpu")
+    assert ckpt["remac_self_cond_cache"]["cached"].any()  # the A~ drawn before the crash were kept
