@@ -95,3 +95,23 @@ def test_remac_resume_mid_epoch_is_exact(straight, demos, tmp_path, monkeypatch)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     ckpt = torch.load(tmp_path / "lightning_remac" / "last.ckpt", weights_only=True, map_location="cpu")
     assert ckpt["remac_self_cond_cache"]["cached"].any()  # the A~ drawn before the crash were kept
+
+
+def test_resumable_loader_keeps_the_shuffled_order_of_a_plain_loader():
+    """Uninterrupted runs draw exactly what they drew before (published results stand)."""
+    from torch.utils.data import DataLoader
+
+    from remac_ft.training.resume import ResumableLoader
+
+    data = list(range(50))
+    plain = DataLoader(data, batch_size=8, shuffle=True, drop_last=True, generator=torch.Generator().manual_seed(3))
+    ours = ResumableLoader(data, 8, drop_last=True, seed=3)
+    for _ in range(3):  # epochs: the generator carries over between them in both
+        assert [b.tolist() for b in plain] == [b.tolist() for b in ours]
+    it = iter(ours)
+    first = [next(it).tolist() for _ in range(2)]
+    state = ours.state_dict()
+    rest = [b.tolist() for b in it]
+    again = ResumableLoader(data, 8, drop_last=True, seed=0)
+    again.load_state_dict(state)
+    assert [b.tolist() for b in again] == rest and len(first + rest) == len(ours)

@@ -96,6 +96,17 @@ def read_episode(path: str | Path, cameras: tuple[str, ...] | None = None, load_
         raise DatasetError(f"{path}: corrupt or unreadable episode file ({e}); delete it and regenerate") from e
 
 
+def unreadable_reason(path: str | Path) -> str | None:
+    """Why an episode file cannot be read (not HDF5, truncated, not ACT's layout), or None."""
+    try:
+        with h5py.File(path, "r") as f:
+            if "action" not in f or "observations/qpos" not in f:
+                return "not an episode in ACT's layout (needs /action and /observations/qpos)"
+    except (OSError, KeyError) as e:
+        return f"{type(e).__name__}: {e}"
+    return None
+
+
 def episode_files(directory: str | Path) -> list[Path]:
     """The episode files of a dataset directory in index order (episode_0, episode_1, ...)."""
     d = Path(directory)

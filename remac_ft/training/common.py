@@ -12,7 +12,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import OmegaConf
 
 from remac_ft.envs.layouts import data_obs
-from remac_ft.data.episodes import DatasetError, episode_files
+from remac_ft.data.episodes import DatasetError, episode_files, unreadable_reason
 from remac_ft.training.resume import RngState
 
 
@@ -34,9 +34,17 @@ def ensure_dataset(cfg) -> Path:
     if dataset_format(d, str(cfg.data.format)) == "lerobot":
         return d
     try:
-        have = len(episode_files(d))
+        files = episode_files(d)
     except DatasetError:
-        have = 0
+        files = []
+    have = len(files)
+    for f in files:  # an unreadable episode is moved aside and generated again
+        why = unreadable_reason(f)
+        if why is not None:
+            aside = f.with_name(f.name + ".unreadable")
+            os.replace(f, aside)
+            have -= 1
+            print(f"[remac-ft] {f} is unreadable ({why}): moved to {aside.name}, generating a replacement")
     if have < int(cfg.data.episodes):
         print(f"[remac-ft] dataset {d} has {have} of {cfg.data.episodes} episodes: generating")
         spec = GenerateSpec.from_config(cfg)
