@@ -62,7 +62,9 @@ common keys:
   recipe=NAME|FILE.yaml   start from recipes/NAME.yaml (`remac-ft ls` lists them)
   smoke=true              shrink everything to a minutes-long CPU run (outputs *_smoke)
   SECTION.KEY=VALUE       any schema key, e.g. pretrain.max_steps=100, eval.delays=0,2,4
-                          (lists: comma-separated or [0,2,4]; null for an unset optional)"""
+                          (lists: comma-separated or [0,2,4]; null for an unset optional)
+  policy.module=MOD|F.py  import the module that registers your own policy (installed
+                          packages can declare it under the entry points "remac_ft.policies")"""
 
 TOP_HELP = f"""\
 usage: remac-ft COMMAND [key=value ...]

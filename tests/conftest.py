@@ -11,3 +11,13 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def tc_demos(tmp_path_factory):
+    """Two scripted transfer-cube demonstrations (seed 0), shared by the modules that train."""
+    from remac_ft.data.generate import GenerateSpec, generate
+
+    out = tmp_path_factory.mktemp("tc_demos") / "tc"
+    generate(GenerateSpec(task="transfer_cube", episodes=2, seed=0, workers=1), out, progress=False)
+    return out

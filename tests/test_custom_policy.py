@@ -15,7 +15,6 @@ import pytest
 
 from remac_ft.cli import main
 from remac_ft.config.loader import ConfigError, load_config
-from remac_ft.data.generate import GenerateSpec, generate
 from remac_ft.policies.registry import POLICY_REGISTRY, ENTRY_POINT_GROUP, policy_class
 
 REPO = Path(__file__).resolve().parents[1]
@@ -23,10 +22,8 @@ EXAMPLE = REPO / "examples" / "custom_policy.py"
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    out = tmp_path_factory.mktemp("customdata") / "tc"
-    generate(GenerateSpec(task="transfer_cube", episodes=2, seed=0, workers=1), out, progress=False)
-    return out
+def demos(tc_demos):
+    return tc_demos
 
 
 def _env(*paths) -> dict:

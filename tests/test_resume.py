@@ -12,7 +12,6 @@ import torch
 from safetensors.torch import load_file
 
 from remac_ft.config.loader import load_config
-from remac_ft.data.generate import GenerateSpec, generate
 from remac_ft.remac import fit as fit_mod
 from remac_ft.training import pretrain as pretrain_mod
 
@@ -23,10 +22,8 @@ STEPS, EVERY, CRASH = 10, 4, 4
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    out = tmp_path_factory.mktemp("resumedata") / "tc"
-    generate(GenerateSpec(task="transfer_cube", episodes=2, seed=0, workers=1), out, progress=False)
-    return out
+def demos(tc_demos):
+    return tc_demos
 
 
 def cfg_for(demos, run_dir, *extra):

@@ -497,8 +497,8 @@ def _policy_config_class(policy_type: str):
 def _import_policy_module(recipe_data: dict | None, pairs: list[tuple[str, Any]]) -> None:
     """``policy.module=mypkg.policy`` (recipe or command line; the last one wins): import it
     before anything looks the policy type up, so the module's ``@register_policy`` runs."""
-    spec = ((recipe_data or {}).get("policy") or {}).get("module") if isinstance(
-        (recipe_data or {}).get("policy"), dict) else None
+    section = (recipe_data or {}).get("policy")
+    spec = section.get("module") if isinstance(section, dict) else None
     for key, value in pairs:
         if key == "policy.module":
             spec = value
