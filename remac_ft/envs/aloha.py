@@ -14,6 +14,7 @@ The assets, the reward definitions and the object-pose samplers come from the
 from __future__ import annotations
 
 import os
+import warnings
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -209,6 +210,8 @@ class AlohaEnv:
         self.dt = DT
         self.t = 0
         self.seed: int | None = None
+        self.physics_error: str | None = None  # set when a step left MuJoCo's state invalid
+        self._last_obs: dict | None = None
 
     @property
     def physics(self) -> mujoco.Physics:
@@ -224,17 +227,33 @@ class AlohaEnv:
         self._task.object_pose = np.asarray(self.spec.sample_pose(self.seed), dtype=np.float64)
         self._task.random.seed(self.seed)
         self.t = 0
+        self.physics_error = None
         ts = self._env.reset()
-        return self._format(ts.observation), {"is_success": False, "seed": self.seed}
+        self._last_obs = self._format(ts.observation)
+        return self._last_obs, {"is_success": False, "seed": self.seed}
 
     def step(self, action):
+        """One control step. An action that drives MuJoCo into an invalid state (NaN
+        commands, exploding accelerations) ends the episode as a failure: from then on the
+        env returns its last observation and reward 0 (one warning says so), instead of
+        raising and taking a whole evaluation down with it."""
         action = np.asarray(action, dtype=np.float64)
-        ts = self._env.step(action)
+        reward = 0.0
+        if self.physics_error is None:
+            try:
+                ts = self._env.step(action)
+            except control.PhysicsError as e:
+                self.physics_error = f"step {self.t}: {e}"
+                warnings.warn(f"{self.spec.name} seed {self.seed}: the simulation became invalid at "
+                              f"{self.physics_error}; the episode counts as failed from here", stacklevel=2)
+            else:
+                self._last_obs = self._format(ts.observation)
+                reward = float(ts.reward or 0.0)
         self.t += 1
-        reward = float(ts.reward or 0.0)
         success = reward >= SUCCESS_REWARD
         truncated = self.t >= self.episode_len and not success
-        return self._format(ts.observation), reward, success, truncated, {"is_success": success}
+        info = {"is_success": success, "physics_error": self.physics_error}
+        return self._last_obs, reward, success, truncated, info
 
     def displace_object(self, offset_xy: Sequence[float]) -> None:
         """Move the (first) object on the table by ``offset_xy`` metres, keeping it at rest.
