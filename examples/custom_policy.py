@@ -54,6 +54,11 @@ class MLPChunkPolicy(ChunkPolicy):
         self.body = nn.Sequential(nn.Linear(shape_meta.state_dim + P * (A + 1), H), nn.ReLU(),
                                   nn.Linear(H, H), nn.ReLU())
         self.head = nn.Linear(H, P * A)
+        # The prefix and mask inputs start at zero weight. Pretraining never feeds them (no
+        # gradient), so the base ignores a prefix exactly and REMAC's LoRA learns its use from
+        # zero; random weights there would add noise the base never learnt to cancel.
+        with torch.no_grad():
+            self.body[0].weight[:, shape_meta.state_dim:] = 0.0
 
     def _chunk(self, state, prefix=None, delay=0):
         B, P, A = state.shape[0], self.chunk_size, self.action_dim
@@ -91,10 +96,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--data", default=None, help="dataset directory (generated when short)")
     ap.add_argument("--out", default=None, help="where the evaluation results go")
     ap.add_argument("--workers", type=int, default=2, help="processes for generation and eval")
+    ap.add_argument("--no-anneal", action="store_true",
+                    help="remac.anneal_delays=false: d ~ U{0..q_max} from the start (not the paper's)")
     args = ap.parse_args(argv)
 
     import lightning as L
 
+    from remac_ft.checkpoint import save_policy
     from remac_ft.config.loader import load_config
     from remac_ft.config.schema import OptimConfig, RemacConfig, TrainConfig
     from remac_ft.data.dataset import ChunkDataModule, batch_obs
@@ -129,8 +137,8 @@ def main(argv=None) -> dict:
     base = policy.eval()
 
     # REMAC: LoRA on a copy (peft adapts the module in place), masked + delta losses
-    remac_cfg = RemacConfig(q_max=4, train=TrainConfig(max_steps=remac_steps, optim=OptimConfig(
-        lr=5e-4, warmup_steps=min(100, remac_steps))))
+    remac_cfg = RemacConfig(q_max=4, anneal_delays=not args.no_anneal, train=TrainConfig(
+        max_steps=remac_steps, optim=OptimConfig(lr=5e-4, warmup_steps=min(100, remac_steps))))
     module = RemacModule(copy.deepcopy(base).train(), remac_cfg, total_steps=remac_steps,
                          dataset_size=len(dm.train_set))
     trainer(remac_steps).fit(module, datamodule=dm)  # only the LoRA parameters train
@@ -144,6 +152,8 @@ def main(argv=None) -> dict:
         gap = (merged.predict_chunk(batch_obs(batch), None, 0, method="none") - adapted).abs().max().item()
     print(f"merged {type(merged).__name__} vs adapted: max |diff| = {gap:.1e}")
     assert gap < 1e-4, gap
+    for name, p in (("base", base), ("merged", merged)):  # plain checkpoints: load_policy reads them
+        save_policy(out / name, p, dm.stats)
 
     # evaluate: the harness's async protocol, every method on the same seeds
     cfg = load_config(["policy=mlp_chunk", "policy.chunk_size=16", "eval.methods=naive,remac",

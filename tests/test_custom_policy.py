@@ -41,6 +41,8 @@ def test_example_runs_at_smoke_size(demos, tmp_path):
     assert out["policies"] == {"base": "mlp_chunk", "remac": "mlp_chunk"}
     assert {(c["method"], c["delay"], c["horizon"]) for c in out["cells"]} == {("naive", 2, 8), ("remac", 2, 8)}
     assert all(c["episodes"] == 2 for c in out["cells"])
+    for name in ("base", "merged"):  # plain checkpoints of the example's own class
+        assert json.loads((tmp_path / name / "config.json").read_text())["policy_type"] == "mlp_chunk"
 
 
 def _forget(policy_type: str, *modules: str) -> None:
