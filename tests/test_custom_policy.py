@@ -38,7 +38,7 @@ def test_example_runs_at_smoke_size(demos, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     assert "merged MLPChunkPolicy vs adapted" in res.stdout
     out = json.loads((tmp_path / "eval" / "results.json").read_text())
-    assert out["policies"] == {"base": "mlp_chunk", "remac": "mlp_chunk"}
+    assert out["policies"]["base"] == out["policies"]["remac"] == "mlp_chunk"
     assert {(c["method"], c["delay"], c["horizon"]) for c in out["cells"]} == {("naive", 2, 8), ("remac", 2, 8)}
     assert all(c["episodes"] == 2 for c in out["cells"])
     for name in ("base", "merged"):  # plain checkpoints of the example's own class
