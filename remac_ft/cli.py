@@ -82,6 +82,8 @@ commands:
   fit             pretrain if needed, REMAC-finetune, eval -> RUN/remac, RUN/eval_fit
   merge           fold the LoRA adapter into a plain checkpoint
   eval            evaluate execution methods under inference delay
+  serve           serve a policy over gRPC for a robot client (loopback by default)
+  robot           run the simulated robot on wall-clock time against a policy server
 
 {COMMON_KEYS}
 
@@ -285,8 +287,12 @@ examples:
 """,
 }
 HELP["validate"] = HELP["validate"].replace("{sections}", _sections())
+from remac_ft.deploy.cli import ROBOT_HELP, SERVE_HELP  # noqa: E402  (text only: no grpc import)
 
-COMMANDS = ("ls", "validate", "data generate", "data info", "data export", "pretrain", "fit", "merge", "eval")
+HELP["serve"], HELP["robot"] = SERVE_HELP, ROBOT_HELP
+
+COMMANDS = ("ls", "validate", "data generate", "data info", "data export", "pretrain", "fit", "merge", "eval",
+            "serve", "robot")
 
 
 # ----------------------------------------------------------------------------- commands
@@ -467,6 +473,9 @@ HANDLERS = {
     "fit": _run("remac_ft.remac.fit", "run_fit", "fit"),
     "merge": _run("remac_ft.remac.merge", "run_merge", "merge", require_ckpt=True),
     "eval": _run("remac_ft.execution.evaluate", "run_eval", "eval", require_ckpt=True),
+    # networked inference: their own key=value keys (remac_ft.deploy.cli), not a recipe
+    "serve": lambda args: _lazy("remac_ft.deploy.cli", "cmd_serve")(args),
+    "robot": lambda args: _lazy("remac_ft.deploy.cli", "cmd_robot")(args),
 }
 
 
