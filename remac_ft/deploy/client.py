@@ -96,7 +96,7 @@ class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 5,
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
-                 deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 1.0), max_outstanding: int = 3,
+                 deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
                  connect_timeout_s: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
                  client_name: str = "remac-ft robot"):
         self.address, self.spec = address, spec
@@ -185,7 +185,9 @@ class RobotClient:
 
     def _send(self, req: pb.ChunkRequest, n: int) -> dict:
         call = {"tick": int(req.tick), "sent": time.perf_counter(), "done": None, "n": n}
-        fut = self.stub.Predict.future(req, timeout=self.deadline, metadata=self.metadata)
+        # wait_for_ready: while the server is down the call waits for the channel to reconnect
+        # (up to the deadline) instead of failing at once, so it goes out the moment it is back
+        fut = self.stub.Predict.future(req, timeout=self.deadline, metadata=self.metadata, wait_for_ready=True)
 
         def stamp(_f, c=call):
             c["done"] = time.perf_counter()
@@ -269,11 +271,12 @@ class RobotClient:
                     if code in (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.INVALID_ARGUMENT,
                                 grpc.StatusCode.PERMISSION_DENIED):
                         raise Refused(f"the server refused a query: {msg}") from None
-                    if code == grpc.StatusCode.FAILED_PRECONDITION:
-                        self.hello = None  # unknown session: the server restarted
                     if outage is None:
-                        outage = {"start_tick": t, "start_s": now - start, "error": msg}
-                    retry_at, wait = now + wait, min(2 * wait, self.backoff_max)
+                        outage = {"start_tick": t, "start_s": now - start, "start_wall": time.time(), "error": msg}
+                    if code == grpc.StatusCode.FAILED_PRECONDITION:
+                        self.hello = None  # unknown session: the server restarted; handshake at once
+                    else:
+                        retry_at, wait = now + wait, min(2 * wait, self.backoff_max)
                     continue
                 if reply.superseded:
                     log.superseded += 1
@@ -299,7 +302,7 @@ class RobotClient:
                 handshake = None
             if self.hello is None and handshake is None and now >= retry_at:
                 handshake = self.stub.Handshake.future(self._hello_request(), timeout=self.deadline,
-                                                       metadata=self.metadata)
+                                                       metadata=self.metadata, wait_for_ready=True)
 
             # splice in the newest chunk that has arrived by this tick; discard late ones
             arrived = sorted([r for r in ready if r[0] <= tick_time], key=lambda r: r[1])
@@ -314,7 +317,7 @@ class RobotClient:
                 log.queries.append({"tick": q_tick, "used": t, "delay": d, "estimate": est, "latency_s": lat,
                                     "compute_s": comp})
                 if outage is not None:
-                    outage.update(end_tick=t, recover_s=(now - start) - outage["start_s"])
+                    outage.update(end_tick=t, end_wall=time.time(), recover_s=(now - start) - outage["start_s"])
                     log.faults.append(outage)
                     outage = None
                 wait = self.backoff0
@@ -331,7 +334,8 @@ class RobotClient:
                 if pending:
                     log.retries += 1
                     if outage is None:
-                        outage = {"start_tick": t, "start_s": now - start, "error": "no reply (server stalled?)"}
+                        outage = {"start_tick": t, "start_s": now - start, "start_wall": time.time(),
+                                  "error": "no reply (server stalled?)"}
                 s = t - cur_offset
                 plen = p - s
                 prefix = None
@@ -362,7 +366,7 @@ class RobotClient:
         if handshake is not None:
             handshake.cancel()
         if outage is not None:
-            outage.update(end_tick=None, recover_s=None)
+            outage.update(end_tick=None, end_wall=None, recover_s=None)
             log.faults.append(outage)
         for f in log.faults:
             end = f["end_tick"] if f["end_tick"] is not None else int(steps)
