@@ -237,6 +237,8 @@ def report(args) -> None:
                    "mean_true_delay": c["mean_true_delay"], "source": str(d)}
             rows.append(row)
             sims[(c["method"], c["delay"])] = row
+    order = {m: i for i, m in enumerate(args.methods.split(","))}
+    real_cells.sort(key=lambda r: (order.get(r["method"], 99), r["injected_latency_s"]))
     kills = [json.loads(f.read_text()) for f in sorted(work.glob("kill_*.json"))]
     print(f"{'method':<7} {'injected':>8} {'d med':>5} {'d mean':>6} {'lat p50':>8} {'comp p50':>8} "
           f"{'starved':>7} {'late':>4}  serve+robot          simulated (window_max, same d)")

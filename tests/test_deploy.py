@@ -224,6 +224,8 @@ def test_two_robots_at_once_are_each_served_their_own_chunks(server):
         c = client(srv, horizon=8, injected_latency=0.03)
         try:
             logs[i] = c.run(robots[i], 50, seed=i)
+        except BaseException as ex:  # shown by the assertion below
+            logs[i] = ex
         finally:
             c.close()
 
@@ -231,9 +233,25 @@ def test_two_robots_at_once_are_each_served_their_own_chunks(server):
     [t.start() for t in th]
     [t.join(30) for t in th]
     for r, log in zip(robots, logs):
-        assert log is not None and len(r.sent) == 50 and len(log.queries) >= 3
+        assert hasattr(log, "queries"), log
+        assert len(r.sent) == 50 and len(log.queries) >= 3, (len(r.sent), log.queries)
         used = {q["tick"] for q in log.queries}
-        assert all(chunk_tick(a, t) in used for t, a in enumerate(r.sent))
+        bad = [(t, chunk_tick(a, t)) for t, a in enumerate(r.sent) if chunk_tick(a, t) not in used]
+        assert not bad, (bad, log.queries)
+
+
+def test_a_robot_over_max_sessions_is_refused_with_a_message():
+    sp, _ = served()
+    srv = PolicyServer(sp, "127.0.0.1", 0, max_sessions=1, log=lambda m: None)
+    try:
+        first = client(srv)
+        first.connect()
+        with pytest.raises(Refused, match=r"server busy: 1 robots connected \(max_sessions=1\)"):
+            client(srv).connect()
+        first.close()  # Bye frees the slot
+        client(srv).connect()
+    finally:
+        srv.stop(None)
 
 
 def test_server_killed_in_process_client_holds_and_resumes(server):
@@ -303,6 +321,7 @@ def _serve(ckpt, port) -> subprocess.Popen:
                              f"port={port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
 
 
+@pytest.mark.slow
 def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp_path):
     from remac_ft.envs.aloha import AlohaEnv
     from remac_ft.execution.realtime import SimRobot
