@@ -16,7 +16,8 @@ median delay each latency measured to, where that d is valid for the simulator
 with SIGKILL at tick ``--kill-tick`` and restarted at once; reports ticks held, the
 seconds from the kill to the next chunk in use, and from the restarted server's
 "listening" line to that chunk (the client's own reconnect cost).
-Every step skips what is already in ``--work``; everything is wall-clock, so the load on
+Every step skips what is already in ``--work`` (move a cell to ``--work``/earlier/ or
+/overlapped/ to measure it again: ``report`` keeps those in the file, marked); everything is wall-clock, so the load on
 the machine shows in the compute latency (recorded in each file).
 """
 
@@ -216,16 +217,31 @@ def kill(args) -> None:
 def report(args) -> None:
     work = Path(args.work)
     rows, real_cells, sims = [], [], {}
-    for f in sorted(work.glob("real_*ms.json")):
-        res = json.loads(f.read_text())
-        r = dict(res["rows"][0])
-        eps = res["episodes"]
-        r.update(variant=f"serve+robot, injected {r['injected_latency_s'] * 1000:.0f} ms",
-                 latency_ms_p50=float(sorted(e["latency_ms_p50"] for e in eps)[len(eps) // 2]),
-                 compute_ms_p50=float(sorted(e["compute_ms_p50"] for e in eps)[len(eps) // 2]),
-                 wall_s=res.get("wall_s"), load_average=res.get("load_average"), source=str(f))
-        rows.append(r)
-        real_cells.append(r)
+    # earlier/: cells measured again (heavier contention then); overlapped/: cells that ran beside
+    # this session's own tests. Both are kept in the results file, marked, and left out of the table.
+    tags = {work: "", work / "earlier": " (earlier, heavier contention)",
+            work / "overlapped": " (overlapped with other runs of ours)"}
+    for folder, tag in tags.items():
+        for f in sorted(folder.glob("real_*ms.json")):
+            res = json.loads(f.read_text())
+            r = dict(res["rows"][0])
+            eps = res["episodes"]
+            r.update(variant=f"serve+robot, injected {r['injected_latency_s'] * 1000:.0f} ms{tag}",
+                     latency_ms_p50=float(sorted(e["latency_ms_p50"] for e in eps)[len(eps) // 2]),
+                     compute_ms_p50=float(sorted(e["compute_ms_p50"] for e in eps)[len(eps) // 2]),
+                     wall_s=res.get("wall_s"), load_average=res.get("load_average"), source=str(f))
+            rows.append(r)
+            if not tag:
+                real_cells.append(r)
+    for d in sorted(work.glob("earlier/sim_*/results.json")):
+        res = json.loads(d.read_text())
+        for c in res["cells"]:
+            lo, hi = c["success_ci"]
+            rows.append({"task": res["task"]["name"], "variant": "simulated executor (window_max), for an earlier cell",
+                         "policy": res["policies"]["remac" if c["method"].startswith("remac") else "base"],
+                         "method": c["method"], "d": c["delay"], "h": c["horizon"], "success": c["success_rate"],
+                         "ci_low": lo, "ci_high": hi, "episodes": c["episodes"], "seeds": res["seeds"],
+                         "mean_true_delay": c["mean_true_delay"], "source": str(d)})
     for d in sorted(work.glob("sim_*/results.json")):
         res = json.loads(d.read_text())
         for c in res["cells"]:

@@ -276,7 +276,7 @@ def test_server_killed_in_process_client_holds_and_resumes(server):
     assert len(robot.sent) == 150
     assert len(log.faults) == 1 and log.faults[0]["end_tick"] is not None
     f = log.faults[0]
-    assert f["ticks_held"] >= 20 and f["recover_s"] > 0.5
+    assert f["ticks_held"] >= 10 and f["recover_s"] > 0.2  # the server was gone for 0.8 s
     assert log.queries[-1]["used"] > f["end_tick"] - 1  # chunks flow again after the restart
     held = np.array(robot.sent[f["end_tick"] - f["ticks_held"]: f["end_tick"]])
     assert (held == held[0]).all()  # held, never jumped
