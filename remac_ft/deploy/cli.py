@@ -41,7 +41,7 @@ network). Ctrl-C stops it cleanly.
 
 keys:
   ckpt=RUN              run directory (base/, remac/), REMAC output dir, or a (merged) checkpoint
-  method=NAME           naive | rtc | remac | remac+rtc | remac+naive | bid | remac+bid
+  method=NAME           naive | rtc | remac | remac+rtc | remac+naive | bid | remac+bid | ttrtc
   host=127.0.0.1        address to bind (0.0.0.0: every interface, an explicit choice)
   port=50051            TCP port (0: pick a free one, printed at start)
   token=SECRET          shared token every call must carry (or $REMAC_FT_TOKEN)

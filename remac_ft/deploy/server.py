@@ -263,13 +263,15 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     run = load_run(ckpt)
     base = PolicyRunner(*run.base, device=device) if run.base is not None else None
     remac = PolicyRunner(*run.remac, device=device) if run.remac is not None else None
+    tt = getattr(run, "ttrtc", None)  # a training-time RTC finetune, where the run has one
+    ttrtc = PolicyRunner(*tt, device=device) if tt is not None else None
     recipe = run.recipe or {}
     sampling = dict(recipe.get("sampling") or {})
     sampling.update({k: v for k, v in (run.sampling or {}).items() if v is not None})
     kw = {"num_steps": num_steps if num_steps is not None else sampling.get("num_steps"),
           "init": sampling.get("init", "prefix"),
           "rtc_beta": float(rtc_beta if rtc_beta is not None else (recipe.get("eval") or {}).get("rtc_beta", 5.0))}
-    strategy = make_strategy(method, base, remac, **kw)
+    strategy = make_strategy(method, base, remac, ttrtc=ttrtc, **kw)
     if strategy.schedule != "async" or strategy.ensemble:
         raise ValueError(f"method {method!r} cannot be served: the robot client executes the latest chunk "
                          "asynchronously (serve naive, rtc, remac, remac+rtc, bid, ...)")
@@ -277,4 +279,6 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     task = run.task
     return ServedPolicy(strategy, state_layout(task["name"], task["obs"]), float(DT),
                         weights_fingerprint(strategy.runner.policy.state_dict()),
-                        tuple(sm.cameras), tuple(sm.image_size) if sm.cameras else (), run.q_max or 0)
+                        tuple(sm.cameras), tuple(sm.image_size) if sm.cameras else (),
+                        {id(remac): run.q_max, id(ttrtc): getattr(run, "ttrtc_q_max", None)}.get(
+                            id(strategy.runner)) or 0)
