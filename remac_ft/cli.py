@@ -149,7 +149,7 @@ Roll out the scripted demonstrator, replay it in the joint-space task and keep t
 successful episodes (ACT's HDF5 layout, one file each). Resumes an interrupted run.
 
 main keys:
-  task=transfer_cube|insertion   (task.name)
+  task=transfer_cube|insertion|transfer_cube_moving   (task.name)
   episodes=N                     successful episodes to keep (data.episodes)
   out=DIR                        default data.dir = data/<task>_<obs>
   seed=N                         data seed (data.seed); env seeds are seed*100000 + k
@@ -158,12 +158,16 @@ main keys:
   image_size=120x160             (task.image_size)
   workers=N                      worker processes (data.workers)
   noise=X                        demonstrator xyz jitter (data.noise)
+  strategies=ref,high            multimodal demonstrator: a strategy per episode, from its seed
+                                 (data.strategies; remac_ft/variants/catalog.py lists them)
+  data.action_noise_std=X        Gaussian noise on executed joint actions (rad; gripper 0-1 units)
   task.episode_len=400
 
 examples:
   remac-ft data generate task=transfer_cube episodes=50 out=data/transfer_cube_state seed=0
   remac-ft data generate task=transfer_cube obs=pixels cameras=top image_size=120x160 episodes=50
   remac-ft data generate recipe=act_insertion
+  remac-ft data generate task=transfer_cube_moving strategies=ref,high,far data.action_noise_std=0.02
 """,
     "data info": """\
 usage: remac-ft data info path=DIR
@@ -403,7 +407,9 @@ def _info_hdf5(d: Path) -> None:
     from remac_ft.data.episodes import episode_files, read_episode
 
     files = episode_files(d)
-    lengths = [len(read_episode(f, load_images=False)) for f in files]
+    eps = [read_episode(f, load_images=False) for f in files]
+    lengths = [len(ep) for ep in eps]
+    strategies = [str(ep.attrs["strategy"]) for ep in eps if "strategy" in ep.attrs]
     first = read_episode(files[0])
     print(f"dataset:   {d}")
     print(f"episodes:  {len(files)}")
@@ -419,6 +425,9 @@ def _info_hdf5(d: Path) -> None:
         print(f"  images/{cam:<4} {arr.shape} {arr.dtype}")
     if first.attrs:
         print("attributes: " + ", ".join(f"{k}={v}" for k, v in sorted(first.attrs.items())))
+    if strategies:  # multimodal demonstrations (remac_ft.variants): episodes per strategy
+        counts = {k: strategies.count(k) for k in sorted(set(strategies))}
+        print("strategies: " + ", ".join(f"{k} {n}" for k, n in counts.items()))
     mpath = d / "manifest.json"
     if mpath.exists():
         m = json.loads(mpath.read_text())

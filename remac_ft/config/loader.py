@@ -52,6 +52,7 @@ seed=N          eval.seed                    eval
 workers=N       data.workers                 data generate
 workers=N       eval.workers                 eval
 noise=X         data.noise                   data generate
+strategies=A,B  data.strategies              data generate
 path=DIR        data.dir                     data info, data export
 format=F        data.format                  data info, data export
 fps=N           data.fps                     data export
@@ -95,7 +96,7 @@ class ConfigError(ValueError):
 
 # ----------------------------------------------------------------------------- constants
 
-TASKS = ("transfer_cube", "insertion")
+TASKS = ("transfer_cube", "insertion", "transfer_cube_moving")
 OBS_MODES = tuple(STATE_LAYOUTS)
 # a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)
 CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
@@ -128,7 +129,7 @@ COMMON_ALIASES = {
 }
 COMMAND_ALIASES = {
     "data generate": {"episodes": "data.episodes", "seed": "data.seed", "workers": "data.workers",
-                      "noise": "data.noise"},
+                      "noise": "data.noise", "strategies": "data.strategies"},
     "eval": {"episodes": "eval.episodes", "seed": "eval.seed", "workers": "eval.workers"},
     "data info": {"path": "data.dir", "format": "data.format"},
     "data export": {"path": "data.dir", "format": "data.format", "fps": "data.fps"},
@@ -614,6 +615,7 @@ def validate(cfg: DictConfig) -> None:
         _positive(f"{sec}.val_every", tc.val_every)
         _one_of(f"{sec}.optim.schedule", tc.optim.schedule, LR_SCHEDULES)
     _one_of("logger", cfg.logger, LOGGERS)
+    _check_variants(cfg)
 
     r = cfg.remac
     _positive("remac.lora_rank", r.lora_rank)
@@ -716,6 +718,20 @@ def _check_policy_types(cfg: DictConfig, config_class) -> None:
             continue
         if not ok:
             raise ConfigError(f"policy.{name} expects {tname}, got {value!r} ({config_class.__name__})")
+
+
+def _check_variants(cfg: DictConfig) -> None:
+    """The delay-sensitive variants' keys (remac_ft.variants): noise levels and strategies."""
+    from remac_ft.variants.catalog import check_strategies
+
+    for key in ("data.noise", "data.action_noise_std", "eval.action_noise_std"):
+        v = OmegaConf.select(cfg, key)
+        if v < 0:
+            raise ConfigError(f"{key} is a standard deviation and must be >= 0, got {v} (0 turns the noise off)")
+    try:
+        check_strategies(cfg.task.name, list(cfg.data.strategies))
+    except ValueError as e:
+        raise ConfigError(f"data.strategies: {e}") from None
 
 
 def check_eval_pairs(delays: list[int], horizons, P: int) -> None:

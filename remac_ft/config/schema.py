@@ -14,7 +14,7 @@ from typing import Any, List, Optional
 
 @dataclass
 class TaskConfig:
-    name: str = "transfer_cube"  # transfer_cube | insertion
+    name: str = "transfer_cube"  # transfer_cube | insertion | transfer_cube_moving (remac_ft.variants)
     obs: str = "state"  # state | state_noqvel | pixels (remac_ft.envs.layouts.STATE_LAYOUTS)
     cameras: List[str] = field(default_factory=lambda: ["top"])
     image_size: List[int] = field(default_factory=lambda: [120, 160])
@@ -27,6 +27,12 @@ class DataConfig:
     episodes: int = 50
     seed: int = 0  # data-generation seed (remac_ft.seeds.data_seed)
     noise: float = 0.0  # scripted demonstrator xyz jitter (ACT's inject_noise uses 0.01)
+    # multimodal demonstrations: the strategy mixture, one drawn per episode from its seed
+    # (remac_ft.variants.catalog.STRATEGIES; [] = the task's original single demonstrator)
+    strategies: List[str] = field(default_factory=list)
+    # Gaussian noise on every executed action of the recorded (joint-space) replay: radians
+    # for the joints, normalized [0, 1] units for the grippers (as eval.action_noise_std)
+    action_noise_std: float = 0.0
     workers: int = 2
     val_fraction: float = 0.1
     split_seed: int = 0

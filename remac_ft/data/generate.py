@@ -6,6 +6,14 @@ Seeds are tried in order (``remac_ft.seeds.data_seed``) and the first ``episodes
 successful ones are kept, so the kept set depends on the seed alone, not on the number
 of workers or on interruptions. A rerun resumes: finished episodes and the tried seeds
 recorded in ``manifest.json`` are kept.
+
+Delay-sensitive variants (``remac_ft.variants``): ``strategies`` draws one strategy of a
+multimodal closed-loop demonstrator per episode from its seed (recorded as the episode's
+``strategy`` attribute and in the manifest); ``action_noise_std`` adds Gaussian noise to
+every executed action of the joint-space replay -- joint positions in radians, the two
+gripper entries in their normalized [0, 1] units, the same space and units as
+``eval.action_noise_std`` -- while the recorded action stays the demonstrator's clean
+command, so the policy learns the correction back to the plan from the perturbed states.
 """
 
 from __future__ import annotations
@@ -36,6 +44,8 @@ class GenerateSpec:
     image_size: tuple[int, int] = (120, 160)
     episode_len: int = 400
     noise: float = 0.0
+    strategies: tuple[str, ...] = ()
+    action_noise_std: float = 0.0
     workers: int = 2
     max_tries_factor: int = 4
 
@@ -49,6 +59,7 @@ class GenerateSpec:
             task=cfg.task.name, episodes=int(cfg.data.episodes), seed=int(cfg.data.seed),
             obs_mode=data_obs(cfg.task.obs), cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
             episode_len=int(cfg.task.episode_len), noise=float(cfg.data.noise), workers=int(cfg.data.workers),
+            strategies=tuple(cfg.data.strategies), action_noise_std=float(cfg.data.action_noise_std),
         )
 
 
@@ -73,10 +84,17 @@ def record_episode(spec: GenerateSpec, env_seed: int) -> tuple[Episode, float, f
     from gym_aloha.constants import normalize_puppet_gripper_position
 
     from remac_ft.data.scripted import SCRIPTED_POLICIES
+    from remac_ft.variants.catalog import noise_rng, pick_strategy
+    from remac_ft.variants.demonstrators import make_demonstrator
 
     ee_env, env = _envs(spec)
     obs, _ = ee_env.reset(env_seed)
-    policy = SCRIPTED_POLICIES[spec.task](spec.noise, np.random.default_rng(env_seed))
+    strategy = pick_strategy(spec.strategies, env_seed)
+    if strategy is None and spec.task in SCRIPTED_POLICIES:  # the original single demonstrator
+        policy = SCRIPTED_POLICIES[spec.task](spec.noise, np.random.default_rng(env_seed))
+    else:
+        strategy = strategy or "ref"
+        policy = make_demonstrator(spec.task, strategy, spec.noise, np.random.default_rng(env_seed))
     joint_traj, ctrl = [obs["qpos"].copy()], [obs["gripper_ctrl"].copy()]
     ee_rewards = []
     for _ in range(spec.episode_len):
@@ -92,6 +110,7 @@ def record_episode(spec: GenerateSpec, env_seed: int) -> tuple[Episode, float, f
     actions[:, 13] = normalize_puppet_gripper_position(c[:, 2])
 
     obs, _ = env.reset(env_seed)
+    rng = noise_rng(env_seed)
     rec: dict[str, list] = {"qpos": [], "qvel": [], "env_state": [], "reward": []}
     images: dict[str, list] = {cam: [] for cam in env.cameras}
     for t in range(spec.episode_len):
@@ -100,7 +119,10 @@ def record_episode(spec: GenerateSpec, env_seed: int) -> tuple[Episode, float, f
         rec["env_state"].append(obs["env_state"])
         for cam in env.cameras:
             images[cam].append(obs["images"][cam])
-        obs, r, *_ = env.step(actions[t])
+        executed = actions[t]
+        if spec.action_noise_std > 0:
+            executed = executed + rng.normal(0.0, spec.action_noise_std, size=executed.shape)
+        obs, r, *_ = env.step(executed)
         rec["reward"].append(r)
     ep = Episode(
         action=actions.astype(np.float32),
@@ -116,6 +138,8 @@ def record_episode(spec: GenerateSpec, env_seed: int) -> tuple[Episode, float, f
             "obs_mode": spec.obs_mode,
             "cameras": ",".join(env.cameras),
             "scripted_max_reward": float(max(ee_rewards)),
+            **({"strategy": strategy} if strategy is not None else {}),
+            **({"action_noise_std": spec.action_noise_std} if spec.action_noise_std > 0 else {}),
         },
     )
     return ep, float(max(ee_rewards)), float(ep.reward.max())
@@ -124,13 +148,19 @@ def record_episode(spec: GenerateSpec, env_seed: int) -> tuple[Episode, float, f
 def _worker(args):
     spec, env_seed, out_dir = args
     t0 = time.time()
-    ep, ee_max, replay_max = record_episode(spec, env_seed)
+    from dm_control.rl.control import PhysicsError
+
+    try:
+        ep, ee_max, replay_max = record_episode(spec, env_seed)
+    except PhysicsError:  # an unstable rollout (e.g. the cube jammed into a finger) is a failure
+        return env_seed, False, False, None, time.time() - t0, None
+    strategy = ep.attrs.get("strategy")
     success = replay_max >= 4
     tmp = None
     if success:
         tmp = Path(out_dir) / f".seed{env_seed}.hdf5.part"
         write_episode(tmp, ep)  # atomic write of the staging file; renamed by the parent
-    return env_seed, ee_max >= 4, success, str(tmp) if tmp else None, time.time() - t0
+    return env_seed, ee_max >= 4, success, str(tmp) if tmp else None, time.time() - t0, strategy
 
 
 def _load_manifest(out: Path) -> dict:
@@ -151,13 +181,15 @@ def generate(spec: GenerateSpec, out: str | Path, progress: bool = True) -> dict
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     m = _load_manifest(out)
-    if m.get("spec") and {k: m["spec"][k] for k in ("task", "seed", "obs_mode")} != {
-        "task": spec.task, "seed": spec.seed, "obs_mode": spec.obs_mode
-    }:
+    same = {"task": spec.task, "seed": spec.seed, "obs_mode": spec.obs_mode,
+            "strategies": list(spec.strategies), "action_noise_std": spec.action_noise_std}
+    defaults = {"strategies": [], "action_noise_std": 0.0}  # manifests written before these keys
+    if m.get("spec") and {k: m["spec"].get(k, defaults.get(k)) for k in same} != same:
         raise ValueError(
             f"{out} already holds a dataset made with {m['spec']}; choose another out= or delete it"
         )
-    m["spec"] = {**asdict(spec), "cameras": list(spec.cameras), "image_size": list(spec.image_size)}
+    m["spec"] = {**asdict(spec), "cameras": list(spec.cameras), "image_size": list(spec.image_size),
+                 "strategies": list(spec.strategies)}
     for stale in out.glob(".seed*.part"):
         stale.unlink()
     kept = []
@@ -180,7 +212,7 @@ def generate(spec: GenerateSpec, out: str | Path, progress: bool = True) -> dict
     if len(kept) < spec.episodes:
         ctx = mp.get_context("spawn")
         with ctx.Pool(max(1, spec.workers)) as pool:
-            for env_seed, ee_ok, ok, tmp, _ in pool.imap(_worker, [(spec, s, str(out)) for s in todo]):
+            for env_seed, ee_ok, ok, tmp, _, strategy in pool.imap(_worker, [(spec, s, str(out)) for s in todo]):
                 if len(kept) >= spec.episodes:
                     if tmp:
                         Path(tmp).unlink(missing_ok=True)
@@ -192,6 +224,8 @@ def generate(spec: GenerateSpec, out: str | Path, progress: bool = True) -> dict
                     os.replace(tmp, out / f"episode_{len(kept)}.hdf5")
                     kept.append(env_seed)
                     m["kept"] = kept
+                    if strategy is not None:
+                        m.setdefault("strategy", {})[str(env_seed)] = strategy
                     bar.update(1)
                 _save_manifest(out, m)
                 if len(kept) >= spec.episodes:

@@ -34,6 +34,10 @@ from gym_aloha.tasks.sim_end_effector import (  # noqa: E402
 from gym_aloha.utils import sample_box_pose, sample_insertion_pose  # noqa: E402
 
 from remac_ft.envs.layouts import STATE_LAYOUTS  # noqa: E402
+from remac_ft.variants.conveyor import (  # noqa: E402
+    MovingTransferCubeEndEffectorTask,
+    MovingTransferCubeTask,
+)
 
 ACTION_DIM = 14
 QPOS_DIM = 14
@@ -71,6 +75,17 @@ TASKS: dict[str, TaskSpec] = {
         TransferCubeEndEffectorTask,
         sample_box_pose,
         7,
+    ),
+    # the cube rides a platform on a random path until a finger touches it
+    # (remac_ft.variants.conveyor); env_state = cube pose (7) + linear velocity (3)
+    "transfer_cube_moving": TaskSpec(
+        "transfer_cube_moving",
+        "bimanual_viperx_transfer_cube.xml",
+        "bimanual_viperx_end_effector_transfer_cube.xml",
+        MovingTransferCubeTask,
+        MovingTransferCubeEndEffectorTask,
+        sample_box_pose,
+        10,
     ),
     "insertion": TaskSpec(
         "insertion",
@@ -112,13 +127,23 @@ class _ObservationMixin:
         h, w = self.image_size
         return {cam: physics.render(height=h, width=w, camera_id=cam) for cam in self.cameras}
 
+    def _env_state(self, physics) -> np.ndarray:
+        state = physics.data.qpos.copy()[16:]
+        extra = getattr(self, "extra_env_state", None)  # task variants (remac_ft.variants)
+        return state if extra is None else np.concatenate([state, extra(physics)])
+
     def _observation(self, physics) -> dict:
         return {
             "qpos": self.get_qpos(physics),
             "qvel": self.get_qvel(physics),
-            "env_state": physics.data.qpos.copy()[16:],
+            "env_state": self._env_state(physics),
             "images": self._render_images(physics),
         }
+
+    def _init_dynamics(self, physics) -> None:
+        hook = getattr(self, "init_dynamics", None)  # task variants with moving objects
+        if hook is not None:
+            hook(physics)
 
 
 class JointTask(_ObservationMixin):
@@ -131,6 +156,7 @@ class JointTask(_ObservationMixin):
             physics.named.data.qpos[:16] = START_ARM_POSE
             np.copyto(physics.data.ctrl, START_ARM_POSE)
             physics.named.data.qpos[16:] = self.object_pose
+        self._init_dynamics(physics)
         base.Task.initialize_episode(self, physics)
 
     def get_observation(self, physics):
@@ -145,6 +171,7 @@ class EndEffectorTask(_ObservationMixin):
             raise RuntimeError("object_pose must be set before reset")
         self.initialize_robots(physics)
         np.copyto(physics.data.qpos[16:], self.object_pose)
+        self._init_dynamics(physics)
         base.Task.initialize_episode(self, physics)
 
     def get_observation(self, physics):
@@ -153,6 +180,8 @@ class EndEffectorTask(_ObservationMixin):
             "mocap_pose_left": np.concatenate([physics.data.mocap_pos[0], physics.data.mocap_quat[0]]).copy(),
             "mocap_pose_right": np.concatenate([physics.data.mocap_pos[1], physics.data.mocap_quat[1]]).copy(),
             "gripper_ctrl": physics.data.ctrl.copy(),
+            # privileged, for the demonstrators: a moving platform still carries the object
+            "object_carried": np.asarray(float(getattr(self, "carried", False))),
         }
 
 
@@ -226,6 +255,7 @@ class AlohaEnv:
         self.seed = int(seed)
         self._task.object_pose = np.asarray(self.spec.sample_pose(self.seed), dtype=np.float64)
         self._task.random.seed(self.seed)
+        self._task.episode_seed = self.seed  # read by task variants whose motion the seed fixes
         self.t = 0
         self.physics_error = None
         ts = self._env.reset()
@@ -275,7 +305,7 @@ class AlohaEnv:
         if self.obs_mode == "pixels":
             obs["images"] = {k: np.ascontiguousarray(v) for k, v in raw["images"].items()}
         if self.end_effector:
-            for k in ("mocap_pose_left", "mocap_pose_right", "gripper_ctrl"):
+            for k in ("mocap_pose_left", "mocap_pose_right", "gripper_ctrl", "object_carried"):
                 obs[k] = np.asarray(raw[k])
         return obs
 
