@@ -167,7 +167,7 @@ examples:
   remac-ft data generate task=transfer_cube episodes=50 out=data/transfer_cube_state seed=0
   remac-ft data generate task=transfer_cube obs=pixels cameras=top image_size=120x160 episodes=50
   remac-ft data generate recipe=act_insertion
-  remac-ft data generate task=transfer_cube_moving strategies=ref,high,far data.action_noise_std=0.02
+  remac-ft data generate task=transfer_cube_moving strategies=ref,high,near data.action_noise_std=0.02
 """,
     "data info": """\
 usage: remac-ft data info path=DIR

@@ -17,7 +17,7 @@ STRATEGIES: dict[str, dict[str, str]] = {
     "transfer_cube": {
         "ref": "ACT's plan: hand-over at (0, 0.50, 0.25) m",
         "high": "hand-over 8 cm higher, at (0, 0.50, 0.33) m",
-        "far": "hand-over 8 cm further out, at (0, 0.58, 0.25) m",
+        "near": "hand-over 6 cm nearer, at (0, 0.44, 0.25) m",
         "quick": "ACT's hand-over point, reached ~25 % sooner (faster pick and transfer)",
     },
     "insertion": {

@@ -34,7 +34,7 @@ class Plan:
 TRANSFER_CUBE_PLANS = {
     "ref": Plan((0.0, 0.5, 0.25)),
     "high": Plan((0.0, 0.5, 0.33)),
-    "far": Plan((0.0, 0.58, 0.25)),
+    "near": Plan((0.0, 0.44, 0.25)),
     "quick": Plan((0.0, 0.5, 0.25), time_scale=0.75),
 }
 INSERTION_PLANS = {
