@@ -1,0 +1,198 @@
+"""Calibration and tables of the delay-sensitive variants (SPEC section 8; remac_ft.variants).
+
+    python benchmarks/delay_sensitive.py --list            # the stages and what is done
+    python benchmarks/delay_sensitive.py pilot             # run (or resume) a stage
+    python benchmarks/delay_sensitive.py --report          # only rebuild the results file
+
+A stage is a list of *evaluations*: (policy run, method, d, the h list, eval overrides).
+Each one is a ``remac-ft eval`` (``run_eval``) into its own directory under the run,
+``RUN/eval_ds/<stage>_<tag>/results.json``; a finished one is skipped, so a stage can be
+stopped and resumed. The runs themselves are made beforehand with ``remac-ft pretrain``
+(the commands are in ``RUNS``); this script only evaluates and collects.
+
+Seeds: calibration (every choice of noise, mixture, motion) uses the *validation*
+evaluation seeds ``eval.seed=VALIDATION_EVAL_SEED``; final tables use
+``eval.seed=TEST_EVAL_SEED``, which nothing was tuned on. Both ranges are disjoint from the
+data seeds (``remac_ft.seeds``).
+
+Rows of ``benchmarks/results/delay_sensitive.json``: one per (run, method, d, h) and one
+per (run, method, d) with ``h = "mean"`` (successes pooled over the evaluated h, one Wilson
+interval: ``remac_ft.execution.metrics.mean_over_horizons``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+OUT = ROOT / "benchmarks" / "results" / "delay_sensitive.json"
+VALIDATION_EVAL_SEED = 1
+TEST_EVAL_SEED = 2
+
+
+@dataclass(frozen=True)
+class Run:
+    recipe: str
+    run_dir: str  # relative to the repository root
+    seed: int  # training seed
+    pretrain: str  # the command that makes it
+
+
+RUNS = {
+    "flow_pilot": Run("flow_transfer_cube_dyn", "runs/pilot_flow_dyn", 0,
+                      "remac-ft pretrain recipe=flow_transfer_cube_dyn pretrain.max_steps=3000 "
+                      "pretrain.val_every=500 run_dir=runs/pilot_flow_dyn"),
+    "diffusion_pilot": Run("diffusion_transfer_cube_dyn", "runs/pilot_diffusion_dyn", 0,
+                           "remac-ft pretrain recipe=diffusion_transfer_cube_dyn pretrain.max_steps=3000 "
+                           "pretrain.val_every=500 run_dir=runs/pilot_diffusion_dyn"),
+}
+
+
+@dataclass(frozen=True)
+class Eval:
+    run: str  # a key of RUNS
+    method: str
+    delay: int
+    horizons: tuple[int, ...]
+    overrides: tuple[str, ...] = ()
+    tag: str = ""  # names the overrides in the row's "variant"
+
+    def name(self) -> str:
+        hs = "-".join(map(str, self.horizons))
+        return f"{self.method.replace('+', '_')}_d{self.delay}_h{hs}" + (f"_{self.tag}" if self.tag else "")
+
+
+@dataclass
+class Stage:
+    note: str
+    evals: list[Eval]
+    episodes: int = 30
+    eval_seed: int = VALIDATION_EVAL_SEED
+    status: str = "pilot"
+    extra: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _pilot(run: str) -> list[Eval]:
+    return [
+        Eval(run, "sync", 0, (4, 8)),
+        Eval(run, "naive", 4, (4,)),
+        # which property makes the drop: the same cells without the execution noise
+        Eval(run, "sync", 0, (4,), ("eval.action_noise_std=0",), "no_noise"),
+        Eval(run, "naive", 4, (4,), ("eval.action_noise_std=0",), "no_noise"),
+    ]
+
+
+STAGES = {
+    "pilot": Stage("reduced bases (3000 steps), a few cells, validation seeds",
+                   _pilot("flow_pilot") + _pilot("diffusion_pilot")),
+}
+
+
+def _eval_dir(stage: str, ev: Eval) -> Path:
+    return ROOT / RUNS[ev.run].run_dir / "eval_ds" / f"{stage}_{ev.name()}"
+
+
+def _args(stage: str, st: Stage, ev: Eval) -> list[str]:
+    r = RUNS[ev.run]
+    return [f"recipe={r.recipe}", f"ckpt={ROOT / r.run_dir}", f"methods={ev.method}", f"delays={ev.delay}",
+            f"horizons={','.join(map(str, ev.horizons))}", f"eval.episodes={st.episodes}",
+            f"eval.seed={st.eval_seed}", "eval.num_envs=15", "eval.stop_on_success=true", f"out={_eval_dir(stage, ev)}", *st.extra, *ev.overrides]
+
+
+def run_stage(stage: str) -> None:
+    from remac_ft.config.loader import load_config
+    from remac_ft.execution.evaluate import run_eval
+
+    st = STAGES[stage]
+    for ev in st.evals:
+        if (_eval_dir(stage, ev) / "results.json").exists():
+            print(f"[done] {stage} {ev.run} {ev.name()}")
+            continue
+        if not (ROOT / RUNS[ev.run].run_dir / "base").exists():
+            print(f"[skip] {ev.run}: no base yet; make it with: {RUNS[ev.run].pretrain}")
+            continue
+        print(f"[eval] {stage} {ev.run} {ev.name()}", flush=True)
+        run_eval(load_config(_args(stage, st, ev), command="eval"))
+
+
+def collect() -> dict:
+    from remac_ft.execution.metrics import mean_over_horizons
+
+    rows, statuses = [], set()
+    for stage, st in STAGES.items():
+        for ev in st.evals:
+            f = _eval_dir(stage, ev) / "results.json"
+            if not f.exists():
+                continue
+            statuses.add(st.status)
+            res = json.loads(f.read_text())
+            r = RUNS[ev.run]
+            key = {"task": res["task"]["name"], "variant": f"{r.recipe.split('_', 1)[1]}" + (f"+{ev.tag}" if ev.tag else ""),
+                   "policy": res["policies"]["base"], "method": ev.method, "stage": stage,
+                   "eval_seed": st.eval_seed, "seeds": [r.seed], "run": r.run_dir,
+                   "action_noise_std": res["config"]["action_noise_std"]}
+            cells = [c for c in res["cells"] if c["method"] == ev.method]
+            for c in cells:
+                rows.append({**key, "d": c["delay"], "h": c["horizon"], "success": c["success_rate"],
+                             "ci_low": c["success_ci"][0], "ci_high": c["success_ci"][1],
+                             "episodes": c["episodes"], "switch_change": c.get("switch_change")})
+            if cells:
+                m = mean_over_horizons(cells)
+                rows.append({**key, "d": ev.delay, "h": "mean", "horizons": [c["horizon"] for c in cells],
+                             "success": m["success_rate"], "ci_low": m["success_ci"][0],
+                             "ci_high": m["success_ci"][1], "episodes": m["episodes"],
+                             "switch_change": m.get("switch_change")})
+    status = "final" if statuses == {"final"} else "pilot"
+    cmd = ("python benchmarks/delay_sensitive.py " + " ".join(STAGES) +
+           "  # after the pretrain commands of RUNS (benchmarks/delay_sensitive.py)")
+    return {"command": cmd, "status": status, "pretrain": {k: v.pretrain for k, v in RUNS.items()},
+            "validation_eval_seed": VALIDATION_EVAL_SEED, "test_eval_seed": TEST_EVAL_SEED, "rows": rows}
+
+
+def write(res: dict) -> None:
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    tmp = OUT.with_name(OUT.name + ".tmp")
+    tmp.write_text(json.dumps(res, indent=1) + "\n")
+    os.replace(tmp, OUT)
+
+
+def markdown(res: dict) -> str:
+    lines = ["| run | variant | method | d | h | success [95% Wilson] | episodes |", "|---|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        lines.append(f"| {r['run']} | {r['variant']} | {r['method']} | {r['d']} | {r['h']} | "
+                     f"{r['success']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}] | {r['episodes']} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("stages", nargs="*", help=f"stages to run: {', '.join(STAGES)}")
+    ap.add_argument("--list", action="store_true")
+    ap.add_argument("--report", action="store_true")
+    a = ap.parse_args(argv)
+    if a.list:
+        for name, st in STAGES.items():
+            done = sum((_eval_dir(name, ev) / "results.json").exists() for ev in st.evals)
+            print(f"{name}: {st.note}; {done}/{len(st.evals)} evaluations done")
+        return 0
+    bad = [s for s in a.stages if s not in STAGES]
+    if bad:
+        print(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}", file=sys.stderr)
+        return 2
+    for s in a.stages:
+        run_stage(s)
+        write(collect())  # after every stage, so an interrupted call keeps what is done
+    res = collect()
+    write(res)
+    print(markdown(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
