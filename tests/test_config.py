@@ -50,9 +50,10 @@ def test_recipe_loads_and_validates(name):
     cfg = load_config([f"recipe={name}"])
     assert cfg.name == name
     assert cfg.run_dir == f"runs/{name}"
-    assert cfg.data.dir == f"data/{cfg.task.name}_{cfg.task.obs}"
-    assert OmegaConf.is_struct(cfg)
     path = available_recipes()[name]
+    own_dir = (yaml.safe_load(path.read_text()).get("data") or {}).get("dir")  # variants name theirs
+    assert cfg.data.dir == (own_dir or f"data/{cfg.task.name}_{cfg.task.obs}")
+    assert OmegaConf.is_struct(cfg)
     lines = path.read_text().splitlines()
     assert lines[0].startswith("# ") and recipe_description(path)
     assert any("remac-ft" in ln and f"recipe={name}" in ln for ln in lines if ln.startswith("#"))
