@@ -105,12 +105,14 @@ def _args(stage: str, st: Stage, ev: Eval) -> list[str]:
             f"eval.seed={st.eval_seed}", "eval.num_envs=15", "eval.stop_on_success=true", f"out={_eval_dir(stage, ev)}", *st.extra, *ev.overrides]
 
 
-def run_stage(stage: str) -> None:
+def run_stage(stage: str, only: list[str] | None = None) -> None:
     from remac_ft.config.loader import load_config
     from remac_ft.execution.evaluate import run_eval
 
     st = STAGES[stage]
     for ev in st.evals:
+        if only and ev.run not in only:
+            continue
         if (_eval_dir(stage, ev) / "results.json").exists():
             print(f"[done] {stage} {ev.run} {ev.name()}")
             continue
@@ -175,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("stages", nargs="*", help=f"stages to run: {', '.join(STAGES)}")
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--report", action="store_true")
+    ap.add_argument("--run", action="append", help="only the evaluations of this RUNS key (repeatable)")
     a = ap.parse_args(argv)
     if a.list:
         for name, st in STAGES.items():
@@ -186,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}", file=sys.stderr)
         return 2
     for s in a.stages:
-        run_stage(s)
+        run_stage(s, a.run)
         write(collect())  # after every stage, so an interrupted call keeps what is done
     res = collect()
     write(res)

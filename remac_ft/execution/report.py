@@ -59,7 +59,9 @@ def summary(res: dict, keys: tuple[str, ...] = ("success_rate", "mean_return")) 
             continue
         rows = [[m] + [_fmt(key, by_d.get((m, d))) for d in res["delays"]]
                 for m in res["methods"] if m not in res["not_applicable"]]
-        lines += [f"{title} (h = {', '.join(map(str, res['horizons']))})", ""]
+        hs = res["horizons"]
+        hs = "every valid h, pooled per d" if isinstance(hs, str) else ", ".join(map(str, hs))
+        lines += [f"{title} (h = {hs})", ""]
         lines += _table(["method"] + [f"d={d}" for d in res["delays"]], rows) + [""]
     return "\n".join(lines)
 
