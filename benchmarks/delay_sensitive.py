@@ -51,6 +51,18 @@ RUNS = {
     "diffusion_pilot": Run("diffusion_transfer_cube_dyn", "runs/pilot_diffusion_dyn", 0,
                            "remac-ft pretrain recipe=diffusion_transfer_cube_dyn pretrain.max_steps=3000 "
                            "pretrain.val_every=500 run_dir=runs/pilot_diffusion_dyn"),
+    # mechanism: one property removed at a time (same recipe, noise and training length)
+    "flow_static_mm": Run("flow_transfer_cube_dyn", "runs/pilot_flow_static_mm", 0,
+                          "remac-ft pretrain recipe=flow_transfer_cube_dyn task.name=transfer_cube "
+                          "data.dir=data/ds_static_mm pretrain.max_steps=3000 pretrain.val_every=500 "
+                          "run_dir=runs/pilot_flow_static_mm"),
+    "flow_moving_ref": Run("flow_transfer_cube_dyn", "runs/pilot_flow_moving_ref", 0,
+                           "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
+                           "data.dir=data/ds_moving_ref pretrain.max_steps=3000 pretrain.val_every=500 "
+                           "run_dir=runs/pilot_flow_moving_ref"),
+    "flow_6k": Run("flow_transfer_cube_dyn", "runs/ds_flow_dyn_6k", 0,
+                   "remac-ft pretrain recipe=flow_transfer_cube_dyn pretrain.max_steps=6000 "
+                   "pretrain.val_every=1000 run_dir=runs/ds_flow_dyn_6k"),
 }
 
 
@@ -91,6 +103,11 @@ def _pilot(run: str) -> list[Eval]:
 STAGES = {
     "pilot": Stage("reduced bases (3000 steps), a few cells, validation seeds",
                    _pilot("flow_pilot") + _pilot("diffusion_pilot")),
+    "mechanism": Stage("flow pilot bases without the motion (resting cube) or without the mixture (ref only)",
+                       [Eval(r, m, d, (4,)) for r in ("flow_static_mm", "flow_moving_ref")
+                        for m, d in (("sync", 0), ("naive", 4))]),
+    "pilot6k": Stage("a longer flow base (6000 of the recipe's 8000 steps), the pilot cells + naive d = 2",
+                     _pilot("flow_6k") + [Eval("flow_6k", "naive", 2, (4,))]),
 }
 
 
@@ -100,7 +117,8 @@ def _eval_dir(stage: str, ev: Eval) -> Path:
 
 def _args(stage: str, st: Stage, ev: Eval) -> list[str]:
     r = RUNS[ev.run]
-    return [f"recipe={r.recipe}", f"ckpt={ROOT / r.run_dir}", f"methods={ev.method}", f"delays={ev.delay}",
+    # no recipe=: the run's own resolved recipe (RUN/base/recipe.yaml) is the starting point
+    return [f"ckpt={ROOT / r.run_dir}", f"methods={ev.method}", f"delays={ev.delay}",
             f"horizons={','.join(map(str, ev.horizons))}", f"eval.episodes={st.episodes}",
             f"eval.seed={st.eval_seed}", "eval.num_envs=15", "eval.stop_on_success=true", f"out={_eval_dir(stage, ev)}", *st.extra, *ev.overrides]
 
@@ -135,7 +153,7 @@ def collect() -> dict:
             statuses.add(st.status)
             res = json.loads(f.read_text())
             r = RUNS[ev.run]
-            key = {"task": res["task"]["name"], "variant": f"{r.recipe.split('_', 1)[1]}" + (f"+{ev.tag}" if ev.tag else ""),
+            key = {"task": res["task"]["name"], "variant": ev.run + (f"+{ev.tag}" if ev.tag else ""),
                    "policy": res["policies"]["base"], "method": ev.method, "stage": stage,
                    "eval_seed": st.eval_seed, "seeds": [r.seed], "run": r.run_dir,
                    "action_noise_std": res["config"]["action_noise_std"]}
