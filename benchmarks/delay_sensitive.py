@@ -7,8 +7,9 @@
 A stage is a list of *evaluations*: (policy run, method, d, the h list, eval overrides).
 Each one is a ``remac-ft eval`` (``run_eval``) into its own directory under the run,
 ``RUN/eval_ds/<stage>_<tag>/results.json``; a finished one is skipped, so a stage can be
-stopped and resumed. The runs themselves are made beforehand with ``remac-ft pretrain``
-(the commands are in ``RUNS``); this script only evaluates and collects.
+stopped and resumed. The runs are made with ``remac-ft pretrain``
+(the commands are in ``RUNS``; a missing base is pretrained first, resuming an interrupted
+one).
 
 Seeds: calibration (every choice of noise, mixture, motion) uses the *validation*
 evaluation seeds ``eval.seed=VALIDATION_EVAL_SEED``; final tables use
@@ -25,6 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
+import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,9 +137,11 @@ def run_stage(stage: str, only: list[str] | None = None) -> None:
         if (_eval_dir(stage, ev) / "results.json").exists():
             print(f"[done] {stage} {ev.run} {ev.name()}")
             continue
-        if not (ROOT / RUNS[ev.run].run_dir / "base").exists():
-            print(f"[skip] {ev.run}: no base yet; make it with: {RUNS[ev.run].pretrain}")
-            continue
+        if not (ROOT / RUNS[ev.run].run_dir / "base" / "recipe.yaml").exists():
+            # the base first (its data too, if missing); resume=true picks up an interrupted one
+            cmd = shlex.split(RUNS[ev.run].pretrain) + ["resume=true"]
+            print(f"[pretrain] {' '.join(cmd)}", flush=True)
+            subprocess.run(cmd, cwd=ROOT, check=True)
         print(f"[eval] {stage} {ev.run} {ev.name()}", flush=True)
         run_eval(load_config(_args(stage, st, ev), command="eval"))
 
@@ -144,13 +149,15 @@ def run_stage(stage: str, only: list[str] | None = None) -> None:
 def collect() -> dict:
     from remac_ft.execution.metrics import mean_over_horizons
 
-    rows, statuses = [], set()
+    rows, statuses, done = [], set(), []
     for stage, st in STAGES.items():
         for ev in st.evals:
             f = _eval_dir(stage, ev) / "results.json"
             if not f.exists():
                 continue
             statuses.add(st.status)
+            if stage not in done:
+                done.append(stage)
             res = json.loads(f.read_text())
             r = RUNS[ev.run]
             key = {"task": res["task"]["name"], "variant": ev.run + (f"+{ev.tag}" if ev.tag else ""),
@@ -169,8 +176,7 @@ def collect() -> dict:
                              "ci_high": m["success_ci"][1], "episodes": m["episodes"],
                              "switch_change": m.get("switch_change")})
     status = "final" if statuses == {"final"} else "pilot"
-    cmd = ("python benchmarks/delay_sensitive.py " + " ".join(STAGES) +
-           "  # after the pretrain commands of RUNS (benchmarks/delay_sensitive.py)")
+    cmd = "python benchmarks/delay_sensitive.py " + " ".join(done)  # the stages the rows come from
     return {"command": cmd, "status": status, "pretrain": {k: v.pretrain for k, v in RUNS.items()},
             "validation_eval_seed": VALIDATION_EVAL_SEED, "test_eval_seed": TEST_EVAL_SEED, "rows": rows}
 
