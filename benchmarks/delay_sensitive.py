@@ -109,6 +109,8 @@ STAGES = {
     "mechanism": Stage("flow pilot bases without the motion (resting cube) or without the mixture (ref only)",
                        [Eval(r, m, d, (4,)) for r in ("flow_static_mm", "flow_moving_ref")
                         for m, d in (("sync", 0), ("naive", 4))]),
+    "candidate": Stage("the best pilot base (moving cube, ref only): more cells",
+                       [Eval("flow_moving_ref", "sync", 0, (8,)), Eval("flow_moving_ref", "naive", 2, (4,))]),
     "pilot6k": Stage("a longer flow base (6000 of the recipe's 8000 steps), the pilot cells + naive d = 2",
                      _pilot("flow_6k") + [Eval("flow_6k", "naive", 2, (4,))]),
 }
