@@ -63,6 +63,10 @@ RUNS = {
                            "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
                            "data.dir=data/ds_moving_ref pretrain.max_steps=3000 pretrain.val_every=500 "
                            "run_dir=runs/pilot_flow_moving_ref"),
+    "diffusion_moving_ref": Run("diffusion_transfer_cube_dyn", "runs/pilot_diffusion_moving_ref", 0,
+                                "remac-ft pretrain recipe=diffusion_transfer_cube_dyn data.strategies=ref "
+                                "data.dir=data/ds_moving_ref pretrain.max_steps=3000 pretrain.val_every=500 "
+                                "run_dir=runs/pilot_diffusion_moving_ref"),
     "flow_6k": Run("flow_transfer_cube_dyn", "runs/ds_flow_dyn_6k", 0,
                    "remac-ft pretrain recipe=flow_transfer_cube_dyn pretrain.max_steps=6000 "
                    "pretrain.val_every=1000 run_dir=runs/ds_flow_dyn_6k"),
@@ -111,6 +115,14 @@ STAGES = {
                         for m, d in (("sync", 0), ("naive", 4))]),
     "candidate": Stage("the best pilot base (moving cube, ref only): more cells",
                        [Eval("flow_moving_ref", "sync", 0, (8,)), Eval("flow_moving_ref", "naive", 2, (4,))]),
+    "candidate_diffusion": Stage("the candidate variant (moving cube, ref only) with a diffusion pilot base",
+                                 [Eval("diffusion_moving_ref", m, d, hs) for m, d, hs in
+                                  (("sync", 0, (4, 8)), ("naive", 2, (4,)), ("naive", 4, (4,)))]),
+    # fresh test seeds for the candidate chosen above (nothing was tuned on eval.seed=2)
+    "candidate_test": Stage("the candidate's flow pilot base on the test seeds, 100 episodes a cell",
+                            [Eval("flow_moving_ref", m, d, hs) for m, d, hs in
+                             (("sync", 0, (4, 8)), ("naive", 2, (4,)), ("naive", 4, (4,)))],
+                            episodes=100, eval_seed=TEST_EVAL_SEED, status="pilot (test seeds)"),
     "pilot6k": Stage("a longer flow base (6000 of the recipe's 8000 steps), the pilot cells + naive d = 2",
                      _pilot("flow_6k") + [Eval("flow_6k", "naive", 2, (4,))]),
 }
@@ -177,7 +189,7 @@ def collect() -> dict:
                              "success": m["success_rate"], "ci_low": m["success_ci"][0],
                              "ci_high": m["success_ci"][1], "episodes": m["episodes"],
                              "switch_change": m.get("switch_change")})
-    status = "final" if statuses == {"final"} else "pilot"
+    status = "final" if statuses == {"final"} else "pilot"  # reduced bases: never final here
     cmd = "python benchmarks/delay_sensitive.py " + " ".join(done)  # the stages the rows come from
     return {"command": cmd, "status": status, "pretrain": {k: v.pretrain for k, v in RUNS.items()},
             "validation_eval_seed": VALIDATION_EVAL_SEED, "test_eval_seed": TEST_EVAL_SEED, "rows": rows}
