@@ -28,7 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,6 +52,7 @@ VARIANTS: dict[str, list[str]] = {
     "no_anneal": ["remac.anneal_delays=false"],  # d ~ U{q_min..q_max} throughout (not the paper's)
     "long": ["remac.train.max_steps=6000"],  # twice the recipe's finetune
     "lora_long": [*OFF, "remac.train.max_steps=6000"],
+    "prefix": ["remac.prefix_conditioning=true"],  # ACT: the decoder's prefix input (act/prefix.py)
 }
 
 # base variants: overrides for the pretraining and every finetune of that base (task.* keys
@@ -83,9 +84,25 @@ class Study:
     note: str = ""
     num_envs: int = 50
     base: str = ""  # a key of BASES
+    #: rows that also go to benchmarks/results/method_comparison.json: label -> method name
+    #: there (rows of one method and several training seeds are pooled; benchmarks/comparison.py)
+    comparison: dict[str, str] = field(default_factory=dict)
+    variant: str = "standard"  # the task variant, for method_comparison.json
 
 
-FLOW_H4_INIT = ("sampling.init=noise",)  # chosen from flow_tc_h4's two REMAC rows (d = 0 in particular)
+FLOW_H4_INIT = ("sampling.init=noise",)
+TEST_EVAL = ("eval.seed=2",)  # remac_ft.seeds.TEST_EVAL_SEED: episodes nothing was chosen on
+
+
+def _prefix_rows(seeds=(0, 1)) -> tuple[list[Row], dict[str, str]]:
+    """ACT: naive, te, REMAC without and with the decoder's prefix input (issue 18)."""
+    rows = [Row("naive", "remac", "naive"), Row("te", "remac", "te")]
+    for s in seeds:
+        rows += [Row(f"REMAC s{s}", "remac", "remac", seed=s),
+                 Row(f"REMAC + prefix input s{s}", "prefix", "remac", seed=s)]
+    names = {"naive": "naive", "te": "te",
+             **{f"REMAC s{s}": "remac" for s in seeds}, **{f"REMAC + prefix input s{s}": "remac_prefix" for s in seeds}}
+    return rows, names  # chosen from flow_tc_h4's two REMAC rows (d = 0 in particular)
 
 
 def _main_rows(extra: tuple[str, ...] = ()) -> list[Row]:
@@ -227,6 +244,12 @@ STUDIES: dict[str, Study] = {
         Row("REMAC (A~ in every row, SPEC eq. 4)", "remac", "remac", eval_overrides=FLOW_H4_INIT),
         Row("REMAC, A~ only in the prefix input", "sc_prefix", "remac", eval_overrides=FLOW_H4_INIT),
     ], note="flow, h = 4, prefix held, init noise: which rows of a self-conditioned sample take A~"),
+    "act_tc_prefix_h4": Study("act_transfer_cube", 4, [0, 1, 2, 3, 4], _prefix_rows()[0], eval_overrides=TEST_EVAL,
+                              comparison=_prefix_rows()[1],
+                              note="ACT, h = 4, test episodes (eval.seed=2): REMAC with the decoder's prefix input"),
+    "act_tc_prefix_h12": Study("act_transfer_cube", 12, [0, 2, 4, 6, 8], _prefix_rows()[0], eval_overrides=TEST_EVAL,
+                               comparison=_prefix_rows()[1],
+                               note="ACT, h = 12, test episodes (eval.seed=2): REMAC with the decoder's prefix input"),
     "diffusion_tc": Study("diffusion_transfer_cube", 8, [0, 2, 4], _main_rows(),
                           note="diffusion, transfer cube, h = 8 (its sampler always starts from noise)"),
 }
@@ -409,6 +432,25 @@ def plot(res: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def comparison_rows(study: Study, res: dict) -> list[dict]:
+    """The study's rows for method_comparison.json, training seeds pooled per (method, d)."""
+    from comparison import pooled_row
+
+    eval_seed = next((int(o.split("=")[1]) for o in study.eval_overrides if o.startswith("eval.seed=")), 0)
+    policy = study.recipe.split("_")[0]
+    task = study.recipe[len(policy) + 1:]
+    out = []
+    for method in dict.fromkeys(study.comparison.values()):
+        rows = [r for r in res["rows"] if study.comparison.get(r["label"]) == method]
+        for d in study.delays:
+            cells = [(r["seed"], r["cells"][str(d)]) for r in rows if str(d) in r["cells"]]
+            if cells:
+                out.append({**pooled_row(cells, task=task, variant=study.variant, policy=policy, method=method,
+                                         d=d, h=study.horizon),
+                            "eval_seed": eval_seed, "command": res["command"]})
+    return out
+
+
 def report(name: str) -> dict:
     from remac_ft.execution.report import atomic_write, write_json
 
@@ -417,6 +459,10 @@ def report(name: str) -> dict:
     atomic_write(RESULTS / f"study_{name}.md", markdown(res))
     if any(r["cells"] for r in res["rows"]):
         plot(res, RESULTS / f"study_{name}.png")
+    if STUDIES[name].comparison:
+        from comparison import merge_rows
+
+        merge_rows(comparison_rows(STUDIES[name], res), res["command"])
     return res
 
 
@@ -425,6 +471,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("studies", nargs="*", help=f"any of: {', '.join(STUDIES)}")
     p.add_argument("--list", action="store_true", help="list the studies, their rows and status")
     p.add_argument("--report", action="store_true", help="rebuild the reports of finished cells only")
+    p.add_argument("--seed", type=int, default=None,
+                   help="evaluate only the rows of this training seed (e.g. every seed 0 first); reports cover all")
     a = p.parse_args(argv)
     unknown = [s for s in a.studies if s not in STUDIES]
     if unknown:
@@ -442,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     for n in names:
         if not a.report:
             for rows in _groups(STUDIES[n]).values():
+                if a.seed is not None and rows[0].seed != a.seed:
+                    continue
                 evaluate(STUDIES[n], rows)
                 report(n)
         print(markdown(report(n)))

@@ -25,3 +25,11 @@ def eval_seeds(seed: int, episodes: int) -> list[int]:
 
 def is_eval_seed(env_seed: int) -> bool:
     return env_seed >= EVAL_BASE
+
+
+#: evaluation seed ranges (``eval.seed``) by role. Choices (a hyperparameter, a variant, a
+#: default) are made on VALIDATION episodes; figures are reported on TEST episodes, on which
+#: nothing was chosen. ``eval.seed=0`` is the range the earlier benchmark tables used (and
+#: chose on), so it is neither.
+VALIDATION_EVAL_SEED = 1
+TEST_EVAL_SEED = 2

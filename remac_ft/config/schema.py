@@ -114,6 +114,9 @@ class RemacConfig:
     # (the chunk's time, the paper's) or "clean" (per-token time, flow tau = 1: flow and
     # diffusion only; not the paper's)
     prefix_time: str = "chunk"
+    # ACT only: a zero-initialised prefix input for the decoder (rows < d of A_mix in training,
+    # the held prefix at sampling), trained as modules_to_save (remac_ft/policies/act/prefix.py)
+    prefix_conditioning: bool = False
     cache_self_cond: bool = True  # keep one base sample A~ per training example (the base is frozen)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(max_steps=3000, val_every=500))
 

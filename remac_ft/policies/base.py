@@ -210,6 +210,17 @@ class ChunkPolicy(nn.Module):
             f"token (flow and diffusion have one; ACT has no time)"
         )
 
+    def enable_prefix_conditioning(self) -> None:
+        """Add a zero-initialised input that feeds the held prefix (rows < d) to the network.
+
+        For policies with no action input (ACT); flow and diffusion already see the prefix
+        in their noisy chunk (``prefix_input``). The default refuses with a clear message."""
+        raise NotImplementedError(
+            f"remac.prefix_conditioning is not supported by the {self.policy_type or type(self).__name__} "
+            f"policy (ACT implements it; flow and diffusion already take the prefix as their input: "
+            f"use remac.prefix_input=clean)"
+        )
+
 
 def check_method(policy: ChunkPolicy, method: str) -> None:
     if method not in policy.supported_methods:

@@ -97,6 +97,8 @@ def load_remac(path: Path, base_dir: Path | None = None):
         policy.enable_mask_embedding()  # zero-initialised; the adapter holds the trained copy
     if uses_prefix_time(cfg["remac"]):
         policy.enable_prefix_time()  # no weights: how the held rows' time is given
+    if cfg["remac"].get("prefix_conditioning"):
+        policy.enable_prefix_conditioning()  # likewise (ACT's prefix input)
     model = load_adapter(policy, path / ADAPTER_DIR)
     model.eval()
     stats = load_file(str(path / STATS_FILE))

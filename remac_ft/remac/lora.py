@@ -50,18 +50,26 @@ def check_targets(policy: nn.Module, targets) -> list[str]:
 
 
 def wrap_lora(policy: ChunkPolicy, rank: int = 4, alpha: float = 8.0, dropout: float = 0.0,
-              targets=None, mask_embedding: bool = False) -> PeftModel:
+              targets=None, mask_embedding: bool = False, prefix_conditioning: bool = False) -> PeftModel:
     """LoRA on ``targets`` (default: the policy's ``default_lora_targets()``); all else frozen.
 
     ``mask_embedding`` adds the policy's zero-initialised mask embedding and trains it as a
     peft ``modules_to_save`` module: disabling the adapter restores the base exactly (the
-    original, zero copy), merging keeps the trained one."""
-    targets = check_targets(policy, targets if targets else policy.default_lora_targets())
-    save = None
+    original, zero copy), merging keeps the trained one. ``prefix_conditioning`` does the
+    same for ACT's prefix input (``prefix_in``: a linear projection and a 2-row embedding)."""
+    save = []
     if mask_embedding:
         policy.enable_mask_embedding()
-        save = ["mask_embed"]
-    return get_peft_model(policy, lora_config(targets, rank, alpha, dropout, save))
+        save.append("mask_embed")
+    if prefix_conditioning:
+        policy.enable_prefix_conditioning()
+        save.append("prefix_in")
+    targets = check_targets(policy, targets if targets else policy.default_lora_targets())
+    clash = [t for t in targets if any(f".{s}." in f".{t}." for s in save)]
+    if clash:
+        raise ValueError(f"LoRA targets {clash[:3]} lie inside {save}, which is trained whole (modules_to_save); "
+                         f"leave them out of remac.target_modules")
+    return get_peft_model(policy, lora_config(targets, rank, alpha, dropout, save or None))
 
 
 def adapted_policy(model: PeftModel) -> ChunkPolicy:

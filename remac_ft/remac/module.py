@@ -58,7 +58,8 @@ class RemacModule(L.LightningModule):
             policy.enable_prefix_time()
         targets = list(remac_cfg.target_modules) if remac_cfg.target_modules else None
         self.peft = wrap_lora(policy, remac_cfg.lora_rank, remac_cfg.lora_alpha, remac_cfg.lora_dropout, targets,
-                              mask_embedding=bool(remac_cfg.mask_embedding))
+                              mask_embedding=bool(remac_cfg.mask_embedding),
+                              prefix_conditioning=bool(getattr(remac_cfg, "prefix_conditioning", False)))
         self.num_steps = int(num_steps)
         self.total_steps = int(total_steps or remac_cfg.train.max_steps)
         self.cache = None

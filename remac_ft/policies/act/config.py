@@ -35,3 +35,8 @@ class ACTConfig(PolicyConfig):
     state_tokens: int = 2
     image_channels: tuple[int, ...] = (32, 64, 128)
     image_grid: tuple[int, int] = (3, 4)
+    #: the decoder's prefix input (``remac.prefix_conditioning``): rows < d of the decoder
+    #: queries get a linear projection of the held prefix action plus a learned "held /
+    #: to generate" embedding. Zero-initialised, so a base trained without it computes
+    #: exactly what it did before; REMAC switches it on and trains it.
+    prefix_conditioning: bool = False

@@ -8,9 +8,13 @@
   so the default LoRA targets are simply "decoder.* + action_head" (paper appendix).
 * ``action_head``: linear read-out to actions.
 
+* ``prefix_in`` (only with ``config.prefix_conditioning``, see ``act/prefix.py``): the
+  held prefix rows < d, projected and added to the decoder queries; zero-initialised.
+
 Loss: l1(actions) + kl_weight * KL; at inference z = 0, so sampling is deterministic.
-The decoder has no action input, so ``delay``/``prefix_input`` change nothing in
-training; "hold" overwrites the first d predicted actions with the prefix.
+Without ``prefix_in`` the decoder has no action input, so ``delay``/``prefix_input`` change
+nothing in training; with it, rows < d of ``clean`` (REMAC's A_mix) are its input.
+"hold" overwrites the first d predicted actions with the prefix either way.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import torch
 from torch import nn
 
 from remac_ft.policies.act.config import ACTConfig
+from remac_ft.policies.act.prefix import PrefixInput
 from remac_ft.policies.base import ChunkPolicy, ShapeMeta, TrainTerms, check_method, delay_mask
 from remac_ft.policies.encoders import ObsEncoder
 from remac_ft.policies.layers import TransformerBlock
@@ -61,13 +66,16 @@ class ACTDecoder(nn.Module):
                                         for _ in range(cfg.decoder_layers))
         self.dec_norm = nn.LayerNorm(dim)
 
-    def forward(self, z: torch.Tensor, obs_tokens: torch.Tensor) -> torch.Tensor:
-        """z (B, latent), obs_tokens (B, N, dim) -> (B, P, dim)."""
+    def forward(self, z: torch.Tensor, obs_tokens: torch.Tensor, query_input: torch.Tensor | None = None) -> torch.Tensor:
+        """z (B, latent), obs_tokens (B, N, dim) -> (B, P, dim); ``query_input`` (B, P, dim)
+        is added to the queries (the prefix input)."""
         mem = torch.cat([(self.latent_in(z) + self.latent_embed[:, 0])[:, None], obs_tokens], 1)
         for blk in self.enc_blocks:
             mem = blk(mem)
         mem = self.enc_norm(mem)
         h = self.queries.expand(z.shape[0], -1, -1)
+        if query_input is not None:
+            h = h + query_input
         for blk in self.dec_blocks:
             h = blk(h, mem)
         return self.dec_norm(h)
@@ -86,9 +94,17 @@ class ACTPolicy(ChunkPolicy):
         self.vae_encoder = CVAEEncoder(config, shape_meta)
         self.decoder = ACTDecoder(config)
         self.action_head = nn.Linear(config.dim, shape_meta.action_dim)
+        self.prefix_in = PrefixInput(shape_meta.action_dim, config.dim) if config.prefix_conditioning else None
 
-    def _decode(self, obs, z: torch.Tensor) -> torch.Tensor:
-        return self.action_head(self.decoder(z, self.obs_encoder(obs)))
+    def enable_prefix_conditioning(self) -> None:
+        """Add the (zero-initialised) prefix input, e.g. to a base trained without it."""
+        if self.prefix_in is None:
+            self.prefix_in = PrefixInput(self.action_dim, self.config.dim).to(self.action_head.weight.device)
+        self.config.prefix_conditioning = True
+
+    def _decode(self, obs, z: torch.Tensor, prefix: torch.Tensor | None = None, delay=None) -> torch.Tensor:
+        q = None if self.prefix_in is None else self.prefix_in(prefix, delay, z.shape[0], self.chunk_size)
+        return self.action_head(self.decoder(z, self.obs_encoder(obs), q))
 
     def training_terms(self, obs, actions, *, clean=None, delay=None, prefix_input="clean", noise=None) -> TrainTerms:
         """pred = decoded actions, target = actions, extra = kl_weight * KL (B,); noise = {"z_eps"}."""
@@ -101,27 +117,34 @@ class ACTPolicy(ChunkPolicy):
         if noise is None:
             noise = {"z_eps": torch.randn_like(mu)}
         z = mu + (0.5 * logvar).exp() * noise["z_eps"]
-        pred = self._decode(obs, z)
+        # the prefix input sees rows < d of the clean chunk; "noisy" (no noise in ACT) withholds it
+        held = clean if prefix_input == "clean" else None
+        pred = self._decode(obs, z, held, delay)
         kl = -0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(-1)
         return TrainTerms(pred, actions, "l1", self.config.kl_weight * kl, {"z_eps": noise["z_eps"]},
                           {"kl": kl.detach()})
 
     def predict_chunk(self, obs, prefix=None, delay=0, *, method="hold", num_steps=None, init="prefix",
                       rtc_weights=None, rtc_beta=5.0, generator=None) -> torch.Tensor:
-        """One decoder pass with z = 0; "hold" overwrites rows < delay with the prefix.
+        """One decoder pass with z = 0; "hold" feeds rows < delay of the prefix to the prefix
+        input (when the policy has one) and overwrites those rows with the prefix.
         ``num_steps``, ``init``, ``generator`` do not apply to ACT and are ignored."""
         check_method(self, method)
         b = obs["state"].shape[0]
-        z = torch.zeros(b, self.config.latent_dim, device=self.action_head.weight.device)
-        a = self._decode(obs, z)
-        if prefix is not None and method == "hold":
-            if prefix.shape != a.shape:
-                raise ValueError(f"prefix must be (B, P, D) = {tuple(a.shape)}, got {tuple(prefix.shape)}")
-            d = delay.to(a.device) if torch.is_tensor(delay) else delay
+        dev = self.action_head.weight.device
+        z = torch.zeros(b, self.config.latent_dim, device=dev)
+        hold = prefix is not None and method == "hold"
+        if hold and prefix.shape != (b, self.chunk_size, self.action_dim):
+            raise ValueError(f"prefix must be (B, P, D) = {(b, self.chunk_size, self.action_dim)}, "
+                             f"got {tuple(prefix.shape)}")
+        d = (delay.to(dev) if torch.is_tensor(delay) else delay) if hold else 0
+        a = self._decode(obs, z, prefix if hold else None, d)
+        if hold:
             a = torch.where(delay_mask(d, self.chunk_size, b, device=a.device)[..., None].bool(), a, prefix)
         return a
 
     def default_lora_targets(self) -> list[str]:
-        """The decoder's linear layers and the action head (paper appendix)."""
+        """The decoder's linear layers and the action head (paper appendix); the prefix input,
+        when present, is trained whole (``modules_to_save``), not through LoRA."""
         return [name for name, mod in self.named_modules()
                 if isinstance(mod, nn.Linear) and (name.startswith("decoder.") or name == "action_head")]
