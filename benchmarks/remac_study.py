@@ -473,6 +473,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--report", action="store_true", help="rebuild the reports of finished cells only")
     p.add_argument("--seed", type=int, default=None,
                    help="evaluate only the rows of this training seed (e.g. every seed 0 first); reports cover all")
+    p.add_argument("--variant", default=None, help="evaluate only the rows of this finetune variant")
     a = p.parse_args(argv)
     unknown = [s for s in a.studies if s not in STUDIES]
     if unknown:
@@ -490,7 +491,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in names:
         if not a.report:
             for rows in _groups(STUDIES[n]).values():
-                if a.seed is not None and rows[0].seed != a.seed:
+                if (a.seed is not None and rows[0].seed != a.seed) or (a.variant and rows[0].variant != a.variant):
                     continue
                 evaluate(STUDIES[n], rows)
                 report(n)

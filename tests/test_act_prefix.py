@@ -188,3 +188,13 @@ def test_prefix_conditioning_errors():
     obs, prefix = data(2)
     with pytest.raises(ValueError, match="prefix must be"):
         policy.predict_chunk(obs, prefix[:, :4], 2)
+
+
+def test_prefix_conditioning_config_check():
+    from remac_ft.config import load_config
+    from remac_ft.config.loader import ConfigError
+
+    cfg = load_config(["recipe=act_transfer_cube", "remac.prefix_conditioning=true"], command="fit")
+    assert cfg.remac.prefix_conditioning is True
+    with pytest.raises(ConfigError, match="not supported by the flow policy"):
+        load_config(["recipe=flow_transfer_cube", "remac.prefix_conditioning=true"], command="fit")

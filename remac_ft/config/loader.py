@@ -673,6 +673,9 @@ def validate(cfg: DictConfig) -> None:
         except (ValueError, TypeError) as ex:
             raise ConfigError(str(ex)) from None
 
+    if r.prefix_conditioning:
+        _check_prefix_conditioning(cfg.policy.type)
+
     P = chunk_size(cfg)
     if P is not None:
         if P < 1:
@@ -682,6 +685,21 @@ def validate(cfg: DictConfig) -> None:
                 f"remac.q_max < policy.chunk_size must hold; got q_max={r.q_max}, chunk_size={P}"
             )
         check_eval_pairs(list(e.delays), e.horizons, P)
+
+
+def _check_prefix_conditioning(policy_type: str) -> None:
+    """remac.prefix_conditioning needs a policy that implements the prefix input (ACT)."""
+    try:
+        from remac_ft.policies import registry
+        from remac_ft.policies.base import ChunkPolicy
+        cls = registry.policy_class(policy_type)
+    except (ImportError, ValueError):
+        return
+    if cls.enable_prefix_conditioning is ChunkPolicy.enable_prefix_conditioning:
+        raise ConfigError(
+            f"remac.prefix_conditioning=true is not supported by the {policy_type} policy (ACT implements "
+            f"it; flow and diffusion already take the prefix in their input): set remac.prefix_conditioning=false"
+        )
 
 
 def _check_policy_types(cfg: DictConfig, config_class) -> None:
