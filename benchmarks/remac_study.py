@@ -3,6 +3,7 @@
     python benchmarks/remac_study.py --list                      # the studies and their cells
     python benchmarks/remac_study.py act_tc_curve act_insertion  # run (or resume) studies
     python benchmarks/remac_study.py --report                    # only rebuild JSON/markdown/plots
+    python benchmarks/remac_study.py act_tc_prefix_h4 --seed 0   # only the rows of training seed 0
 
 A study is a set of *rows* (a trained variant evaluated with one method) over a grid of
 delays at one execution horizon. Everything it needs is made on the way, and every finished
