@@ -84,6 +84,7 @@ commands:
   eval            evaluate execution methods under inference delay
   serve           serve a policy over gRPC for a robot client (loopback by default)
   robot           run the simulated robot on wall-clock time against a policy server
+  kinetix         Kinetix levels, PPO experts, demonstrations (`remac-ft kinetix --help`)
 
 {COMMON_KEYS}
 
@@ -507,6 +508,18 @@ def _split_command(argv: list[str]) -> tuple[str, list[str]]:
     return argv[0], argv[1:]
 
 
+def _kinetix(argv: list[str]) -> int:
+    """``remac-ft kinetix SUB ...`` (remac_ft.kinetix.cli; JAX is imported only there)."""
+    from remac_ft.kinetix.cli import COMMANDS as KX, HELP as KX_HELP
+
+    if not argv or argv[0] in ("-h", "--help") or any(a in ("-h", "--help") for a in argv[1:]):
+        sys.stdout.write(KX_HELP)
+        return 0 if argv else 2
+    if argv[0] not in KX:
+        raise UsageError(f"unknown kinetix command '{argv[0]}' (use {', '.join(KX)})")
+    return KX[argv[0]](argv[1:])
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -524,6 +537,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"remac-ft {__version__}")
         return 0
     try:
+        if argv[0] == "kinetix":
+            return _kinetix(argv[1:])
         command, args = _split_command(argv)
         if command == "data":
             sys.stdout.write(HELP["data generate"] + "\n" + HELP["data info"] + "\n" + HELP["data export"])

@@ -88,6 +88,7 @@ from omegaconf import DictConfig, OmegaConf
 from remac_ft.config.presets import PRESETS, preset_keys
 from remac_ft.config.schema import RecipeConfig
 from remac_ft.envs.layouts import STATE_LAYOUTS, data_obs
+from remac_ft.kinetix.levels import is_kinetix_task
 
 
 class ConfigError(ValueError):
@@ -152,6 +153,13 @@ SMOKE = {
     "eval.num_envs": 2,
     "eval.workers": 0,
     "eval.bid_samples": 4,
+    # Kinetix tasks: two tiny experts (a few PPO updates), every checkpoint admitted
+    "kinetix.expert_steps": 64,
+    "kinetix.num_envs": 2,
+    "kinetix.rollout_steps": 16,
+    "kinetix.ckpt_every": 1,
+    "kinetix.min_solve_rate": 0.0,
+    "kinetix.demo_envs": 2,
 }
 # policy config fields shrunk by smoke (only ints, only downwards)
 _SMOKE_POLICY_DIM = re.compile(r"^(dim|hidden_dim|d_model|model_dim|embed_dim|hidden_size|latent_dim|obs_dim_hidden)$")
@@ -588,8 +596,14 @@ def _positive(key: str, value, zero_ok: bool = False) -> None:
 
 def validate(cfg: DictConfig) -> None:
     """Semantic checks of a merged config; ConfigError with the key and the rule."""
-    _one_of("task.name", cfg.task.name, TASKS)
-    _one_of("task.obs", cfg.task.obs, OBS_MODES)
+    if is_kinetix_task(cfg.task.name):
+        _check_kinetix(cfg)
+    else:
+        _one_of("task.name", cfg.task.name, TASKS)
+        _one_of("task.obs", cfg.task.obs, OBS_MODES)
+        if cfg.task.obs == "symbolic":
+            raise ConfigError(f"task.obs=symbolic is for Kinetix tasks (kinetix_<level>), not {cfg.task.name}; "
+                              f"use state, state_noqvel or pixels")
     if cfg.task.obs == "pixels" and not cfg.task.cameras:
         raise ConfigError("task.cameras is empty; pixel observations need at least one camera")
     for cam in cfg.task.cameras:
@@ -700,6 +714,27 @@ def _check_prefix_conditioning(policy_type: str) -> None:
             f"remac.prefix_conditioning=true is not supported by the {policy_type} policy (ACT implements "
             f"it; flow and diffusion already take the prefix in their input): set remac.prefix_conditioning=false"
         )
+
+
+def _check_kinetix(cfg: DictConfig) -> None:
+    """A Kinetix task: a level the installed kinetix-env ships, symbolic observations."""
+    from remac_ft.kinetix.levels import LevelError, level_file, task_level
+
+    try:
+        level_file(task_level(cfg.task.name))
+    except LevelError as e:
+        raise ConfigError(f"task.name: {e}") from None
+    if cfg.task.obs != "symbolic":
+        raise ConfigError(f"task.obs must be symbolic for Kinetix task {cfg.task.name}, got {cfg.task.obs!r}")
+    k = cfg.kinetix
+    if not k.expert_seeds:
+        raise ConfigError("kinetix.expert_seeds must list at least one expert seed")
+    for key in ("expert_steps", "num_envs", "rollout_steps", "ckpt_every", "demo_envs"):
+        _positive(f"kinetix.{key}", k[key])
+    if not 0.0 <= k.min_solve_rate <= 1.0:
+        raise ConfigError(f"kinetix.min_solve_rate must be in [0, 1], got {k.min_solve_rate}")
+    if cfg.eval.displace_prob > 0:
+        raise ConfigError("eval.displace_prob > 0 displaces an ALOHA object; Kinetix tasks have none (set it to 0)")
 
 
 def _check_policy_types(cfg: DictConfig, config_class) -> None:

@@ -14,8 +14,8 @@ from typing import Any, List, Optional
 
 @dataclass
 class TaskConfig:
-    name: str = "transfer_cube"  # transfer_cube | insertion | transfer_cube_moving (remac_ft.variants)
-    obs: str = "state"  # state | state_noqvel | pixels (remac_ft.envs.layouts.STATE_LAYOUTS)
+    name: str = "transfer_cube"  # transfer_cube | insertion | transfer_cube_moving (remac_ft.variants) | kinetix_<level>
+    obs: str = "state"  # state | state_noqvel | pixels | symbolic (Kinetix) (remac_ft.envs.layouts.STATE_LAYOUTS)
     cameras: List[str] = field(default_factory=lambda: ["top"])
     image_size: List[int] = field(default_factory=lambda: [120, 160])
     episode_len: int = 400
@@ -151,6 +151,21 @@ class EvalConfig:
 
 
 @dataclass
+class KinetixConfig:
+    """Kinetix tasks only (task.name=kinetix_<level>): the experts the demonstrations come from."""
+
+    experts_dir: Optional[str] = None  # default: runs/kinetix_experts[_smoke]/<level>
+    expert_seeds: List[int] = field(default_factory=lambda: [0, 1])
+    expert_steps: int = 5_000_000  # PPO env steps per expert seed (trained when missing)
+    num_envs: int = 64  # PPO environments
+    rollout_steps: int = 64  # PPO rollout length per update
+    ckpt_every: int = 5  # PPO updates between expert checkpoints
+    min_solve_rate: float = 0.65  # a checkpoint qualifies for the demonstration mixture (RTC: 0.65)
+    noise_std: float = 0.1  # Gaussian noise on executed actions while recording (RTC: 0.1)
+    demo_envs: int = 32  # episodes recorded in lockstep
+
+
+@dataclass
 class RecipeConfig:
     name: str = "custom"
     task: TaskConfig = field(default_factory=TaskConfig)
@@ -161,6 +176,7 @@ class RecipeConfig:
     remac: RemacConfig = field(default_factory=RemacConfig)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    kinetix: KinetixConfig = field(default_factory=KinetixConfig)
     # common command keys
     run_dir: Optional[str] = None  # default: runs/<recipe name>
     ckpt: Optional[str] = None  # a run directory or checkpoint to read

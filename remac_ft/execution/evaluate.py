@@ -26,8 +26,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from remac_ft.envs.aloha import state_dim
-from remac_ft.envs.vector import VectorAlohaEnv
+from remac_ft.envs.factory import make_vector_env, state_dim
 from remac_ft.execution.delays import DELAY_MODELS, pair_error, valid_horizons
 from remac_ft.execution.executor import run_episodes
 from remac_ft.execution.metrics import aggregate, episode_metrics, mean_over_horizons
@@ -205,8 +204,8 @@ def run_eval(cfg, run=None) -> dict:
                 # the env workers use the other cores; a multi-threaded policy call then fights
                 # them (measured 30x slower lockstep evaluation with 2 threads on 2 busy cores)
                 torch.set_num_threads(threads)
-            env = VectorAlohaEnv(n_envs, int(e.workers), task["name"], task["obs"], task["cameras"],
-                                 task["image_size"], task["episode_len"])
+            env = make_vector_env(task["name"], n_envs, int(e.workers), task["obs"], task["cameras"],
+                                  task["image_size"], task["episode_len"])
             bar = tqdm(total=len(strategies) * len(todo) * episodes, unit="ep", desc="eval", dynamic_ncols=True)
             for m, strat in strategies.items():
                 for d, h in todo:

@@ -8,6 +8,7 @@ import lightning as L
 
 from remac_ft.checkpoint import save_policy
 from remac_ft.data.dataset import ChunkDataModule
+from remac_ft.envs.factory import action_dim
 from remac_ft.policies.registry import build_policy, policy_class
 from remac_ft.training.common import Stopwatch, ensure_dataset, make_trainer, resolved, resume_path
 from remac_ft.training.module import PolicyTrainingModule
@@ -32,6 +33,7 @@ def make_datamodule(cfg, train_cfg, stats=None, chunk_size: int | None = None) -
         val_fraction=float(cfg.data.val_fraction), split_seed=int(cfg.data.split_seed),
         num_workers=int(train_cfg.num_workers), seed=int(cfg.seed), stats=stats,
         fmt=str(cfg.data.format), task=str(cfg.task.name),
+        action_dim=action_dim(cfg.task.name),
     )
 
 
