@@ -13,6 +13,9 @@ The prefix sent with a query is A_p (P x D): rows 0..P-h-1 are the previous chun
 h..P-1 (the actions planned for t_k, t_k + 1, ...), the rest zeros (in normalized units:
 the runner's ``prefix_len``).
 
+An environment with a ``done`` attribute (Kinetix: solved, failed or out of time) ends
+its episodes itself; they stop there. ALOHA episodes always run ``episode_len`` steps.
+
 Perturbations (off by default): Gaussian noise on every executed action (the metrics see
 the commanded action), and an object displacement applied just before the step it was
 drawn for (o_{s+1} is the first observation that shows it).
@@ -156,6 +159,9 @@ def run_episodes(
                 log.success = True
                 if stop_on_success:
                     active[i] = False
+        ended = getattr(env, "done", None)  # environments that end episodes themselves (Kinetix)
+        if ended is not None:
+            active &= ~np.asarray(ended, dtype=bool)
         if not active.any():
             break
     return [tr.log for tr in tracks]

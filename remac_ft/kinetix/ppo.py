@@ -406,3 +406,39 @@ def expert_checkpoints(expert_dir: str | Path) -> list[tuple[Path, dict]]:
     if not out:
         raise ExpertError(f"{d} holds no update_*.safetensors checkpoints")
     return out
+
+
+_sample = jax.jit(sample_action, static_argnums=(3, 4))
+
+
+def evaluate_expert(level: str, params: dict, seeds: list[int], num_envs: int = 64,
+                    noise_std: float = 0.1, deterministic: bool = False) -> dict:
+    """Solve rate of one expert over episodes ``seeds`` (fixed level start, noise on executed
+    actions, stochastic policy unless ``deterministic``): {"episodes", "solved", "lengths"}."""
+    from remac_ft.kinetix.env import ENV_STREAM, POLICY_STREAM, episode_key
+
+    lv = get_level(level)
+    params = {k: jnp.asarray(v) for k, v in params.items()}
+    solved, lengths = [], []
+    for i in range(0, len(seeds), num_envs):
+        batch = list(seeds[i:i + num_envs])
+        m = len(batch)
+        states, obs = lv.initial(num_envs)
+        env_keys = np.stack([episode_key(s, ENV_STREAM) for s in batch] + [np.zeros(2, np.uint32)] * (num_envs - m))
+        key = jax.random.PRNGKey(int(episode_key(batch[0], POLICY_STREAM)[1]))
+        done = np.arange(num_envs) >= m
+        got = np.zeros(num_envs, bool)
+        length = np.zeros(num_envs, int)
+        for _ in range(lv.max_steps):
+            key, k = jax.random.split(key)
+            a = _sample(params, obs, k, lv.num_motors, deterministic)
+            env_keys, states, obs, _, d, s = lv.step(env_keys, states, obs, a, done, noise_std, False)
+            d, s = np.asarray(d), np.asarray(s)
+            length += ~done
+            got |= s
+            done |= d
+            if done.all():
+                break
+        solved += got[:m].tolist()
+        lengths += length[:m].tolist()
+    return {"episodes": len(solved), "solved": int(sum(solved)), "lengths": lengths}
