@@ -85,6 +85,13 @@ def expert(level: str, expert_dir: Path, episodes: int, num_envs: int, train_com
     curve = [{"update": m["update"], "env_steps": m["env_steps"], "solve_rate": m["solve_rate"],
               "episodes": m["episodes"]} for _, m in ckpts]
     last = lines[-1]
+    # a resumed run restarts wall_s at 0: sum the wall time of each run segment
+    wall, prev = 0.0, None
+    for m in lines:
+        if prev is not None and m["wall_s"] < prev["wall_s"]:
+            wall += prev["wall_s"]
+        prev = m
+    wall += prev["wall_s"]
     path, meta = ckpts[-1]
     t0 = time.time()
     seeds = eval_seeds(0, episodes)
@@ -94,8 +101,12 @@ def expert(level: str, expert_dir: Path, episodes: int, num_envs: int, train_com
     lo, hi = wilson_interval(res["solved"], res["episodes"])
     out = {
         "level": level, "expert_dir": str(expert_dir), "train_command": train_command,
-        "updates": last["update"], "env_steps": last["env_steps"], "train_wall_s": last["wall_s"],
-        "ppo_steps_per_s": round(last["env_steps"] / max(last["wall_s"], 1e-9), 1),
+        "updates": last["update"], "env_steps": last["env_steps"],
+        "train_wall_s": round(wall, 1),  # kept updates only (work lost to an interruption not counted)
+        "ppo_steps_per_s": round(last["env_steps"] / max(wall, 1e-9), 1),
+        "ppo_steps_per_s_steady": round(float(np.median([
+            (m["env_steps"] - p["env_steps"]) / max(m["wall_s"] - p["wall_s"], 1e-9)
+            for p, m in zip(lines, lines[1:]) if m["wall_s"] > p["wall_s"]])), 1),
         "rollout_s_per_update": round(float(np.mean([m["rollout_s"] for m in lines[1:]] or [0])), 3),
         "learn_s_per_update": round(float(np.mean([m["learn_s"] for m in lines[1:]] or [0])), 3),
         "curve": curve,
@@ -124,7 +135,7 @@ def write(out: Path, command: str) -> dict:
                      "ci_low": h["ci"][0], "ci_high": h["ci"][1], "episodes": h["episodes"], "seeds": h["seeds"],
                      "env_steps": e["env_steps"], "train_wall_s": e["train_wall_s"]})
     proj = {}
-    sps = [e["ppo_steps_per_s"] for k, e in fig.items() if k.startswith("expert:")]
+    sps = [e["ppo_steps_per_s_steady"] for k, e in fig.items() if k.startswith("expert:")]
     if sps:
         s = float(np.mean(sps))
         proj = {"ppo_steps_per_s_used": round(s, 1),
@@ -132,7 +143,7 @@ def write(out: Path, command: str) -> dict:
                 "issue_pilot_hours (4 levels x 2 seeds x 16 M steps)": round(4 * 2 * 16e6 / s / 3600, 1),
                 "issue_pilot_hours (3 levels x 2 seeds x 10 M steps)": round(3 * 2 * 10e6 / s / 3600, 1),
                 "one_level_first_sitting_hours (1 seed x 5 M steps)": round(5e6 / s / 3600, 1)}
-    res = {"command": command, "rows": rows, "speed": {k: v for k, v in fig.items() if k.startswith("speed:")},
+    res = {"command": command, "commands": fig.get("commands", []), "rows": rows, "speed": {k: v for k, v in fig.items() if k.startswith("speed:")},
            "experts": {k: {kk: vv for kk, vv in v.items()} for k, v in fig.items() if k.startswith("expert:")},
            "projection": proj,
            "note": "micro pilot on a shared 2-core CPU (load averages recorded); no flow/REMAC rows: "

@@ -4,7 +4,8 @@ The machines this runs on are small shared CPUs: one XLA thread per process (wha
 ``OMP_NUM_THREADS=1`` asks of torch), the CPU backend unless the user chose another, and a
 persistent compilation cache, because compiling one Kinetix physics step takes tens of
 seconds and every command would otherwise pay it again (``REMAC_FT_JAX_CACHE=off``
-disables the cache, ``REMAC_FT_JAX_CACHE=DIR`` moves it).
+disables the cache, ``REMAC_FT_JAX_CACHE=DIR`` moves it). The cache holds machine code:
+do not share one directory between machines with different CPUs.
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ def configure() -> None:
         return
     _DONE = True
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    # XLA logs an error line for every cached CPU program it loads (a tuning-flag mismatch
+    # it reports as a machine mismatch); keep C++ logging to fatal errors unless asked
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     if os.environ.get("OMP_NUM_THREADS") == "1" and "intra_op_parallelism_threads" not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                    " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
