@@ -176,7 +176,10 @@ def main(argv=None) -> int:
             ap.error("expert needs --expert DIR")
         fig[f"expert:{a.level}:{a.expert}"] = expert(a.level, a.expert, a.episodes, a.num_envs, a.train_command)
     else:
-        write(a.out, "python benchmarks/kinetix_pilot.py write (after the speed/expert commands recorded in it)")
+        trains = [e["train_command"] for k, e in fig.items() if k.startswith("expert:") and e.get("train_command")]
+        cmd = " && ".join([*trains, *[c.split(" --train-command")[0] for c in fig.get("commands", [])],
+                           "python benchmarks/kinetix_pilot.py write"])
+        write(a.out, cmd)
         return 0
     fig.setdefault("commands", []).append("python " + " ".join(sys.argv))
     _save(fig)

@@ -137,9 +137,9 @@ Kinetix (needs `pip install -e ".[kinetix]"`): RTC's levels, PPO experts (RPO, a
 and demonstrations from a mixture of experts.
 
 train-expert keys (remac_ft.kinetix.ppo.PPOConfig): level, seed, steps (total env steps),
-  num_envs=64, num_steps=128 (rollout length), num_minibatches=4, num_epochs=4,
+  num_envs=64, num_steps=64 (rollout length), num_minibatches=4, num_epochs=4,
   gamma=0.995, gae_lambda=0.9, clip_eps=0.2, v_coef=0.5, rpo_alpha=0.3, width=256,
-  lr=3e-4, grad_clip=1.0, noise_std=0.1, ckpt_every=10 (updates); out=DIR
+  lr=3e-4, grad_clip=1.0, noise_std=0.1, ckpt_every=5 (updates); out=DIR
   (default runs/kinetix_experts/<level>/seed_<S>), resume=true continues a run exactly.
 
 demos keys: level, episodes, out, seeds (expert seeds, default 0,1), seed (data seed),

@@ -23,13 +23,18 @@ def experts_root(cfg) -> Path:
 
 
 def ensure_experts(cfg) -> dict[int, Path]:
-    from remac_ft.kinetix.ppo import PPOConfig, PPOTrainer
+    from remac_ft.kinetix.ppo import STATE_FILE, PPOConfig, PPOTrainer, expert_checkpoints
 
     k = cfg.kinetix
     level = task_level(cfg.task.name)
     out = {}
     for s in k.expert_seeds:
         d = experts_root(cfg) / f"seed_{int(s)}"
+        if (d / STATE_FILE).exists():
+            reached = max(m["env_steps"] for _, m in expert_checkpoints(d))
+            if reached >= int(k.expert_steps):  # long enough, whatever its PPO settings
+                out[int(s)] = d
+                continue
         pcfg = PPOConfig(level=level, seed=int(s), total_steps=int(k.expert_steps), num_envs=int(k.num_envs),
                          num_steps=int(k.rollout_steps), ckpt_every=int(k.ckpt_every),
                          num_minibatches=min(4, int(k.num_envs) * int(k.rollout_steps)),

@@ -63,7 +63,7 @@ class PPOConfig:
     seed: int = 0
     total_steps: int = 5_000_000  # environment steps
     num_envs: int = 64
-    num_steps: int = 128  # rollout length per update
+    num_steps: int = 64  # rollout length per update
     num_minibatches: int = 4
     num_epochs: int = 4
     gamma: float = 0.995
@@ -75,7 +75,7 @@ class PPOConfig:
     lr: float = 3e-4
     grad_clip: float = 1.0
     noise_std: float = 0.1
-    ckpt_every: int = 10  # updates between checkpoints
+    ckpt_every: int = 5  # updates between checkpoints
 
     def __post_init__(self):
         for k in ("total_steps", "num_envs", "num_steps", "num_minibatches", "num_epochs", "width", "ckpt_every"):
