@@ -110,7 +110,7 @@ def expert(level: str, expert_dir: Path, episodes: int, num_envs: int, train_com
         "rollout_s_per_update": round(float(np.mean([m["rollout_s"] for m in lines[1:]] or [0])), 3),
         "learn_s_per_update": round(float(np.mean([m["learn_s"] for m in lines[1:]] or [0])), 3),
         "curve": curve,
-        "heldout": {"checkpoint": path.name, "episodes": res["episodes"], "solved": res["solved"],
+        "heldout": {"checkpoint": path.name, "env_steps": meta["env_steps"], "episodes": res["episodes"], "solved": res["solved"],
                     "solve_rate": res["solved"] / res["episodes"], "ci": [lo, hi],
                     "mean_length": float(np.mean(res["lengths"])), "eval_wall_s": round(time.time() - t0, 1),
                     "seeds": f"eval_seeds(0, {episodes})"},
@@ -130,10 +130,11 @@ def write(out: Path, command: str) -> dict:
         if not key.startswith("expert:"):
             continue
         h = e["heldout"]
-        rows.append({"task": e["level"], "variant": f"pilot_expert_{e['env_steps']}_steps", "policy": "ppo_expert",
+        steps = h.get("env_steps", e["env_steps"])  # the evaluated checkpoint's
+        rows.append({"task": e["level"], "variant": f"pilot_expert_{steps}_steps", "policy": "ppo_expert",
                      "method": "expert (every step, no chunking)", "d": 0, "h": 1, "success": h["solve_rate"],
                      "ci_low": h["ci"][0], "ci_high": h["ci"][1], "episodes": h["episodes"], "seeds": h["seeds"],
-                     "env_steps": e["env_steps"], "train_wall_s": e["train_wall_s"]})
+                     "env_steps": steps, "train_wall_s": e["train_wall_s"]})
     proj = {}
     sps = [e["ppo_steps_per_s_steady"] for k, e in fig.items() if k.startswith("expert:")]
     if sps:
