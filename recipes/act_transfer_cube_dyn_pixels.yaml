@@ -4,7 +4,7 @@
 #   remac-ft fit recipe=act_transfer_cube_dyn_pixels
 #   remac-ft eval recipe=act_transfer_cube_dyn_pixels ckpt=runs/act_transfer_cube_dyn_pixels methods=sync,naive,rtc,remac
 #   (on a CPU: add trainer.accelerator=cpu; smoke=true for a quick pipeline check)
-# Delay-sensitive variant (docs/results.md, "Delay-sensitive variants"; remac_ft/variants/).
+# Delay-sensitive variant (docs/results/delay_sensitive.md; remac_ft/variants/).
 # Pixels show no velocity: the policy sees only qpos and one frame (no frame stacking).
 task:
   name: transfer_cube_moving

@@ -4,7 +4,7 @@
 #   remac-ft fit recipe=flow_transfer_cube_dyn
 #   remac-ft eval recipe=flow_transfer_cube_dyn ckpt=runs/flow_transfer_cube_dyn methods=sync,naive,rtc,remac
 #   (append smoke=true to any of these for a minutes-long CPU check)
-# Delay-sensitive variant (docs/results.md, "Delay-sensitive variants"; remac_ft/variants/).
+# Delay-sensitive variant (docs/results/delay_sensitive.md; remac_ft/variants/).
 task:
   name: transfer_cube_moving
   obs: state_noqvel
