@@ -3,6 +3,8 @@
     python benchmarks/delay_sensitive.py --list            # the stages and what is done
     python benchmarks/delay_sensitive.py pilot             # run (or resume) a stage
     python benchmarks/delay_sensitive.py --report          # only rebuild the results file
+    python benchmarks/delay_sensitive.py STAGE --part 0/2 & python benchmarks/delay_sensitive.py STAGE --part 1/2
+                                                           # two processes share a stage's evaluations
 
 A stage is a list of *evaluations*: (policy run, method, d, the h list, eval overrides).
 Each one is a ``remac-ft eval`` (``run_eval``) into its own directory under the run,
@@ -70,6 +72,10 @@ RUNS = {
     "flow_6k": Run("flow_transfer_cube_dyn", "runs/ds_flow_dyn_6k", 0,
                    "remac-ft pretrain recipe=flow_transfer_cube_dyn pretrain.max_steps=6000 "
                    "pretrain.val_every=1000 run_dir=runs/ds_flow_dyn_6k"),
+    # the calibrated candidate (moving cube, ref only, noise 0.02) at the recipe's full length
+    "flow_moving_ref_full": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full", 0,
+                                "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
+                                "data.dir=data/ds_moving_ref seed=0 run_dir=runs/ds_flow_moving_ref_full"),
 }
 
 
@@ -107,6 +113,18 @@ def _pilot(run: str) -> list[Eval]:
     ]
 
 
+def _full_cells(run: str, chunk: int = 8) -> list[Eval]:
+    """Every valid (method, d, h) cell of sync d = 0 and naive d = 1..4, one evaluation per h, in priority order."""
+    order = [("sync", 0, 4), ("sync", 0, 8), ("naive", 4, 4)] + [("naive", 2, h) for h in range(2, chunk - 1)]
+    order += [("sync", 0, h) for h in range(1, chunk + 1)]
+    order += [("naive", d, h) for d in (1, 3) for h in range(max(1, d), chunk - d + 1)]
+    seen: list[tuple[str, int, int]] = []
+    for c in order:
+        if c not in seen:
+            seen.append(c)
+    return [Eval(run, m, d, (h,)) for m, d, h in seen]
+
+
 STAGES = {
     "pilot": Stage("reduced bases (3000 steps), a few cells, validation seeds",
                    _pilot("flow_pilot") + _pilot("diffusion_pilot")),
@@ -123,6 +141,11 @@ STAGES = {
                             [Eval("flow_moving_ref", m, d, hs) for m, d, hs in
                              (("sync", 0, (4, 8)), ("naive", 2, (4,)), ("naive", 4, (4,)))],
                             episodes=100, eval_seed=TEST_EVAL_SEED, status="pilot (test seeds)"),
+    # the candidate's full-length base (8000 steps) on the test seeds: sync d = 0 and naive d = 1..4 at
+    # every valid h (P = 8: h from max(1, d) to P - d), the most telling cells first
+    "full_flow_test": Stage("the candidate's full-length flow base (8000 steps) on the test seeds, every valid h",
+                            _full_cells("flow_moving_ref_full"), episodes=100, eval_seed=TEST_EVAL_SEED,
+                            status="pilot (test seeds, one training seed)"),
     "pilot6k": Stage("a longer flow base (6000 of the recipe's 8000 steps), the pilot cells + naive d = 2",
                      _pilot("flow_6k") + [Eval("flow_6k", "naive", 2, (4,))]),
 }
@@ -140,13 +163,14 @@ def _args(stage: str, st: Stage, ev: Eval) -> list[str]:
             f"eval.seed={st.eval_seed}", "eval.num_envs=15", "eval.stop_on_success=true", f"out={_eval_dir(stage, ev)}", *st.extra, *ev.overrides]
 
 
-def run_stage(stage: str, only: list[str] | None = None) -> None:
+def run_stage(stage: str, only: list[str] | None = None, part: tuple[int, int] = (0, 1)) -> None:
     from remac_ft.config.loader import load_config
     from remac_ft.execution.evaluate import run_eval
 
     st = STAGES[stage]
-    for ev in st.evals:
-        if only and ev.run not in only:
+    k, n = part  # this process's share: the evaluations with index % n == k (parallel processes)
+    for i, ev in enumerate(st.evals):
+        if (only and ev.run not in only) or i % n != k:
             continue
         if (_eval_dir(stage, ev) / "results.json").exists():
             print(f"[done] {stage} {ev.run} {ev.name()}")
@@ -197,7 +221,7 @@ def collect() -> dict:
 
 def write(res: dict) -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
-    tmp = OUT.with_name(OUT.name + ".tmp")
+    tmp = OUT.with_name(f"{OUT.name}.{os.getpid()}.tmp")  # parallel --part processes each write their own
     tmp.write_text(json.dumps(res, indent=1) + "\n")
     os.replace(tmp, OUT)
 
@@ -216,7 +240,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--report", action="store_true")
     ap.add_argument("--run", action="append", help="only the evaluations of this RUNS key (repeatable)")
+    ap.add_argument("--part", default="0/1", help="K/N: only every N-th evaluation from the K-th (run N processes)")
     a = ap.parse_args(argv)
+    try:
+        k, n = map(int, a.part.split("/"))
+        assert 0 <= k < n
+    except (ValueError, AssertionError):
+        print(f"--part {a.part!r}: expected K/N with 0 <= K < N, e.g. --part 0/2", file=sys.stderr)
+        return 2
     if a.list:
         for name, st in STAGES.items():
             done = sum((_eval_dir(name, ev) / "results.json").exists() for ev in st.evals)
@@ -227,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}", file=sys.stderr)
         return 2
     for s in a.stages:
-        run_stage(s, a.run)
+        run_stage(s, a.run, (k, n))
         write(collect())  # after every stage, so an interrupted call keeps what is done
     res = collect()
     write(res)
