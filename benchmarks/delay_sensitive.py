@@ -19,8 +19,9 @@ evaluation seeds ``eval.seed=VALIDATION_EVAL_SEED``; final tables use
 data seeds (``remac_ft.seeds``).
 
 Rows of ``benchmarks/results/delay_sensitive.json``: one per (run, method, d, h) and one
-per (run, method, d) with ``h = "mean"`` (successes pooled over the evaluated h, one Wilson
-interval: ``remac_ft.execution.metrics.mean_over_horizons``).
+per (stage, run, method, d) with ``h = "mean"`` (successes pooled over the evaluated h, listed
+in ``horizons``, from all of that stage's evaluations; one Wilson interval:
+``remac_ft.execution.metrics.mean_over_horizons``).
 """
 
 from __future__ import annotations
@@ -188,6 +189,7 @@ def collect() -> dict:
     from remac_ft.execution.metrics import mean_over_horizons
 
     rows, statuses, done = [], set(), []
+    groups: dict[tuple, tuple[dict, list[dict]]] = {}  # (stage, run, tag, method, d) -> (row keys, cells)
     for stage, st in STAGES.items():
         for ev in st.evals:
             f = _eval_dir(stage, ev) / "results.json"
@@ -207,12 +209,15 @@ def collect() -> dict:
                 rows.append({**key, "d": c["delay"], "h": c["horizon"], "success": c["success_rate"],
                              "ci_low": c["success_ci"][0], "ci_high": c["success_ci"][1],
                              "episodes": c["episodes"], "switch_change": c.get("switch_change")})
-            if cells:
-                m = mean_over_horizons(cells)
-                rows.append({**key, "d": ev.delay, "h": "mean", "horizons": [c["horizon"] for c in cells],
-                             "success": m["success_rate"], "ci_low": m["success_ci"][0],
-                             "ci_high": m["success_ci"][1], "episodes": m["episodes"],
-                             "switch_change": m.get("switch_change")})
+            # the "mean" row pools every evaluation of the same (stage, run, tag, method, d): one h each or several
+            groups.setdefault((stage, ev.run, ev.tag, ev.method, ev.delay), (key, []))[1].extend(cells)
+    for (_, _, _, _, d), (key, cells) in groups.items():
+        if cells:
+            m = mean_over_horizons(cells)
+            rows.append({**key, "d": d, "h": "mean", "horizons": sorted(c["horizon"] for c in cells),
+                         "success": m["success_rate"], "ci_low": m["success_ci"][0],
+                         "ci_high": m["success_ci"][1], "episodes": m["episodes"],
+                         "switch_change": m.get("switch_change")})
     status = "final" if statuses == {"final"} else "pilot"  # reduced bases: never final here
     cmd = "python benchmarks/delay_sensitive.py " + " ".join(done)  # the stages the rows come from
     return {"command": cmd, "status": status, "pretrain": {k: v.pretrain for k, v in RUNS.items()},
