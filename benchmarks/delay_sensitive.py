@@ -147,6 +147,17 @@ STAGES = {
     "full_flow_test": Stage("the candidate's full-length flow base (8000 steps) on the test seeds, every valid h",
                             _full_cells("flow_moving_ref_full"), episodes=100, eval_seed=TEST_EVAL_SEED,
                             status="pilot (test seeds, one training seed)"),
+    # why naive fails only at h = d on the full base: the same cells without the execution noise
+    "full_flow_hd": Stage("the full-length flow base without the execution noise at h = d and a neighbour (test seeds)",
+                          [Eval("flow_moving_ref_full", m, d, (h,), ("eval.action_noise_std=0",), "no_noise")
+                           for m, d, h in (("naive", 2, 2), ("naive", 4, 4), ("naive", 2, 3), ("sync", 0, 2),
+                                           ("naive", 3, 3))],
+                          episodes=100, eval_seed=TEST_EVAL_SEED, status="pilot (test seeds, one training seed)"),
+    # does the h = d failure need the motion? the resting-cube pilot base (and the moving one) at h = d vs h = d + 1
+    "hd_pilot_bases": Stage("the pilot bases (resting cube with the mixture; moving cube, ref only) at h = d and h = d + 1",
+                            [Eval(r, m, d, (h,)) for r in ("flow_static_mm", "flow_moving_ref")
+                             for m, d, h in (("naive", 2, 2), ("naive", 2, 3), ("sync", 0, 2), ("sync", 0, 3))],
+                            episodes=100, eval_seed=TEST_EVAL_SEED, status="pilot (test seeds)"),
     "pilot6k": Stage("a longer flow base (6000 of the recipe's 8000 steps), the pilot cells + naive d = 2",
                      _pilot("flow_6k") + [Eval("flow_6k", "naive", 2, (4,))]),
 }
