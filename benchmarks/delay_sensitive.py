@@ -77,6 +77,10 @@ RUNS = {
     "flow_moving_ref_full": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full", 0,
                                 "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
                                 "data.dir=data/ds_moving_ref seed=0 run_dir=runs/ds_flow_moving_ref_full"),
+    # its second training seed (same data, same 8000 steps)
+    "flow_moving_ref_full_s1": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_s1", 1,
+                                   "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
+                                   "data.dir=data/ds_moving_ref seed=1 run_dir=runs/ds_flow_moving_ref_full_s1"),
 }
 
 
@@ -114,6 +118,13 @@ def _pilot(run: str) -> list[Eval]:
     ]
 
 
+def _base_method_cells(run: str, chunk: int = 8, methods: tuple[str, ...] = ("te", "rtc", "bid")) -> list[Eval]:
+    """te, rtc, bid at d = 1..4, every valid h; the h = d cells and their neighbours first, all methods per cell."""
+    cells = [(4, 4), (2, 2), (2, 3), (3, 3), (3, 4), (1, 1), (1, 2)]
+    cells += [(d, h) for d in (1, 2, 3) for h in range(max(1, d), chunk - d + 1) if (d, h) not in cells]
+    return [Eval(run, m, d, (h,)) for d, h in cells for m in methods]
+
+
 def _full_cells(run: str, chunk: int = 8) -> list[Eval]:
     """Every valid (method, d, h) cell of sync d = 0 and naive d = 1..4, one evaluation per h, in priority order."""
     order = [("sync", 0, 4), ("sync", 0, 8), ("naive", 4, 4)] + [("naive", 2, h) for h in range(2, chunk - 1)]
@@ -147,6 +158,12 @@ STAGES = {
     "full_flow_test": Stage("the candidate's full-length flow base (8000 steps) on the test seeds, every valid h",
                             _full_cells("flow_moving_ref_full"), episodes=100, eval_seed=TEST_EVAL_SEED,
                             status="pilot (test seeds, one training seed)"),
+    "full_flow_base_methods": Stage("te, rtc, bid on the full-length flow base (seed 0), d = 1..4, every valid h (test seeds)",
+                                    _base_method_cells("flow_moving_ref_full"), episodes=100,
+                                    eval_seed=TEST_EVAL_SEED, status="pilot (test seeds, one training seed)"),
+    "full_flow_test_s1": Stage("full_flow_test's cells on the second training seed (1) of the full-length flow base",
+                               _full_cells("flow_moving_ref_full_s1"), episodes=100, eval_seed=TEST_EVAL_SEED,
+                               status="pilot (test seeds, second training seed)"),
     # why naive fails only at h = d on the full base: the same cells without the execution noise
     "full_flow_hd": Stage("the full-length flow base without the execution noise at h = d and a neighbour (test seeds)",
                           [Eval("flow_moving_ref_full", m, d, (h,), ("eval.action_noise_std=0",), "no_noise")
