@@ -48,6 +48,7 @@ class Run:
     run_dir: str  # relative to the repository root
     seed: int  # training seed
     pretrain: str  # the command that makes it
+    finetune: str = ""  # for REMAC rows: the command that makes RUN/remac (after RUN/base exists)
 
 
 RUNS = {
@@ -81,6 +82,12 @@ RUNS = {
     "flow_moving_ref_full_s1": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_s1", 1,
                                    "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
                                    "data.dir=data/ds_moving_ref seed=1 run_dir=runs/ds_flow_moving_ref_full_s1"),
+    # the recipe's REMAC (3000 steps) on the seed-0 full base: RUN/base is a copy of runs/ds_flow_moving_ref_full/base
+    "flow_moving_ref_full_remac": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_remac", 0,
+                                      "cp -r runs/ds_flow_moving_ref_full/base runs/ds_flow_moving_ref_full_remac/base",
+                                      "remac-ft fit recipe=flow_transfer_cube_dyn data.strategies=ref "
+                                      "data.dir=data/ds_moving_ref seed=0 run_dir=runs/ds_flow_moving_ref_full_remac "
+                                      "eval.delays=4 eval.horizons=4 eval.episodes=15 eval.num_envs=15"),
 }
 
 
@@ -164,6 +171,10 @@ STAGES = {
     "full_flow_test_s1": Stage("full_flow_test's cells on the second training seed (1) of the full-length flow base",
                                _full_cells("flow_moving_ref_full_s1"), episodes=100, eval_seed=TEST_EVAL_SEED,
                                status="pilot (test seeds, second training seed)"),
+    "full_flow_remac": Stage("the recipe's REMAC on the full-length flow base (seed 0), d = 1..4 at h = d and d + 1",
+                             [Eval("flow_moving_ref_full_remac", "remac", d, (h,))
+                              for d, h in ((4, 4), (2, 2), (2, 3), (3, 3), (3, 4), (1, 1), (1, 2))],
+                             episodes=100, eval_seed=TEST_EVAL_SEED, status="pilot (test seeds, one training seed)"),
     # why naive fails only at h = d on the full base: the same cells without the execution noise
     "full_flow_hd": Stage("the full-length flow base without the execution noise at h = d and a neighbour (test seeds)",
                           [Eval("flow_moving_ref_full", m, d, (h,), ("eval.action_noise_std=0",), "no_noise")
@@ -206,8 +217,15 @@ def run_stage(stage: str, only: list[str] | None = None, part: tuple[int, int] =
             continue
         if not (ROOT / RUNS[ev.run].run_dir / "base" / "recipe.yaml").exists():
             # the base first (its data too, if missing); resume=true picks up an interrupted one
-            cmd = shlex.split(RUNS[ev.run].pretrain) + ["resume=true"]
+            cmd = shlex.split(RUNS[ev.run].pretrain)
+            cmd += ["resume=true"] if cmd[0] == "remac-ft" else []
             print(f"[pretrain] {' '.join(cmd)}", flush=True)
+            if cmd[0] == "cp":
+                (ROOT / RUNS[ev.run].run_dir).mkdir(parents=True, exist_ok=True)
+            subprocess.run(cmd, cwd=ROOT, check=True)
+        if RUNS[ev.run].finetune and not (ROOT / RUNS[ev.run].run_dir / "remac").is_dir():
+            cmd = shlex.split(RUNS[ev.run].finetune)  # `remac-ft fit`: the finetune and a small eval_fit check
+            print(f"[finetune] {' '.join(cmd)}", flush=True)
             subprocess.run(cmd, cwd=ROOT, check=True)
         print(f"[eval] {stage} {ev.run} {ev.name()}", flush=True)
         run_eval(load_config(_args(stage, st, ev), command="eval"))
@@ -249,6 +267,7 @@ def collect() -> dict:
     status = "final" if statuses == {"final"} else "pilot"  # reduced bases: never final here
     cmd = "python benchmarks/delay_sensitive.py " + " ".join(done)  # the stages the rows come from
     return {"command": cmd, "status": status, "pretrain": {k: v.pretrain for k, v in RUNS.items()},
+            "finetune": {k: v.finetune for k, v in RUNS.items() if v.finetune},
             "validation_eval_seed": VALIDATION_EVAL_SEED, "test_eval_seed": TEST_EVAL_SEED, "rows": rows}
 
 
