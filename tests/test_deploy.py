@@ -25,25 +25,12 @@ from remac_ft.deploy.client import Refused, RobotClient, robot_spec
 from remac_ft.deploy.server import PolicyServer, ServedPolicy
 from remac_ft.deploy.wire import DTYPES, PROTOCOL, encode
 from remac_ft.execution.strategies import make_strategy
-from remac_ft.execution.toy import ClockPolicy, identity_stats
+from remac_ft.execution.toy import ClockPolicy, TickRobot, identity_stats
 from remac_ft.policies.runner import PolicyRunner
 
 P, D = 16, 2
 LAYOUT = "toy:clock(1)"
 ROOT = Path(__file__).resolve().parent.parent
-
-
-class TickRobot:
-    """state = number of actions received so far."""
-
-    def __init__(self):
-        self.sent = []
-
-    def get_observation(self):
-        return {"state": np.array([len(self.sent)], dtype=np.float32)}
-
-    def send_action(self, a):
-        self.sent.append(np.array(a))
 
 
 def served(method="remac", **kw):

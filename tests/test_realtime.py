@@ -10,21 +10,8 @@ import pytest
 from remac_ft.envs.aloha import AlohaEnv, state_dim
 from remac_ft.execution.realtime import RealtimeRunner, SimRobot
 from remac_ft.execution.strategies import make_strategy
-from remac_ft.execution.toy import ClockPolicy, identity_stats
+from remac_ft.execution.toy import ClockPolicy, TickRobot, identity_stats
 from remac_ft.policies.runner import PolicyRunner
-
-
-class TickRobot:
-    """state = number of actions received so far; records the actions."""
-
-    def __init__(self):
-        self.sent = []
-
-    def get_observation(self):
-        return {"state": np.array([len(self.sent)], dtype=np.float32)}
-
-    def send_action(self, a):
-        self.sent.append(np.array(a))
 
 
 def _strategy(name, pol):

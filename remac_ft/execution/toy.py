@@ -85,3 +85,17 @@ class ClockEnv:
     def actions(self) -> np.ndarray:
         """(T, n, D) executed actions."""
         return np.stack([a for a, _ in self.steps])
+
+
+class TickRobot:
+    """A robot for the real-time and networked loops (``Robot`` of ``execution/realtime``):
+    its state is the number of actions received so far, and it records every action."""
+
+    def __init__(self):
+        self.sent = []
+
+    def get_observation(self):
+        return {"state": np.array([len(self.sent)], dtype=np.float32)}
+
+    def send_action(self, a):
+        self.sent.append(np.array(a))
