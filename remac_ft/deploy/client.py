@@ -40,8 +40,9 @@ from remac_ft.deploy import policy_pb2 as pb
 from remac_ft.deploy import policy_pb2_grpc as pb_grpc
 from remac_ft.deploy.server import TOKEN_KEY
 from remac_ft.deploy.wire import DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode
+from remac_ft.execution.clock import TickClock
 from remac_ft.execution.delays import WindowMax
-from remac_ft.execution.realtime import RealtimeLog, Robot
+from remac_ft.execution.realtime import RealtimeLog, Robot, held_prefix
 
 
 class Refused(ValueError):
@@ -248,16 +249,13 @@ class RobotClient:
         outage: dict | None = None
         handshake = None
         n_sent, last_sent = 1, 0.0
-        start = time.perf_counter()
+        clock = TickClock(dt)
+        start = clock.start()
         for t in range(int(steps)):
             if stop is not None and stop.is_set():
                 break
-            tick_time = start + t * dt
-            lag = tick_time - time.perf_counter()
-            if lag > 0:
-                time.sleep(lag)
-            elif -lag > dt:
-                log.overruns += 1
+            tick_time, overrun = clock.wait(t)
+            log.overruns += overrun
             now = time.perf_counter()
 
             # collect finished calls
@@ -337,11 +335,7 @@ class RobotClient:
                         outage = {"start_tick": t, "start_s": now - start, "start_wall": time.time(),
                                   "error": "no reply (server stalled?)"}
                 s = t - cur_offset
-                plen = p - s
-                prefix = None
-                if plen > 0:
-                    prefix = np.zeros_like(cur)
-                    prefix[:plen] = cur[s:]
+                prefix, plen = held_prefix(cur, s)
                 est = min(window.estimate(), max(plen, 0)) if prefix is not None else 0
                 hz = min(max(s, 1), p)
                 req = self._request(t, robot.get_observation(), prefix, max(plen, 0), est, hz)

@@ -33,6 +33,7 @@ from typing import Protocol
 import numpy as np
 
 from remac_ft.envs.aloha import AlohaEnv, state_vector
+from remac_ft.execution.clock import TickClock
 from remac_ft.execution.delays import WindowMax
 from remac_ft.execution.strategies import Strategy
 
@@ -78,6 +79,18 @@ class RealtimeLog:
     @property
     def measured_delays(self) -> list[int]:
         return [q["delay"] for q in self.queries[1:]]
+
+
+def held_prefix(chunk: np.ndarray, s: int) -> tuple[np.ndarray | None, int]:
+    """The prefix a query sent s entries into the executing ``chunk`` carries: its P - s
+    remaining actions, zero-padded to (P, A), and that length (``None`` and <= 0 when the
+    chunk has run out)."""
+    plen = len(chunk) - s
+    if plen <= 0:
+        return None, plen
+    prefix = np.zeros_like(chunk)
+    prefix[:plen] = chunk[s:]
+    return prefix, plen
 
 
 class RealtimeRunner:
@@ -136,14 +149,11 @@ class RealtimeRunner:
             log.queries.append({"tick": 0, "used": 0, "delay": 0, "estimate": 0, "latency_s": latency})
             cur, cur_offset, cur_id = actions, 0, 0
             in_flight, ready, next_query, last = False, None, h, actions[0]
-            start = time.perf_counter()
+            clock = TickClock(dt)
+            clock.start()
             for t in range(int(steps)):
-                tick_time = start + t * dt
-                lag = tick_time - time.perf_counter()
-                if lag > 0:
-                    time.sleep(lag)
-                elif -lag > dt:
-                    log.overruns += 1
+                tick_time, overrun = clock.wait(t)
+                log.overruns += overrun
                 if in_flight and ready is None:
                     try:
                         ready = results.get_nowait()
@@ -160,11 +170,7 @@ class RealtimeRunner:
                     in_flight, ready = False, None
                 if not in_flight and t >= next_query:
                     s = t - cur_offset
-                    plen = p - s
-                    prefix = None
-                    if plen > 0:
-                        prefix = np.zeros_like(cur)
-                        prefix[:plen] = cur[s:]
+                    prefix, plen = held_prefix(cur, s)
                     est = min(self.window.estimate(), max(plen, 0))
                     requests.put((t, self.robot.get_observation(), prefix, est, min(max(s, 1), p)))
                     in_flight, next_query = True, t + h
