@@ -58,6 +58,21 @@ def test_mean_over_horizons_pools_success():
     assert m["mean_return"] == pytest.approx((2 + 0) / 2)
 
 
+def test_mean_over_horizons_takes_results_file_rows():
+    """Rows of benchmarks/results/*.json carry a ``success`` rate and ``episodes``."""
+    rows = [{"task": "transfer_cube", "method": "naive", "d": 2, "h": 2, "success": 0.41, "episodes": 100,
+             "switch_change": 0.04},
+            {"task": "transfer_cube", "method": "naive", "d": 2, "h": 3, "success": 0.93, "episodes": 100}]
+    m = mean_over_horizons(rows)
+    assert m["successes"] == 134 and m["episodes"] == 200 and m["success_rate"] == pytest.approx(0.67)
+    assert m["success_ci"] == pytest.approx(list(wilson_interval(134, 200)))
+    assert m["switch_change"] == pytest.approx(0.04) and m["mean_return"] is None
+    with pytest.raises(ValueError, match="per-h rows"):
+        mean_over_horizons(rows + [{"d": 2, "h": "mean", "success": 0.67, "episodes": 200}])
+    with pytest.raises(ValueError, match="'success' and 'episodes'"):
+        mean_over_horizons([{"d": 2, "h": 2, "episodes": 100}])
+
+
 # ---------------------------------------------------------------- run_eval end to end
 
 import json  # noqa: E402

@@ -101,13 +101,28 @@ def aggregate(episodes: list[dict]) -> dict:
     }
 
 
+def _cell_successes(c: dict) -> int:
+    """A cell's success count: an ``aggregate`` dict's ``successes``, or, for a row of a
+    results file (``success`` rate and ``episodes``), round(success * episodes)."""
+    if "successes" in c:
+        return int(c["successes"])
+    if c.get("h") == "mean":
+        raise ValueError("mean_over_horizons got a results row with h = 'mean' (already pooled over h); "
+                         "pass the per-h rows only")
+    if "success" in c and "episodes" in c:
+        return round(c["success"] * c["episodes"])
+    raise ValueError(f"mean_over_horizons needs cells with 'successes' and 'episodes' (aggregate() dicts) or "
+                     f"'success' and 'episodes' (results-file rows); this one has {sorted(c)}")
+
+
 def mean_over_horizons(cells: list[dict]) -> dict:
-    """Per-d summary of per-(d, h) ``aggregate`` dicts (see the module docstring)."""
+    """Per-d summary of per-(d, h) cells: ``aggregate`` dicts or rows of a results file
+    (see the module docstring); a metric a cell lacks counts as missing."""
+    k = sum(_cell_successes(c) for c in cells)
     n = sum(c["episodes"] for c in cells)
-    k = sum(c["successes"] for c in cells)
     out = {"episodes": n, "successes": k, "success_rate": k / n if n else None,
            "success_ci": list(wilson_interval(k, n))}
     for key in ("mean_return", "steps_to_success", "switch_change", "within_change", "jerk",
                 "mean_true_delay", "mean_est_delay"):
-        out[key] = _mean(c[key] for c in cells)
+        out[key] = _mean(c.get(key) for c in cells)
     return out
