@@ -293,6 +293,24 @@ def test_preset_leaves_explicit_keys_and_resolves_once(tmp_path):
         load_config(["recipe=flow_transfer_cube", "remac.preset=fastest"], command="fit")
 
 
+def test_ttrtc_saved_recipe_says_clean_time(tmp_path):
+    """ttrtc always uses the clean time for the held rows; the saved recipe says so."""
+    from remac_ft.config.loader import save_resolved
+
+    cfg = load_config(["recipe=flow_transfer_cube", "remac.method=ttrtc"], command="fit")
+    assert cfg.remac.prefix_time == "clean"
+    saved = save_resolved(cfg, tmp_path / "remac")
+    assert "prefix_time: clean" in saved.read_text() and "prefix_time: chunk" not in saved.read_text()
+    # an older ttrtc run's recipe.yaml (prefix_time: chunk) still loads, resolved to clean
+    old = tmp_path / "old" / "recipe.yaml"
+    old.parent.mkdir()
+    old.write_text(saved.read_text().replace("prefix_time: clean", "prefix_time: chunk"))
+    assert load_config([f"ckpt={old.parent}"], command="eval").remac.prefix_time == "clean"
+    with pytest.raises(ConfigError, match="drop remac.prefix_time=chunk"):
+        load_config(["recipe=flow_transfer_cube", "remac.method=ttrtc", "remac.prefix_time=chunk"], command="fit")
+    assert load_config(["recipe=flow_transfer_cube"], command="fit").remac.prefix_time == "chunk"  # remac: as before
+
+
 def test_ttrtc_harness_method_holds_the_prefix_from_noise():
     from remac_ft.execution.strategies import MissingPolicy, make_strategy, strategy_policy
     from remac_ft.policies.runner import PolicyRunner

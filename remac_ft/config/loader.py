@@ -991,6 +991,7 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
         _set(cfg, key, value, from_str=True)
 
     _apply_preset(cfg, recipe_set | {k for k, _ in pairs})
+    _resolve_ttrtc_time(cfg, {k for k, _ in pairs})
 
     suffix = "_smoke" if cfg.smoke else ""
     if cfg.data.dir is None:
@@ -1017,6 +1018,18 @@ def _apply_preset(cfg: DictConfig, explicit: set[str]) -> None:
         if key == "remac.prefix_time" and fields is not None and "prefix_time" not in fields:
             continue
         OmegaConf.update(cfg, key, value, merge=False)
+
+
+def _resolve_ttrtc_time(cfg: DictConfig, command_line: set[str]) -> None:
+    """Training-time RTC always gives the held rows the clean time, so its resolved config
+    says ``remac.prefix_time: clean``; asking for ``chunk`` on the command line is refused
+    (a recipe's, or an older ttrtc run's saved ``chunk``, is rewritten: it was never used)."""
+    if cfg.remac.method != "ttrtc" or cfg.remac.prefix_time == "clean":
+        return
+    if "remac.prefix_time" in command_line:
+        raise ConfigError(f"remac.method=ttrtc always trains and samples the held prefix rows at the clean "
+                          f"time; drop remac.prefix_time={cfg.remac.prefix_time} (or use remac.method=remac)")
+    cfg.remac.prefix_time = "clean"
 
 
 def resolved_dict(cfg: DictConfig) -> dict:
