@@ -51,7 +51,7 @@ def _forget(policy_type: str, *modules: str) -> None:
         sys.modules.pop(m, None)
 
 
-def test_policy_module_registers_a_policy_for_the_cli(demos, tmp_path, capsys):
+def test_policy_module_registers_a_policy_for_the_cli(demos, tmp_path, capsys, monkeypatch):
     _forget("mlp_chunk")
     assert main(["validate", "recipe=flow_transfer_cube", "policy=mlp_chunk"]) == 2
     err = capsys.readouterr().err
@@ -59,18 +59,38 @@ def test_policy_module_registers_a_policy_for_the_cli(demos, tmp_path, capsys):
     assert "policy.module=" in err and ENTRY_POINT_GROUP in err  # says how to register
 
     run = tmp_path / "run"
-    assert main(["pretrain", "recipe=flow_transfer_cube", "policy=mlp_chunk", f"policy.module={EXAMPLE}",
+    monkeypatch.chdir(REPO)  # a path relative to the working directory
+    assert main(["pretrain", "recipe=flow_transfer_cube", "policy=mlp_chunk", "policy.module=examples/custom_policy.py",
                  "smoke=true", f"data.dir={demos}", f"run_dir={run}", "logger=none", "pretrain.max_steps=2"]) == 0
     assert json.loads((run / "base" / "config.json").read_text())["policy_type"] == "mlp_chunk"
 
-    # a later command on the run imports the module again from the recipe the run saved
+    # a later command on the run, from another working directory, imports the module again
+    # from the recipe the run saved (the path saved resolved)
     _forget("mlp_chunk", "remac_ft_user_policy_custom_policy")
+    monkeypatch.chdir(tmp_path)
     cfg = load_config([f"ckpt={run}"], command="eval")
     assert cfg.policy.type == "mlp_chunk" and cfg.policy.module == str(EXAMPLE)
     assert policy_class("mlp_chunk").__name__ == "MLPChunkPolicy"
+    from remac_ft.checkpoint import load_policy
+
+    assert type(load_policy(run / "base")[0]).__name__ == "MLPChunkPolicy"
 
     with pytest.raises(ConfigError, match="policy.module=nosuch_pkg.policy: No module named 'nosuch_pkg'"):
         load_config(["recipe=flow_transfer_cube", "policy.module=nosuch_pkg.policy"])
+
+
+def test_policy_module_found_in_the_cwd_is_saved_as_its_file(tmp_path, monkeypatch):
+    """A top-level module imported only because it sits in the working directory is saved
+    as its absolute path; a module on sys.path keeps its name."""
+    (tmp_path / "cwd_only_policy_mod.py").write_text("LOADED = True\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    try:
+        cfg = load_config(["recipe=flow_transfer_cube", "policy.module=cwd_only_policy_mod"])
+        assert cfg.policy.module == str(tmp_path / "cwd_only_policy_mod.py")
+        assert load_config(["recipe=flow_transfer_cube", "policy.module=json"]).policy.module == "json"
+    finally:
+        sys.modules.pop("cwd_only_policy_mod", None)
 
 
 def _plugin_site(root: Path) -> Path:

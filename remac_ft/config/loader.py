@@ -503,22 +503,23 @@ def _policy_config_class(policy_type: str):
     return cls.config_class
 
 
-def _import_policy_module(recipe_data: dict | None, pairs: list[tuple[str, Any]]) -> None:
+def _import_policy_module(recipe_data: dict | None, pairs: list[tuple[str, Any]]) -> str | None:
     """``policy.module=mypkg.policy`` (recipe or command line; the last one wins): import it
-    before anything looks the policy type up, so the module's ``@register_policy`` runs."""
+    before anything looks the policy type up, so the module's ``@register_policy`` runs.
+    Returns the spec to save (``registry.import_policy_module``: independent of the cwd)."""
     section = (recipe_data or {}).get("policy")
     spec = section.get("module") if isinstance(section, dict) else None
     for key, value in pairs:
         if key == "policy.module":
             spec = value
     if spec is None or (isinstance(spec, str) and spec.strip().lower() in _NULLS):
-        return
+        return None
     if not isinstance(spec, str):
         raise ConfigError(f"policy.module expects a module name or a .py path, got {spec!r}")
     from remac_ft.policies import registry
 
     try:
-        registry.import_policy_module(spec)
+        return registry.import_policy_module(spec)
     except registry.PolicyPluginError as e:
         raise ConfigError(str(e)) from None
 
@@ -952,7 +953,7 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
 
     recipe_set: set[str] = set()
     data = _read_yaml(recipe_path) if recipe_path is not None else None
-    _import_policy_module(data, pairs)
+    module = _import_policy_module(data, pairs)
     if recipe_path is not None:
         where = f" (in {recipe_path})"
         flat = _flatten(data)
@@ -989,6 +990,8 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
         if key == "policy.type":
             continue
         _set(cfg, key, value, from_str=True)
+    if module is not None and cfg.policy.get("module") is not None:
+        cfg.policy.module = module  # saved resolved: the run loads from any working directory
 
     _apply_preset(cfg, recipe_set | {k for k, _ in pairs})
     _resolve_ttrtc_time(cfg, {k for k, _ in pairs})

@@ -82,9 +82,12 @@ def _load_entry_point(ep) -> None:
         )
 
 
-def import_policy_module(spec: str) -> None:
+def import_policy_module(spec: str) -> str:
     """Import the module that registers a policy: a dotted name (looked up on sys.path,
-    then in the working directory) or a path to a ``.py`` file."""
+    then in the working directory) or a path to a ``.py`` file. Returns the spec a run
+    saves so that it imports from any working directory: a file's absolute path, the name
+    of a module on sys.path, and for a top-level module found only in the working
+    directory, its file's absolute path."""
     spec = str(spec).strip()
     if not spec:
         raise PolicyPluginError("policy.module is empty; give a module name (mypkg.policy) or a .py file")
@@ -94,7 +97,7 @@ def import_policy_module(spec: str) -> None:
             raise PolicyPluginError(f"policy.module={spec}: no such file ({path})")
         name = f"remac_ft_user_policy_{path.stem}"
         if name in sys.modules and getattr(sys.modules[name], "__file__", None) == str(path):
-            return
+            return str(path)
         loader_spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(loader_spec)
         sys.modules[name] = module
@@ -103,18 +106,21 @@ def import_policy_module(spec: str) -> None:
         except Exception as e:
             del sys.modules[name]
             raise PolicyPluginError(f"policy.module={spec} failed to import: {type(e).__name__}: {e}") from e
-        return
+        return str(path)
     try:
         importlib.import_module(spec)
+        return spec
     except ModuleNotFoundError as e:
         cwd = os.getcwd()
         if e.name and spec.split(".")[0] == e.name.split(".")[0] and cwd not in sys.path:
             sys.path.append(cwd)  # `remac-ft` is a console script: the cwd is not on sys.path
             try:
-                importlib.import_module(spec)
-                return
+                module = importlib.import_module(spec)
             except ModuleNotFoundError:
                 pass
+            else:
+                file = getattr(module, "__file__", None)
+                return str(Path(file).resolve()) if "." not in spec and file else spec
         raise PolicyPluginError(
             f"policy.module={spec}: {e}; install the package, put its folder on PYTHONPATH, "
             f"or give the path of the .py file"
