@@ -275,6 +275,22 @@ def test_smoke_shrinks_policy_dims():
     assert cfg.policy.dim % cfg.policy.num_heads == 0
 
 
+@pytest.mark.skipif(not _policies_available(), reason="remac_ft.policies not importable yet")
+@pytest.mark.parametrize("recipe,switch", [("act_transfer_cube", "policy=flow"),
+                                           ("flow_transfer_cube", "policy.type=act")])
+def test_smoke_shrinks_the_policy_switched_to_on_the_command_line(recipe, switch):
+    new = switch.split("=")[1]
+    direct = load_config([f"recipe={new}_transfer_cube", "smoke=true"]).policy
+    for args in ([f"recipe={recipe}", switch, "smoke=true"], [f"recipe={recipe}", "smoke=true", switch]):
+        cfg = load_config(args).policy
+        assert cfg.type == new
+        layers = [k for k in direct if k.endswith("layers")]
+        assert layers and all(cfg[k] == direct[k] == 1 for k in layers), (args, dict(cfg))
+        assert cfg.dim == direct.dim == 32
+    cfg = load_config([f"recipe={recipe}", switch, "smoke=true", "policy.dim=48", "policy.num_heads=3"]).policy
+    assert cfg.dim == 48 and cfg.num_heads == 3  # explicit still wins
+
+
 # ----------------------------------------------------------------------------- policy section
 
 @pytest.mark.skipif(not _policies_available(), reason="remac_ft.policies not importable yet")

@@ -68,7 +68,7 @@ Smoke mode
 ``smoke=true`` shrinks any recipe so its whole pipeline runs in a few minutes on 2 CPU
 cores (see ``SMOKE``), and moves the outputs to ``data/<task>_<obs>_smoke`` and
 ``runs/<name>_smoke``. It is applied before the command-line overrides, so explicit
-overrides win. ``task.episode_len`` is *not* shrunk: the scripted demonstrators hand the
+overrides win, but after a command-line ``policy=TYPE``, so it shrinks the switched-to policy. ``task.episode_len`` is *not* shrunk: the scripted demonstrators hand the
 cube over at step ~310 of 400, so shorter episodes produce no successful demonstrations.
 """
 
@@ -973,6 +973,11 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
         if "name" not in data:
             cfg.name = recipe_path.stem
 
+    for key, value in pairs:  # policy.type changes first (smoke shrinks the switched-to policy)
+        if key == "policy.type":
+            _check_key(key)
+            _set_policy_type(cfg, value)
+
     # smoke: from the command line, else from the recipe
     smoke = bool(cfg.smoke)
     for key, value in pairs:
@@ -982,11 +987,7 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
         cfg.smoke = True
         _apply_smoke(cfg, recipe_set)
 
-    for key, value in pairs:  # policy.type changes first, then everything in order
-        if key == "policy.type":
-            _check_key(key)
-            _set_policy_type(cfg, value)
-    for key, value in pairs:
+    for key, value in pairs:  # then everything else in order
         if key == "policy.type":
             continue
         _set(cfg, key, value, from_str=True)
