@@ -175,7 +175,8 @@ usage: remac-ft data info path=DIR
        remac-ft data info recipe=NAME
 
 Print the episodes of a dataset directory: count, lengths, array shapes, attributes
-and the generation manifest (tried / kept / scripted successes); for a LeRobot v3
+and the generation manifest (tried / kept / scripted successes; for Kinetix demos the
+episodes, all kept, and how many are solved); for a LeRobot v3
 dataset its info.json features. Then the statistics the recipe would train with: the
 episode split and the training split's normalization (with sha256 digests to compare
 two directories, e.g. HDF5 and its LeRobot export).
@@ -429,14 +430,10 @@ def _info_hdf5(d: Path) -> None:
     if strategies:  # multimodal demonstrations (remac_ft.variants): episodes per strategy
         counts = {k: strategies.count(k) for k in sorted(set(strategies))}
         print("strategies: " + ", ".join(f"{k} {n}" for k, n in counts.items()))
+    from remac_ft.data.summary import manifest_summary
+
     mpath = d / "manifest.json"
-    if mpath.exists():
-        m = json.loads(mpath.read_text())
-        print(f"manifest:  tried {len(m.get('tried', []))}, kept {len(m.get('kept', []))}, "
-              f"scripted successes {len(m.get('scripted_success', []))}, "
-              f"wall time {m.get('wall_time_s', 0.0):.1f} s")
-    else:
-        print("manifest:  none (episodes not made by `remac-ft data generate`)")
+    print(manifest_summary(json.loads(mpath.read_text()) if mpath.exists() else None, [ep.attrs for ep in eps]))
 
 
 def cmd_data_export(args: list[str]) -> int:

@@ -136,3 +136,16 @@ def test_quaternion_helpers():
     q = quat_from_axis_angle([0, 0, 1], 90)
     np.testing.assert_allclose(quat_mul(q, q), quat_from_axis_angle([0, 0, 1], 180), atol=1e-12)
     np.testing.assert_allclose(quat_mul([1, 0, 0, 0], q), q)
+
+
+def test_data_info_manifest_line_per_recorder():
+    from remac_ft.data.summary import manifest_summary
+
+    aloha = {"tried": [1, 2, 3], "kept": [1, 3], "scripted_success": [1, 3], "wall_time_s": 2.0}
+    assert manifest_summary(aloha, []) == "manifest:  tried 3, kept 2, scripted successes 2, wall time 2.0 s"
+    kinetix = {"level": "h17_unicycle", "episodes": 3, "recorded_now": 3, "solved_now": 1, "noise_std": 0.1,
+               "checkpoints": [{"expert_seed": 0}, {"expert_seed": 1}, {"expert_seed": 1}], "wall_time_s": 1.0}
+    line = manifest_summary(kinetix, [{"solved": True}, {"solved": False}, {"solved": True}])
+    assert "tried" not in line and "3 episodes, all kept (solved 2 of 3)" in line
+    assert "3 expert checkpoints from seeds [0, 1]" in line
+    assert manifest_summary(None, []).startswith("manifest:  none")

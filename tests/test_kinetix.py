@@ -144,6 +144,20 @@ def test_demos_record_the_expert_seed(tmp_path, experts):
         record_demos(LEVEL, experts, tmp_path / "x", 1, min_solve_rate=1.1, num_envs=N)
 
 
+def test_data_info_counts_a_kinetix_recording(tmp_path, experts, capsys):
+    """`data info` on Kinetix demos gives the real counts, not the ALOHA manifest's tried/kept (0/0)."""
+    from remac_ft.data.episodes import episode_files, read_episode
+    from remac_ft.kinetix.demos import record_demos
+
+    record_demos(LEVEL, experts, tmp_path / "d", 3, seed=4, min_solve_rate=0.0, num_envs=N)
+    solved = sum(bool(read_episode(f).attrs["solved"]) for f in episode_files(tmp_path / "d"))
+    assert main(["data", "info", f"path={tmp_path / 'd'}", f"task=kinetix_{LEVEL}", "obs=symbolic"]) == 0
+    out = capsys.readouterr().out
+    assert "tried 0" not in out and "kept 0" not in out
+    assert f"Kinetix level {LEVEL}: 3 episodes, all kept (solved {solved} of 3)" in out
+    assert "expert checkpoints from seeds [0, 1]" in out
+
+
 def test_harness_runs_on_kinetix():
     from remac_ft.execution.executor import run_episodes
     from remac_ft.execution.metrics import episode_metrics

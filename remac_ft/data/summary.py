@@ -47,6 +47,27 @@ def raw_digest(eps) -> str:
     return h.hexdigest()
 
 
+def manifest_summary(m: dict | None, attrs: list[dict]) -> str:
+    """The ``manifest:`` line of ``data info``. A ``data generate`` manifest records the seeds
+    tried and kept; a Kinetix recording (``remac_ft.kinetix.demos``) keeps every episode,
+    solved or not, so its line gives the episodes on disk and how many the level marks
+    solved (from the episodes' ``solved`` attribute) instead of tried / kept."""
+    if m is None:
+        return "manifest:  none (episodes not made by `remac-ft data generate`)"
+    wall = f"wall time {m.get('wall_time_s', 0.0):.1f} s"
+    if "tried" in m or "kept" in m:
+        return (f"manifest:  tried {len(m.get('tried', []))}, kept {len(m.get('kept', []))}, "
+                f"scripted successes {len(m.get('scripted_success', []))}, {wall}")
+    if "level" in m:
+        solved = [a["solved"] for a in attrs if "solved" in a]
+        experts = sorted({c["expert_seed"] for c in m.get("checkpoints", [])})
+        return (f"manifest:  Kinetix level {m['level']}: {len(attrs)} episodes, all kept "
+                f"(solved {sum(map(bool, solved))} of {len(solved)}); "
+                f"{len(m.get('checkpoints', []))} expert checkpoints from seeds {experts}, "
+                f"noise_std {m.get('noise_std')}, last run's {wall}")
+    return f"manifest:  {', '.join(sorted(m))} (no episode counts recorded)"
+
+
 def format_statistics(s: dict, obs_mode: str, val_fraction: float, split_seed: int) -> str:
     fmt = {"float_kind": lambda x: f"{x:.5f}"}
     lines = [f"statistics (task.obs={obs_mode}; training split of data.val_fraction={val_fraction}, "
