@@ -9,7 +9,8 @@ at entry (that tick - query tick) = the measured delay. The robot is the same tw
 ``Robot`` interface, so ``SimRobot`` or a hardware driver plugs in unchanged.
 
 Why its own loop rather than ``RealtimeRunner``: a networked policy fails in ways an
-in-process one does not, and the loop must keep ticking through them.
+in-process one does not, and the loop must keep ticking through them. The clock
+(``execution.clock.TickClock``) and the prefix (``realtime.held_prefix``) are shared.
 
 * A failed or unanswered call (server killed, stalled, network down) never stops the
   loop: the robot executes the current chunk to its end and then *holds the last action*
