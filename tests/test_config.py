@@ -305,6 +305,63 @@ def test_policy_section_checked_by_its_config_class():
     assert cfg.policy.dim == 64 and list(cfg.policy.image_channels) == [8, 16]
 
 
+@pytest.mark.skipif(not _policies_available(), reason="remac_ft.policies not importable yet")
+def test_policy_section_typed_by_its_config_dataclass(tmp_path):
+    p = tmp_path / "typed.yaml"
+    p.write_text("policy: {type: act, dropout: 0, dim: '64', image_channels: [8, 16]}\n")
+    pol = load_config([f"recipe={p}"]).policy
+    assert type(pol.dropout) is float and pol.dim == 64 and list(pol.image_channels) == [8, 16]
+    assert "vae_layers" not in pol  # the section keeps only the keys that were set
+    for arg, msg in [("policy.chunk_size=null", "policy.chunk_size expects int, got null (ACTConfig)"),
+                     ("policy.image_channels=8,x", "policy.image_channels expects a list of int, got [8, 'x']"),
+                     ("policy.prefix_conditioning=maybe", "policy.prefix_conditioning expects bool")]:
+        with pytest.raises(ConfigError) as e:
+            load_config(["recipe=act_transfer_cube", arg])
+        assert msg in str(e.value)
+
+
+@pytest.mark.skipif(not _policies_available(), reason="remac_ft.policies not importable yet")
+def test_policy_config_omegaconf_cannot_hold_is_left_to_from_dict():
+    import dataclasses
+
+    from remac_ft.policies import ChunkPolicy, PolicyConfig, register_policy
+    from remac_ft.policies.registry import POLICY_REGISTRY
+
+    @dataclasses.dataclass
+    class OddConfig(PolicyConfig):
+        tags: set = dataclasses.field(default_factory=set)  # no OmegaConf node for a set
+        width: int = 8
+
+    @register_policy
+    class OddPolicy(ChunkPolicy):
+        policy_type = "test_odd_config"
+        config_class = OddConfig
+
+    try:
+        assert load_config(["policy=test_odd_config", "policy.width=16"]).policy.width == 16
+        with pytest.raises(ConfigError, match=r"unknown key policy\.widht.*did you mean width"):
+            load_config(["policy=test_odd_config", "policy.widht=16"])
+    finally:
+        POLICY_REGISTRY.pop(OddPolicy.policy_type)
+
+
+def test_command_line_syntax_on_top_of_the_typed_nodes(tmp_path):
+    cfg = load_config(["pretrain.ema=yes", "logger=none", "data.fps=none", "name='my run'",
+                       "methods='naive', 'te'", "horizons=ALL", "kinetix.expert_seeds=3"])
+    assert cfg.pretrain.ema is True and cfg.logger == "none" and cfg.data.fps is None
+    assert cfg.name == "my run" and list(cfg.eval.methods) == ["naive", "te"] and cfg.eval.horizons == "all"
+    assert list(cfg.kinetix.expert_seeds) == [3]
+    assert list(load_config(["horizons=8"]).eval.horizons) == [8]
+    p = tmp_path / "lone.yaml"
+    p.write_text("task: {cameras: top, image_size: 96x128}\neval: {delays: 2, horizons: [4, '8']}\n")
+    cfg = load_config([f"recipe={p}"])
+    assert list(cfg.task.cameras) == ["top"] and list(cfg.task.image_size) == [96, 128]
+    assert list(cfg.eval.delays) == [2] and list(cfg.eval.horizons) == [4, 8]
+    with pytest.raises(ConfigError, match=r"pretrain\.max_steps expects int, got 5\.5 \(in .*lone\.yaml\)"):
+        p.write_text("pretrain: {max_steps: 5.5}\n")
+        load_config([f"recipe={p}"])
+
+
 # ----------------------------------------------------------------------------- resolved config
 
 def test_resolved_dict_round_trips(tmp_path):

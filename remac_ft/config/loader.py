@@ -12,21 +12,23 @@ Merge order (later wins)::
          (remac_ft.config.presets; "paper" = the defaults)
       -> derived defaults (data.dir, run_dir) -> checks
 
-Recipes are searched in ``$REMAC_FT_RECIPES`` (one or more directories separated by
-``os.pathsep``), then ``./recipes``, then the ``recipes/`` folder of the repository this
-package lives in (editable installs). ``eval`` and ``merge`` with ``ckpt=RUN`` and no
+Recipes are looked up as ``remac_ft.config.recipes`` says; the semantic checks that follow
+the merge are ``remac_ft.config.checks``. ``eval`` and ``merge`` with ``ckpt=RUN`` and no
 ``recipe=`` start from the resolved recipe the run saved (``recipe.yaml`` in RUN,
 RUN/remac, RUN/base or RUN/merged), if there is one.
 
 Override values
 ---------------
-``a.b.c=VALUE`` sets any schema key; the value is converted to the key's type and a
-wrong type is an error that names the key and the type. List keys take a comma list
-(``eval.methods=naive,te``, ``eval.delays=0,1,2``) or YAML list syntax (``[0,1,2]``).
-``null``/``none`` sets an optional key to None. ``task.image_size`` also takes ``HxW``
-(``120x160``). ``eval.horizons`` is ``all`` or a list of h. ``policy.KEY=VALUE`` sets any
-key of the policy section; the section is checked by the policy class's own config
-(``PolicyConfig.from_dict``) after merging.
+``a.b.c=VALUE`` sets any schema key. OmegaConf's structured config types it: the typed
+node converts the string (``5`` for an int, ``true``/``yes``/``1`` for a bool) or refuses it,
+and the refusal names the key and the type. On top of that the command line has a little
+syntax of its own: list keys take a comma list (``eval.methods=naive,te``,
+``eval.delays=0,1,2``) or YAML list syntax (``[0,1,2]``); ``null``/``none`` sets an optional
+key to None; ``task.image_size`` also takes ``HxW`` (``120x160``); ``eval.horizons`` is
+``all`` or a list of h. ``policy.KEY=VALUE`` sets any key of the policy section (a YAML
+value, or a comma list for a list field); the section is typed by the policy class's own
+config dataclass after merging and checked by its ``PolicyConfig.from_dict``
+(``remac_ft.config.policy_section``).
 ``policy.module=mypkg.policy`` (or a path to a ``.py`` file) is imported first, so that a
 policy it registers can be named by ``policy.type``; installed packages can instead declare
 their policies under the entry-point group ``remac_ft.policies``.
@@ -68,8 +70,9 @@ Smoke mode
 ``smoke=true`` shrinks any recipe so its whole pipeline runs in a few minutes on 2 CPU
 cores (see ``SMOKE``), and moves the outputs to ``data/<task>_<obs>_smoke`` and
 ``runs/<name>_smoke``. It is applied before the command-line overrides, so explicit
-overrides win, but after a command-line ``policy=TYPE``, so it shrinks the switched-to policy. ``task.episode_len`` is *not* shrunk: the scripted demonstrators hand the
-cube over at step ~310 of 400, so shorter episodes produce no successful demonstrations.
+overrides win, but after a command-line ``policy=TYPE``, so it shrinks the switched-to
+policy. ``task.episode_len`` is *not* shrunk: the scripted demonstrators hand the cube over
+at step ~310 of 400, so shorter episodes produce no successful demonstrations.
 """
 
 from __future__ import annotations
@@ -83,36 +86,27 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import ValidationError
 
-from remac_ft.config.presets import PRESETS, preset_keys
+# the names other modules import from the loader stay importable here (F401: re-exported)
+from remac_ft.config.checks import (  # noqa: F401
+    DELAY_MODELS,
+    EVAL_METHODS,
+    check_async_pair,
+    check_eval_pairs,
+    valid_horizons,
+    validate,
+)
+from remac_ft.config.errors import ConfigError, type_name, unwrap
+from remac_ft.config.policy_section import chunk_size, policy_field_defaults  # noqa: F401
+from remac_ft.config.presets import preset_keys
+from remac_ft.config.recipes import available_recipes, find_recipe, read_recipe, recipe_description, recipe_dirs  # noqa: F401
 from remac_ft.config.schema import RecipeConfig
-from remac_ft.envs.layouts import STATE_LAYOUTS, data_obs
-from remac_ft.kinetix.levels import is_kinetix_task
+from remac_ft.envs.layouts import data_obs
 
+_type_name = type_name  # the CLI's help lists the keys with it
 
-class ConfigError(ValueError):
-    """A recipe or override that cannot be used; the message says which key and why."""
-
-
-# ----------------------------------------------------------------------------- constants
-
-TASKS = ("transfer_cube", "insertion", "transfer_cube_moving")
-OBS_MODES = tuple(STATE_LAYOUTS)
-# a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)
-CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
-SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant")
-PREFIX_INPUTS = ("clean", "noisy")
-SELF_COND_ROWS = ("all", "prefix")
-SAMPLING_INITS = ("prefix", "noise")
-DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
-EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc")
-FINETUNE_METHODS = ("remac", "ttrtc")
-PREFIX_TIMES = ("chunk", "clean")
-LR_SCHEDULES = ("cosine", "constant")
-LOGGERS = ("csv", "wandb", "none")
-DATA_FORMATS = ("auto", "hdf5", "lerobot")  # remac_ft.data.dataset.DATA_FORMATS
-MAX_SEED = 20_000  # remac_ft.seeds: data and eval seeds live in [0, 20000)
 
 #: the file a run directory keeps its resolved recipe in (``save_resolved``)
 RESOLVED_NAME = "recipe.yaml"
@@ -189,30 +183,7 @@ def _schema_keys() -> dict[str, Any]:
 
 SCHEMA_KEYS = _schema_keys()
 _POLICY_KEYS = ("policy.type", "policy.chunk_size", "policy.module")  # the policy keys every policy has
-#: keys of the policy section that are not the policy config's fields: the type, and the
-#: module that registers it (``policy.module=mypkg.policy``; see remac_ft.policies.registry)
-POLICY_META_KEYS = ("type", "module")
 _GROUPS = {k.rsplit(".", i)[0] for k in SCHEMA_KEYS for i in range(1, k.count(".") + 1)}
-
-
-def _unwrap(t) -> tuple[Any, bool]:
-    """(inner type, optional?) of an annotation."""
-    if typing.get_origin(t) is typing.Union:
-        args = [a for a in typing.get_args(t) if a is not type(None)]
-        return args[0], True
-    return t, False
-
-
-def _type_name(t) -> str:
-    inner, opt = _unwrap(t)
-    if typing.get_origin(inner) in (list, typing.List):
-        (el,) = typing.get_args(inner) or (Any,)
-        s = f"a list of {getattr(el, '__name__', 'values')}"
-    elif inner is Any:
-        s = "any value"
-    else:
-        s = inner.__name__
-    return s + " or null" if opt else s
 
 
 def suggest(key: str, n: int = 3) -> list[str]:
@@ -241,11 +212,13 @@ def _unknown_key(key: str, where: str = "") -> ConfigError:
     return ConfigError(f"unknown key '{key}'{where}{hint} (`remac-ft validate --help` lists the sections)")
 
 
-# ----------------------------------------------------------------------------- value conversion
+# ----------------------------------------------------------------------------- values
+# OmegaConf's typed nodes convert and check each value ("5" -> 5 for an int field, "yes" ->
+# True for a bool, "abc" for an int is a ValidationError). By hand stays only what our
+# command-line syntax adds: none/null, comma lists, HxW, quotes, and eval.horizons.
 
 _NULLS = ("null", "none", "~")
-_TRUE = ("true", "yes", "on", "1")
-_FALSE = ("false", "no", "off", "0")
+_HXW = re.compile(r"\s*(\d+)\s*[xX]\s*(\d+)\s*")
 
 
 def _strip_quotes(s: str) -> str:
@@ -255,52 +228,8 @@ def _strip_quotes(s: str) -> str:
     return s
 
 
-def _bad(key, t, value) -> ConfigError:
-    return ConfigError(f"{key} expects {_type_name(t)}, got {value!r}")
-
-
-def _scalar(key: str, t, el, value, from_str: bool):
-    """Convert one scalar ``value`` to type ``el`` (``t`` is the full annotation, for messages)."""
-    if el is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
-            return value.strip().lower() in _TRUE
-        raise _bad(key, t, value)
-    if el is int:
-        if isinstance(value, bool):
-            raise _bad(key, t, value)
-        if isinstance(value, int):
-            return value
-        if isinstance(value, float) and value.is_integer() and not from_str:
-            return int(value)
-        if isinstance(value, str):
-            try:
-                return int(value.strip())
-            except ValueError:
-                pass
-        raise _bad(key, t, value)
-    if el is float:
-        if isinstance(value, bool):
-            raise _bad(key, t, value)
-        if isinstance(value, (int, float)):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value.strip())
-            except ValueError:
-                pass
-        raise _bad(key, t, value)
-    if el is str:
-        if isinstance(value, str):
-            return _strip_quotes(value) if from_str else value
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return str(value)
-        raise _bad(key, t, value)
-    return value
-
-
 def _split_list(s: str) -> list:
+    """A command-line list: YAML list syntax, or comma-separated items."""
     s = s.strip()
     if s.startswith("["):
         try:
@@ -310,160 +239,62 @@ def _split_list(s: str) -> list:
         return v if isinstance(v, list) else [v]
     if s == "":
         return []
-    return [p.strip() for p in s.split(",")]
+    return [_strip_quotes(p) for p in s.split(",")]
 
 
-def _image_size(key: str, t, value, from_str: bool):
-    if isinstance(value, str):
-        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", value)
-        if m:
-            return [int(m.group(1)), int(m.group(2))]
-    return None
+def _yaml(s: str):
+    try:
+        return yaml.safe_load(s)
+    except yaml.YAMLError:
+        return s
 
 
-def convert(key: str, value, from_str: bool = True):
-    """``value`` (a command-line string, or a YAML value when ``from_str`` is False)
-    converted to the type of schema key ``key``; ConfigError names the key and type."""
+def _horizons(value):
+    """eval.horizons: "all", or a list of int (a comma list, YAML list, or one h)."""
+    if isinstance(value, str) and value.strip().lower() == "all":
+        return "all"
+    items = _split_list(value) if isinstance(value, str) else value if isinstance(value, (list, tuple)) else [value]
+    try:
+        return OmegaConf.to_container(ListConfig(items, element_type=int))
+    except ValidationError:
+        raise ConfigError(f"eval.horizons expects 'all' or a list of int, got {value!r}") from None
+
+
+def _value(key: str, value, from_str: bool):
+    """``value`` (a command-line string when ``from_str``, else a recipe's YAML value) in a
+    form the typed node of schema key ``key`` takes; the node converts or refuses it."""
+    if key == "eval.horizons":
+        return _horizons(value)
     t = SCHEMA_KEYS[key]
-    inner, optional = _unwrap(t)
-    # "none"/"null" on the command line is null, except for a plain string key (logger=none)
-    null_str = from_str and isinstance(value, str) and value.strip().lower() in _NULLS
-    if value is None or (null_str and (optional or inner is not str)):
+    inner, optional = unwrap(t)
+    if from_str:
+        value = value.strip()
+        if value.lower() in _NULLS and (optional or inner is not str):  # logger=none stays "none"
+            value = None
+        elif inner is str:
+            value = _strip_quotes(value)
+        elif inner is Any:
+            value = _yaml(value)
+    if value is None:
         if optional:
             return None
-        raise ConfigError(f"{key} expects {_type_name(t)}, got null")
-    if key == "task.image_size":
-        hw = _image_size(key, t, value, from_str)
-        if hw is not None:
-            return hw
-    if key == "eval.horizons":
-        return _horizons(value, from_str)
-    if inner is Any:
-        if from_str and isinstance(value, str):
-            try:
-                return yaml.safe_load(value)
-            except yaml.YAMLError:
-                return value
-        return value
-    if typing.get_origin(inner) in (list, typing.List):
-        (el,) = typing.get_args(inner) or (Any,)
+        raise ConfigError(f"{key} expects {type_name(t)}, got null")
+    if typing.get_origin(inner) is list:
         if isinstance(value, str):
-            items = _split_list(value)
-            item_from_str = True
-        elif isinstance(value, (list, tuple)) or OmegaConf.is_list(value):
-            items = list(value)
-            item_from_str = False
-        else:
-            items = [value]
-            item_from_str = False
-        try:
-            return [_scalar(key, t, el, v, item_from_str or isinstance(v, str)) for v in items]
-        except ConfigError:
-            raise _bad(key, t, value) from None
-    return _scalar(key, t, inner, value, from_str)
+            m = _HXW.fullmatch(value) if key == "task.image_size" else None
+            return [m[1], m[2]] if m else _split_list(value)
+        if not isinstance(value, (list, tuple)):
+            return [value]
+    return value
 
 
-def _horizons(value, from_str: bool):
-    bad = ConfigError(f"eval.horizons expects 'all' or a list of int, got {value!r}")
-    if isinstance(value, str):
-        if value.strip().lower() == "all":
-            return "all"
-        items = _split_list(value)
-    elif isinstance(value, bool):
-        raise bad
-    elif isinstance(value, int):
-        items = [value]
-    elif isinstance(value, (list, tuple)) or OmegaConf.is_list(value):
-        items = list(value)
-    else:
-        raise bad
-    out = []
-    for v in items:
-        try:
-            out.append(_scalar("eval.horizons", int, int, v, isinstance(v, str)))
-        except ConfigError:
-            raise bad from None
-    return out
-
-
-def _policy_value(name: str, value, from_str: bool, field_default=None):
-    if not from_str or not isinstance(value, str):
-        return value
-    if isinstance(field_default, (list, tuple)) and not value.strip().startswith("[") \
-            and value.strip().lower() not in _NULLS:
-        return [yaml.safe_load(p) for p in _split_list(value)]
-    try:
-        return yaml.safe_load(value)
-    except yaml.YAMLError:
-        return value
-
-
-# ----------------------------------------------------------------------------- recipes
-
-def recipe_dirs() -> list[Path]:
-    """Where ``recipe=NAME`` is looked up, in order."""
-    dirs = []
-    env = os.environ.get("REMAC_FT_RECIPES")
-    if env:
-        dirs += [Path(p) for p in env.split(os.pathsep) if p]
-    dirs.append(Path.cwd() / "recipes")
-    dirs.append(Path(__file__).resolve().parents[2] / "recipes")
-    seen, out = set(), []
-    for d in dirs:
-        r = d.resolve() if d.exists() else d
-        if r not in seen:
-            seen.add(r)
-            out.append(d)
-    return out
-
-
-def available_recipes() -> dict[str, Path]:
-    """Recipe name -> file, the first directory in ``recipe_dirs()`` winning."""
-    found: dict[str, Path] = {}
-    for d in recipe_dirs():
-        if d.is_dir():
-            for p in sorted(d.glob("*.yaml")):
-                found.setdefault(p.stem, p)
-    return dict(sorted(found.items()))
-
-
-def recipe_description(path: str | Path) -> str:
-    """The first comment line of a recipe file (its one-line description)."""
-    for line in Path(path).read_text().splitlines():
-        s = line.strip()
-        if s.startswith("#"):
-            return s.lstrip("#").strip()
-        if s:
-            break
-    return ""
-
-
-def find_recipe(name: str) -> Path:
-    p = Path(name)
-    if p.suffix in (".yaml", ".yml") or os.sep in name:
-        if p.is_file():
-            return p
-        raise ConfigError(f"recipe file {name} does not exist")
-    recipes = available_recipes()
-    if name in recipes:
-        return recipes[name]
-    near = difflib.get_close_matches(name, list(recipes), n=1)
-    hint = f"did you mean {near[0]}? " if near else ""
-    listing = ", ".join(recipes) if recipes else "(none found)"
-    raise ConfigError(
-        f"unknown recipe '{name}'; {hint}available recipes: {listing} "
-        f"(searched {', '.join(str(d) for d in recipe_dirs())})"
-    )
-
-
-def _read_yaml(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: a recipe must be a mapping of keys, got {type(data).__name__}")
-    return data
+def _policy_value(value: str, field_default):
+    """A command-line policy value: YAML (``policy.dim=64`` -> 64), or a comma list for a
+    field whose default is a list; the policy's config class types it later."""
+    s = value.strip()
+    if isinstance(field_default, (list, tuple)) and not s.startswith("[") and s.lower() not in _NULLS:
+        return [_yaml(p) for p in _split_list(s)]
+    return _yaml(s)
 
 
 def _flatten(d: dict, prefix: str = "") -> list[tuple[str, Any]]:
@@ -482,25 +313,6 @@ def _flatten(d: dict, prefix: str = "") -> list[tuple[str, Any]]:
         else:
             out.append((key, v))
     return out
-
-
-# ----------------------------------------------------------------------------- policy helpers
-
-def _policy_config_class(policy_type: str):
-    """The policy's config dataclass, or None while remac_ft.policies is not importable or
-    registers nothing (the policies are optional for config loading)."""
-    try:
-        from remac_ft.policies import registry
-        cls = registry.policy_class(policy_type)
-    except ImportError:
-        return None
-    except registry.PolicyPluginError as e:
-        raise ConfigError(str(e)) from None
-    except ValueError as e:
-        if not registry.POLICY_REGISTRY:
-            return None
-        raise ConfigError(f"policy.type: {e}") from None
-    return cls.config_class
 
 
 def _import_policy_module(recipe_data: dict | None, pairs: list[tuple[str, Any]]) -> str | None:
@@ -522,297 +334,6 @@ def _import_policy_module(recipe_data: dict | None, pairs: list[tuple[str, Any]]
         return registry.import_policy_module(spec)
     except registry.PolicyPluginError as e:
         raise ConfigError(str(e)) from None
-
-
-def _policy_field_defaults(policy_type) -> dict | None:
-    cc = _policy_config_class(str(policy_type)) if policy_type else None
-    if cc is None:
-        return None
-    out = {}
-    for f in dataclasses.fields(cc):
-        if f.default is not dataclasses.MISSING:
-            out[f.name] = f.default
-        elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-            out[f.name] = f.default_factory()  # type: ignore[misc]
-    return out
-
-
-def chunk_size(cfg: DictConfig) -> int | None:
-    """P of the configured policy: policy.chunk_size, else the policy config's default,
-    else None when neither is known."""
-    if "chunk_size" in cfg.policy:
-        return int(cfg.policy.chunk_size)
-    d = _policy_field_defaults(cfg.policy.get("type"))
-    if d and "chunk_size" in d:
-        return int(d["chunk_size"])
-    return None
-
-
-# ----------------------------------------------------------------------------- checks
-
-def check_async_pair(d: int, h: int, P: int) -> None:
-    """Raise ConfigError unless (delay d, execution horizon h) is valid for chunk size P:
-    1 <= h, 0 <= d <= h, d < P, h + d <= P (SPEC section 1)."""
-    d, h, P = int(d), int(h), int(P)
-    if h < 1:
-        raise ConfigError(f"h < 1: execution horizon h={h} must be at least 1")
-    if d < 0:
-        raise ConfigError(f"d < 0: delay d={d} must be non-negative")
-    if d >= P:
-        raise ConfigError(f"d >= P: delay d={d} is not shorter than the chunk size P={P}")
-    if h + d > P:
-        raise ConfigError(
-            f"h + d > P: h={h} + d={d} = {h + d} exceeds the chunk size P={P}; the chunk "
-            f"ends before the next one arrives (use h <= {P - d} or a larger policy.chunk_size)"
-        )
-    if d > h:
-        raise ConfigError(f"d > h: delay d={d} exceeds the execution horizon h={h}; the next "
-                          f"query would come before the previous chunk arrived")
-
-
-def valid_horizons(d: int, P: int) -> list[int]:
-    """Every h with (d, h) valid for chunk size P (what ``horizons=all`` means)."""
-    return [h for h in range(1, P + 1) if _ok(d, h, P)]
-
-
-def _ok(d, h, P) -> bool:
-    try:
-        check_async_pair(d, h, P)
-        return True
-    except ConfigError:
-        return False
-
-
-def _one_of(key: str, value, allowed) -> None:
-    if value not in allowed:
-        near = difflib.get_close_matches(str(value), list(allowed), n=1)
-        hint = f" (did you mean {near[0]}?)" if near else ""
-        raise ConfigError(f"{key} must be one of {', '.join(allowed)}; got '{value}'{hint}")
-
-
-def _positive(key: str, value, zero_ok: bool = False) -> None:
-    if value < 0 or (value == 0 and not zero_ok):
-        raise ConfigError(f"{key} must be {'>= 0' if zero_ok else '> 0'}, got {value}")
-
-
-def validate(cfg: DictConfig) -> None:
-    """Semantic checks of a merged config; ConfigError with the key and the rule."""
-    if is_kinetix_task(cfg.task.name):
-        _check_kinetix(cfg)
-    else:
-        _one_of("task.name", cfg.task.name, TASKS)
-        _one_of("task.obs", cfg.task.obs, OBS_MODES)
-        if cfg.task.obs == "symbolic":
-            raise ConfigError(f"task.obs=symbolic is for Kinetix tasks (kinetix_<level>), not {cfg.task.name}; "
-                              f"use state, state_noqvel or pixels")
-    if cfg.task.obs == "pixels" and not cfg.task.cameras:
-        raise ConfigError("task.cameras is empty; pixel observations need at least one camera")
-    for cam in cfg.task.cameras:
-        _one_of("task.cameras", cam, CAMERAS)
-    if len(cfg.task.image_size) != 2 or min(cfg.task.image_size) < 1:
-        raise ConfigError(f"task.image_size expects [H, W] (or HxW), got {list(cfg.task.image_size)}")
-    _positive("task.episode_len", cfg.task.episode_len)
-    _positive("data.episodes", cfg.data.episodes)
-    _positive("data.workers", cfg.data.workers, zero_ok=True)
-    if not 0.0 <= cfg.data.val_fraction < 1.0:
-        raise ConfigError(f"data.val_fraction must be in [0, 1), got {cfg.data.val_fraction}")
-    _one_of("data.format", cfg.data.format, DATA_FORMATS)
-    if cfg.data.fps is not None:
-        _positive("data.fps", cfg.data.fps)
-    for key in ("data.seed", "eval.seed"):
-        v = OmegaConf.select(cfg, key)
-        if not 0 <= v < MAX_SEED:
-            raise ConfigError(f"{key} must be in [0, {MAX_SEED}), got {v}")
-    for sec in ("pretrain", "remac.train"):
-        tc = OmegaConf.select(cfg, sec)
-        _positive(f"{sec}.max_steps", tc.max_steps)
-        _positive(f"{sec}.batch_size", tc.batch_size)
-        _positive(f"{sec}.val_every", tc.val_every)
-        _one_of(f"{sec}.optim.schedule", tc.optim.schedule, LR_SCHEDULES)
-    _one_of("logger", cfg.logger, LOGGERS)
-    _check_variants(cfg)
-
-    r = cfg.remac
-    _positive("remac.lora_rank", r.lora_rank)
-    _one_of("remac.method", r.method, FINETUNE_METHODS)
-    _one_of("remac.preset", r.preset, tuple(PRESETS))
-    _one_of("remac.prefix_time", r.prefix_time, PREFIX_TIMES)
-    if r.method == "ttrtc" or r.prefix_time == "clean":
-        fields = _policy_field_defaults(cfg.policy.get("type"))
-        if fields is not None and "prefix_time" not in fields:
-            what = "remac.method=ttrtc" if r.method == "ttrtc" else "remac.prefix_time=clean"
-            raise ConfigError(
-                f"{what} needs per-token time conditioning, which the {cfg.policy.type} policy does not "
-                f"have (flow and diffusion do); use remac.method=remac with remac.prefix_time=chunk"
-            )
-    _one_of("remac.sigma_schedule", r.sigma_schedule, SIGMA_SCHEDULES)
-    _one_of("remac.prefix_input", r.prefix_input, PREFIX_INPUTS)
-    _one_of("remac.self_cond_rows", r.self_cond_rows, SELF_COND_ROWS)
-    if r.self_cond_rows == "prefix" and r.curriculum and not r.prefix_mask:
-        raise ConfigError("remac.self_cond_rows=prefix needs remac.prefix_mask=true (without a "
-                          "delay there is no prefix to self-condition); set remac.self_cond_rows=all")
-    if not 0.0 <= r.sigma_warmup <= r.sigma_end <= 1.0:
-        raise ConfigError(
-            f"remac.sigma_warmup <= remac.sigma_end must both lie in [0, 1]; got {r.sigma_warmup}, {r.sigma_end}"
-        )
-    if not 0.0 <= r.sigma_value <= 1.0:
-        raise ConfigError(f"remac.sigma_value must be in [0, 1], got {r.sigma_value}")
-    if r.q_min < 0 or r.q_min > r.q_max:
-        raise ConfigError(f"remac.q_min <= remac.q_max must hold with q_min >= 0; got q_min={r.q_min}, q_max={r.q_max}")
-
-    _one_of("sampling.init", cfg.sampling.init, SAMPLING_INITS)
-    _positive("sampling.num_steps", cfg.sampling.num_steps)
-
-    e = cfg.eval
-    _one_of("eval.delay_model", e.delay_model, DELAY_MODELS)
-    for m in e.methods:
-        _one_of("eval.methods", m, EVAL_METHODS)
-    _positive("eval.episodes", e.episodes)
-    _positive("eval.num_envs", e.num_envs)
-    _positive("eval.window", e.window)
-    for d in e.delays:
-        if d < 0:
-            raise ConfigError(f"eval.delays must be >= 0, got {d}")
-
-    # the policy section: its own config class checks it
-    if "type" not in cfg.policy or not isinstance(cfg.policy.type, str):
-        raise ConfigError("policy.type is missing (e.g. policy=act or policy: {type: act})")
-    cc = _policy_config_class(cfg.policy.type)
-    if cc is not None:
-        _check_policy_types(cfg, cc)
-        try:
-            cc.from_dict({k: v for k, v in OmegaConf.to_container(cfg.policy, resolve=True).items()
-                          if k not in POLICY_META_KEYS})
-        except ConfigError:
-            raise
-        except (ValueError, TypeError) as ex:
-            raise ConfigError(str(ex)) from None
-
-    if r.prefix_conditioning:
-        _check_prefix_conditioning(cfg.policy.type)
-
-    P = chunk_size(cfg)
-    if P is not None:
-        if P < 1:
-            raise ConfigError(f"policy.chunk_size must be >= 1, got {P}")
-        if r.q_max >= P:
-            raise ConfigError(
-                f"remac.q_max < policy.chunk_size must hold; got q_max={r.q_max}, chunk_size={P}"
-            )
-        check_eval_pairs(list(e.delays), e.horizons, P)
-
-
-def _check_prefix_conditioning(policy_type: str) -> None:
-    """remac.prefix_conditioning needs a policy that implements the prefix input (ACT)."""
-    try:
-        from remac_ft.policies import registry
-        from remac_ft.policies.base import ChunkPolicy
-        cls = registry.policy_class(policy_type)
-    except (ImportError, ValueError):
-        return
-    if cls.enable_prefix_conditioning is ChunkPolicy.enable_prefix_conditioning:
-        raise ConfigError(
-            f"remac.prefix_conditioning=true is not supported by the {policy_type} policy (ACT implements "
-            f"it; flow and diffusion already take the prefix in their input): set remac.prefix_conditioning=false"
-        )
-
-
-def _check_kinetix(cfg: DictConfig) -> None:
-    """A Kinetix task: a level the installed kinetix-env ships, symbolic observations."""
-    from remac_ft.kinetix.levels import LevelError, level_file, task_level
-
-    try:
-        level_file(task_level(cfg.task.name))
-    except LevelError as e:
-        raise ConfigError(f"task.name: {e}") from None
-    if cfg.task.obs != "symbolic":
-        raise ConfigError(f"task.obs must be symbolic for Kinetix task {cfg.task.name}, got {cfg.task.obs!r}")
-    k = cfg.kinetix
-    if not k.expert_seeds:
-        raise ConfigError("kinetix.expert_seeds must list at least one expert seed")
-    for key in ("expert_steps", "num_envs", "rollout_steps", "ckpt_every", "demo_envs"):
-        _positive(f"kinetix.{key}", k[key])
-    if not 0.0 <= k.min_solve_rate <= 1.0:
-        raise ConfigError(f"kinetix.min_solve_rate must be in [0, 1], got {k.min_solve_rate}")
-    if cfg.eval.displace_prob > 0:
-        raise ConfigError("eval.displace_prob > 0 displaces an ALOHA object; Kinetix tasks have none (set it to 0)")
-
-
-def _check_policy_types(cfg: DictConfig, config_class) -> None:
-    """Each policy key against the type of its field's default (ints widen to floats)."""
-    defaults = _policy_field_defaults(cfg.policy.type) or {}
-    for name, value in list(cfg.policy.items()):
-        if name == "type" or name not in defaults or defaults[name] is None or value is None:
-            continue
-        d = defaults[name]
-        if OmegaConf.is_config(value):
-            value = OmegaConf.to_container(value, resolve=True)
-        ok = True
-        if isinstance(d, bool):
-            ok = isinstance(value, bool)
-            tname = "bool"
-        elif isinstance(d, int):
-            ok = isinstance(value, int) and not isinstance(value, bool)
-            tname = "int"
-        elif isinstance(d, float):
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            tname = "float"
-            if ok:
-                cfg.policy[name] = float(value)
-        elif isinstance(d, str):
-            ok = isinstance(value, str)
-            tname = "str"
-        elif isinstance(d, (list, tuple)):
-            ok = isinstance(value, (list, tuple))
-            el = type(d[0]) if d else None
-            if ok and el in (int, float):
-                ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-            tname = f"a list of {el.__name__}" if el else "a list"
-        else:
-            continue
-        if not ok:
-            raise ConfigError(f"policy.{name} expects {tname}, got {value!r} ({config_class.__name__})")
-
-
-def _check_variants(cfg: DictConfig) -> None:
-    """The delay-sensitive variants' keys (remac_ft.variants): noise levels and strategies."""
-    from remac_ft.variants.catalog import check_strategies
-
-    for key in ("data.noise", "data.action_noise_std", "eval.action_noise_std"):
-        v = OmegaConf.select(cfg, key)
-        if v < 0:
-            raise ConfigError(f"{key} is a standard deviation and must be >= 0, got {v} (0 turns the noise off)")
-    try:
-        check_strategies(cfg.task.name, list(cfg.data.strategies))
-    except ValueError as e:
-        raise ConfigError(f"data.strategies: {e}") from None
-
-
-def check_eval_pairs(delays: list[int], horizons, P: int) -> None:
-    """Every requested (d, h): with ``horizons="all"`` each d needs at least one valid h
-    (a d >= P is an error); with explicit horizons every pair must be valid."""
-    if horizons == "all":
-        for d in delays:
-            if d >= P:
-                check_async_pair(d, max(d, 1), P)  # raises "d >= P"
-            if not valid_horizons(d, P):
-                raise ConfigError(
-                    f"h + d > P: no execution horizon h is valid for delay d={d} with chunk size P={P} "
-                    f"(needs d <= h <= P - d)"
-                )
-        return
-    bad = []
-    for d in delays:
-        for h in horizons:
-            try:
-                check_async_pair(d, h, P)
-            except ConfigError as ex:
-                bad.append((d, h, str(ex)))
-    if bad:
-        if len(bad) == 1:
-            raise ConfigError(f"eval (d={bad[0][0]}, h={bad[0][1]}): {bad[0][2]}")
-        lines = "; ".join(f"(d={d}, h={h}) {msg.split(':')[0]}" for d, h, msg in bad)
-        raise ConfigError(f"{bad[0][2]}\ninvalid (d, h) pairs for P={P}: {lines}")
 
 
 # ----------------------------------------------------------------------------- loading
@@ -854,23 +375,20 @@ def _check_key(key: str) -> None:
 
 
 def _set(cfg: DictConfig, key: str, value, from_str: bool, where: str = "") -> None:
+    """Set one key; OmegaConf types it, and a refused value names the key and the type."""
     _check_key(key)
     if key.startswith("policy."):
         name = key[len("policy."):]
-        default = None
-        if from_str and isinstance(value, str):  # a comma list for a list field?
-            default = (_policy_field_defaults(cfg.policy.get("type")) or {}).get(name)
-        value = _policy_value(name, value, from_str, default)
+        if from_str:
+            value = _policy_value(value, (policy_field_defaults(cfg.policy.get("type")) or {}).get(name))
         OmegaConf.update(cfg.policy, name, value, merge=False)
         return
     try:
-        v = convert(key, value, from_str)
+        OmegaConf.update(cfg, key, _value(key, value, from_str), merge=False)
+    except ValidationError:
+        raise ConfigError(f"{key} expects {type_name(SCHEMA_KEYS[key])}, got {value!r}{where}") from None
     except ConfigError as e:
         raise ConfigError(f"{e}{where}") from None
-    try:
-        OmegaConf.update(cfg, key, v, merge=False)
-    except Exception as e:  # OmegaConf's own validation: should not happen after convert
-        raise ConfigError(f"{key}: {e}{where}") from None
 
 
 def _set_policy_type(cfg: DictConfig, new_type: str) -> None:
@@ -879,7 +397,7 @@ def _set_policy_type(cfg: DictConfig, new_type: str) -> None:
     if old.get("type") == new_type:
         return
     keep = {"type": new_type}
-    defaults = _policy_field_defaults(new_type)
+    defaults = policy_field_defaults(new_type)
     for k, v in old.items():
         if k == "type":
             continue
@@ -897,7 +415,7 @@ def _apply_smoke(cfg: DictConfig, recipe_set: set[str]) -> None:
         if v is not None and key in recipe_set and not str(v).endswith("_smoke"):
             OmegaConf.update(cfg, key, f"{str(v).rstrip('/')}_smoke", merge=False)
     # policy sizes: only fields the policy config has (or the recipe sets), only downwards
-    fields = dict(_policy_field_defaults(cfg.policy.get("type")) or {})
+    fields = dict(policy_field_defaults(cfg.policy.get("type")) or {})
     fields.update({k: v for k, v in OmegaConf.to_container(cfg.policy, resolve=True).items() if k != "type"})
     shrunk_dim = False
     for name, cur in fields.items():
@@ -952,7 +470,7 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
             recipe_path = _resolved_from_run(ckpt)
 
     recipe_set: set[str] = set()
-    data = _read_yaml(recipe_path) if recipe_path is not None else None
+    data = read_recipe(recipe_path) if recipe_path is not None else None
     module = _import_policy_module(data, pairs)
     if recipe_path is not None:
         where = f" (in {recipe_path})"
@@ -978,13 +496,10 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
             _check_key(key)
             _set_policy_type(cfg, value)
 
-    # smoke: from the command line, else from the recipe
-    smoke = bool(cfg.smoke)
-    for key, value in pairs:
+    for key, value in pairs:  # smoke: from the command line, else from the recipe
         if key == "smoke":
-            smoke = convert("smoke", value)
-    if smoke:
-        cfg.smoke = True
+            _set(cfg, key, value, from_str=True)
+    if cfg.smoke:
         _apply_smoke(cfg, recipe_set)
 
     for key, value in pairs:  # then everything else in order
@@ -1015,7 +530,7 @@ def _apply_preset(cfg: DictConfig, explicit: set[str]) -> None:
         keys = preset_keys(str(cfg.remac.preset))
     except ValueError as ex:
         raise ConfigError(str(ex)) from None
-    fields = _policy_field_defaults(cfg.policy.get("type"))
+    fields = policy_field_defaults(cfg.policy.get("type"))
     for key, value in keys.items():
         if key in explicit:
             continue
