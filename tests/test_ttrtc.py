@@ -52,13 +52,18 @@ def stats():
 
 
 def capture_times(policy):
-    """Record (t, token_t) of every backbone call."""
+    """Record (t, per-token times or None) of every backbone call (the general form's
+    ``token_t``, or the times a two-time ``fixed`` stands for)."""
     seen = []
     orig = policy.net.forward
 
-    def fwd(x, obs_tokens, t, token_mask=None, token_t=None):
+    def fwd(x, obs_tokens, t, token_mask=None, token_t=None, fixed=None):
+        if fixed is not None:
+            if fixed.step_time is not None:  # a precomputed step: t must be its time
+                assert torch.all(t == fixed.step_time)
+            token_t = fixed.token_times(t)
         seen.append((t.detach().clone(), None if token_t is None else token_t.detach().clone()))
-        return orig(x, obs_tokens, t, token_mask, token_t)
+        return orig(x, obs_tokens, t, token_mask, fixed=fixed) if fixed is not None else orig(x, obs_tokens, t, token_mask, token_t)
 
     policy.net.forward = fwd
     return seen

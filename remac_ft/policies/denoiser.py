@@ -10,6 +10,9 @@ Per-token time: each action token may carry its own time (``token_t``), so that 
 model receives clean (a held prefix) can say so, as training-time RTC needs (SPEC section
 9). A policy uses it when its config says ``prefix_time="clean"``; with the default
 "chunk" nothing changes, and a checkpoint trained before per-token time loads as is.
+The policies use the two-time form (``FixedTime``: every action row has the chunk's time
+except the clean ones), whose fixed-time modulation is computed once per chunk, so a
+prefix-held step costs what a chunk-time step costs; ``token_t`` is the general form.
 
 ``DenoiserPolicy`` holds what both policies do the same way: build the backbone, draw
 noise reproducibly, put the clean prefix into the training input, check the sampling
@@ -21,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from remac_ft.policies.base import ChunkPolicy, PolicyConfig, ShapeMeta, check_method, delay_mask
@@ -59,6 +63,36 @@ class DenoiserConfig(PolicyConfig):
     prefix_time: str = "chunk"
 
 
+@dataclass(frozen=True)
+class FixedTime:
+    """Per-token time in its two-time form: the action rows ``rows`` have the fixed time
+    ``time``, every other token its sequence's time ``t``; the same function as
+    ``token_t = torch.where(rows, time, t[:, None])``, with the fixed time's embedding and
+    every adaLN layer's modulation for it precomputed.
+
+    ``step_time`` set (a sampler's step, ``DenoiserBackbone.fixed_time_steps``): the other
+    tokens' time is that one value for every sequence, and its modulation is precomputed
+    too (``step_mods``), so the forward embeds no time at all; it must be the ``t`` the
+    step passes. Made from the current weights: valid for the observation-token count it
+    was made for, and only while the weights do not change (a sampler makes its steps' once
+    per ``predict_chunk`` call, training one per step)."""
+
+    time: float
+    rows: torch.Tensor  # (B or 1, P) bool: the action rows at ``time``
+    mask: torch.Tensor  # (B or 1, N + P, 1) bool: the same over the whole sequence (observations: False)
+    block_mods: tuple[torch.Tensor, ...]  # per block, adaLN_modulation(silu(c_time)), (1, 6 dim)
+    final_mod: torch.Tensor  # final_adaLN_modulation(silu(c_time)), (1, 2 dim)
+    step_time: float | None = None
+    step_mods: tuple[torch.Tensor, ...] | None = None  # per block, (1, 6 dim) at step_time
+    step_final_mod: torch.Tensor | None = None  # (1, 2 dim) at step_time
+
+    def token_times(self, t: torch.Tensor) -> torch.Tensor:
+        """The (B, P) per-token times this stands for (the general form's ``token_t``)."""
+        if self.step_time is not None:
+            t = torch.full_like(t, self.step_time)
+        return torch.where(self.rows, torch.tensor(self.time, dtype=t.dtype, device=t.device), t[:, None])
+
+
 class DenoiserBackbone(nn.Module):
     def __init__(self, cfg: DenoiserConfig, shape_meta: ShapeMeta):
         super().__init__()
@@ -76,8 +110,30 @@ class DenoiserBackbone(nn.Module):
         self.head = nn.Linear(dim, shape_meta.action_dim)
         self.mask_embed = zero_embedding(dim) if cfg.mask_embedding else None
 
+    def fixed_time(self, time: float, rows: torch.Tensor, num_obs_tokens: int) -> FixedTime:
+        """The two-time form for action rows ``rows`` (B or 1, P) bool at ``time``: that
+        time's embedding and every adaLN layer's modulation for it, computed once."""
+        return self.fixed_time_steps(time, rows, num_obs_tokens, None)
+
+    def fixed_time_steps(self, time: float, rows: torch.Tensor, num_obs_tokens: int,
+                         step_times: list[float] | None) -> FixedTime | list[FixedTime]:
+        """``fixed_time`` for each of a sampler's step times at once (one time embedding and
+        one matmul per adaLN layer for all of them and ``time``): a list, one per step;
+        ``step_times=None``: one ``FixedTime`` whose other tokens' time comes with each call."""
+        times = [float(time)] + ([] if step_times is None else [float(v) for v in step_times])
+        c = F.silu(self.time_embed(torch.tensor(times, device=rows.device)))
+        mods = [blk.adaLN_modulation(c) for blk in self.blocks]
+        final = self.final_adaLN_modulation(c)
+        mask = F.pad(rows, (num_obs_tokens, 0), value=False)[..., None]
+        head = tuple(m[:1] for m in mods), final[:1]
+        if step_times is None:
+            return FixedTime(times[0], rows, mask, *head)
+        return [FixedTime(times[0], rows, mask, *head, times[i], tuple(m[i:i + 1] for m in mods), final[i:i + 1])
+                for i in range(1, len(times))]
+
     def forward(self, x: torch.Tensor, obs_tokens: torch.Tensor, t: torch.Tensor,
-                token_mask: torch.Tensor | None = None, token_t: torch.Tensor | None = None) -> torch.Tensor:
+                token_mask: torch.Tensor | None = None, token_t: torch.Tensor | None = None,
+                fixed: FixedTime | None = None) -> torch.Tensor:
         """x (B, P, D) noisy chunk, obs_tokens (B, N, dim), t (B,) time in [0, 1] -> (B, P, D).
 
         ``token_mask`` (B, P): 1 for rows to generate, 0 for held prefix rows (only read when
@@ -85,13 +141,29 @@ class DenoiserBackbone(nn.Module):
         action token (per-token time conditioning: the time embedding and every adaLN
         modulation are then per token; the observation tokens keep the chunk's time ``t``).
         None = every token has ``t``, exactly today's computation; ``token_t`` equal to ``t``
-        in every row computes the same function."""
+        in every row computes the same function. ``fixed`` (from ``fixed_time`` or
+        ``fixed_time_steps``): per-token time in the two-time form, the same function as
+        its ``token_times(t)`` as ``token_t`` at the cost of one ``torch.where`` per adaLN
+        layer; with a step's precomputed modulation (``fixed.step_mods``) ``t`` is not read
+        (it must be ``fixed.step_time``) and no time is embedded."""
         p = x.shape[1]
         a = self.in_proj(x) + self.pos_embed[:, :p]
         if self.mask_embed is not None:
             m = torch.ones(x.shape[:2], device=x.device) if token_mask is None else token_mask
             a = a + self.mask_embed(m.long())
         h = torch.cat([obs_tokens, a], dim=1)
+        if fixed is not None:
+            if token_t is not None:
+                raise ValueError("pass token_t (any per-token times) or fixed (the two-time form), not both")
+            if fixed.mask.shape[1] != h.shape[1]:
+                raise ValueError(f"fixed was made for {fixed.mask.shape[1]} tokens, the sequence has {h.shape[1]}")
+            steps = fixed.step_mods
+            c = self.time_embed(t) if steps is None else None
+            for i, blk in enumerate(self.blocks):
+                h = blk(h, c, fixed=(fixed.mask, fixed.block_mods[i], None if steps is None else steps[i]))
+            shift, scale = token_modulation(self.final_adaLN_modulation, c, fixed=(
+                fixed.rows[..., None], fixed.final_mod, fixed.step_final_mod)).chunk(2, dim=-1)
+            return self.head(modulate(self.final_norm(h[:, -p:]), shift, scale))
         if token_t is None:
             c, index, head_index = self.time_embed(t), None, None
         else:
@@ -147,14 +219,15 @@ class DenoiserPolicy(ChunkPolicy):
         """Per-token time from now on: held / clean prefix rows carry the clean time."""
         self.config.prefix_time = "clean"
 
-    def _token_times(self, t: torch.Tensor, clean_rows: torch.Tensor | None) -> torch.Tensor | None:
-        """(B, P) per-token times: ``clean_time`` where ``clean_rows`` (B, P) is true,
-        else the chunk's ``t`` (B,); None (one time per chunk) when the policy keeps the
-        chunk's time or no row is clean."""
+    def _clean_time(self, clean_rows: torch.Tensor | None, obs_tokens: torch.Tensor,
+                    step_times: list[float] | None = None) -> FixedTime | list[FixedTime] | None:
+        """Per-token time for the rows ``clean_rows`` (B, P) that are clean (``clean_time``
+        there, the chunk's time elsewhere) in the two-time form: one ``FixedTime`` (training)
+        or, with a sampler's ``step_times``, one per step, all made at once; None (one time
+        per chunk) when the policy keeps the chunk's time or no row is clean."""
         if self.config.prefix_time != "clean" or clean_rows is None or not bool(clean_rows.any()):
             return None
-        clean = torch.tensor(self.clean_time, dtype=t.dtype, device=t.device)
-        return torch.where(clean_rows, clean, t[:, None].expand(clean_rows.shape))
+        return self.net.fixed_time_steps(self.clean_time, clean_rows, obs_tokens.shape[1], step_times)
 
     def _training_clean_rows(self, delay, prefix_input: str, x: torch.Tensor) -> torch.Tensor | None:
         """The rows of a training input that are the clean chunk (rows < d with prefix_input=clean)."""

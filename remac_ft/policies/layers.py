@@ -7,8 +7,11 @@ adapts it like any other linear layer and ``merge`` folds it back exactly. We av
 trains nothing) and ``nn.TransformerEncoderLayer`` (its eval fast path bypasses LoRA).
 
 The adaLN blocks take one time per sequence or one per token (training-time RTC's clean
-prefix rows carry their own time); per-token modulation is computed once per distinct
-time and gathered, so it costs what one time per sequence costs.
+prefix rows carry their own time). Per-token modulation comes in two forms: the general
+one (any times: computed once per distinct time and gathered) and the two-time one that
+sampling and training actually use (every token has its sequence's time except some that
+have one fixed time, e.g. "clean"): the fixed time's modulation is computed once by the
+caller and each layer picks per token with one ``torch.where``, no gather, no sort.
 """
 
 from __future__ import annotations
@@ -95,10 +98,24 @@ def _per_token(v: torch.Tensor) -> torch.Tensor:
     return v[:, None] if v.dim() == 2 else v
 
 
-def token_modulation(layer: nn.Linear, c: torch.Tensor, index: torch.Tensor | None) -> torch.Tensor:
-    """adaLN parameters ``layer(silu(c))``: (B, k dim) from c (B, dim) when ``index`` is None;
-    else c holds the embeddings of the U distinct times, ``index`` (B, N) says which time
-    each token has, and the result is (B, N, k dim), computed once per distinct time."""
+def token_modulation(layer: nn.Linear, c: torch.Tensor | None, index: torch.Tensor | None = None,
+                     fixed: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None] | None = None) -> torch.Tensor:
+    """adaLN parameters ``layer(silu(c))``: (B, k dim) from c (B, dim) when ``index`` and
+    ``fixed`` are None.
+
+    ``index`` (B, N): c holds the embeddings of the U distinct times, index[b, n] says which
+    time token n has; the result is (B, N, k dim), computed once per distinct time.
+    ``fixed`` = (mask, const, mod): the two-time form. ``mask`` (B or 1, N, 1) bool marks the
+    tokens that have one fixed time, ``const`` (1, k dim) is that time's ``layer(silu(.))``,
+    precomputed; the other tokens have their sequence's time, whose modulation is ``mod``
+    (B or 1, k dim) when precomputed too, else ``layer(silu(c))``. The result is (B, N, k dim)
+    by one ``torch.where``: rows of the same layer's output the general form would gather
+    (equal up to the rounding of a matmul over another batch)."""
+    if fixed is not None:
+        mask, const, mod = fixed
+        if mod is None:
+            mod = layer(F.silu(c))
+        return torch.where(mask, const, mod[:, None])
     mod = layer(F.silu(c))
     return mod if index is None else F.embedding(index, mod)  # a row gather, cheaper than mod[index]
 
@@ -121,10 +138,13 @@ class AdaLNBlock(nn.Module):
         nn.init.zeros_(self.adaLN_modulation.weight)
         nn.init.zeros_(self.adaLN_modulation.bias)
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, c: torch.Tensor | None, index: torch.Tensor | None = None,
+                fixed: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None] | None = None) -> torch.Tensor:
         """c (B, dim): one time per sequence. With ``index`` (B, N): per-token times, c (U, dim)
-        the embeddings of the distinct times and index[b, n] the row of c token n has."""
-        sh1, sc1, g1, sh2, sc2, g2 = token_modulation(self.adaLN_modulation, c, index).chunk(6, dim=-1)
+        the embeddings of the distinct times and index[b, n] the row of c token n has. With
+        ``fixed`` (this block's (mask, const, mod)): the two-time form of ``token_modulation``
+        (c may be None when ``mod`` is given)."""
+        sh1, sc1, g1, sh2, sc2, g2 = token_modulation(self.adaLN_modulation, c, index, fixed).chunk(6, dim=-1)
         x = x + _per_token(g1) * self.attn(modulate(self.norm1(x), sh1, sc1))
         return x + _per_token(g2) * self.mlp(modulate(self.norm2(x), sh2, sc2))
 

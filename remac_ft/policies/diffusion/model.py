@@ -54,8 +54,9 @@ class DiffusionPolicy(DenoiserPolicy):
         x = ab.sqrt() * clean + (1 - ab).sqrt() * eps
         x = self._prefix_input(x, clean, delay, prefix_input)
         t = k.float() / self.num_train_timesteps
-        tt = self._token_times(t, self._training_clean_rows(delay, prefix_input, x))
-        pred = self.net(x, self.net.obs_encoder(obs), t, self._token_mask(delay, self.chunk_size, x), tt)
+        tokens = self.net.obs_encoder(obs)
+        ft = self._clean_time(self._training_clean_rows(delay, prefix_input, x), tokens)
+        pred = self.net(x, tokens, t, self._token_mask(delay, self.chunk_size, x), fixed=ft)
         return TrainTerms(pred, eps, "l2", None, {"eps": eps, "k": k}, {})
 
     def _timesteps(self, n: int) -> list[int]:
@@ -90,6 +91,8 @@ class DiffusionPolicy(DenoiserPolicy):
             w = self._rtc_weights(rtc_weights, prefix)
             tokens = tokens.detach()
         ks = self._timesteps(n)
+        # the held rows at the clean time: every step's modulation made once per chunk
+        ft = None if rtc else self._clean_time(held, tokens, [k / self.num_train_timesteps for k in ks])
         abar = self.alphas_cumprod.double().tolist()
         for i, k in enumerate(ks):
             ab = abar[k]
@@ -109,7 +112,7 @@ class DiffusionPolicy(DenoiserPolicy):
                 x_f = s * xg.detach() + (tau_prev - tau) * (v + self._rtc_guidance_weight(tau, rtc_beta) * g / s)
                 x = x_f / s_prev
             else:
-                eps_hat = self.net(x, tokens, t, tm, self._token_times(t, held))
+                eps_hat = self.net(x, tokens, t, tm, fixed=None if ft is None else ft[i])
                 x0_hat = (x - math.sqrt(1 - ab) * eps_hat) / math.sqrt(ab)
                 x = math.sqrt(ab_prev) * x0_hat + math.sqrt(1 - ab_prev) * eps_hat
         if mask is not None:

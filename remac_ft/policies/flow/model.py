@@ -27,8 +27,9 @@ class FlowPolicy(DenoiserPolicy):
         eps, t = noise["eps"], noise["t"]
         x = (1 - t[:, None, None]) * eps + t[:, None, None] * clean
         x = self._prefix_input(x, clean, delay, prefix_input)
-        tt = self._token_times(t, self._training_clean_rows(delay, prefix_input, x))
-        pred = self.net(x, self.net.obs_encoder(obs), t, self._token_mask(delay, self.chunk_size, x), tt)
+        tokens = self.net.obs_encoder(obs)
+        ft = self._clean_time(self._training_clean_rows(delay, prefix_input, x), tokens)
+        pred = self.net(x, tokens, t, self._token_mask(delay, self.chunk_size, x), fixed=ft)
         return TrainTerms(pred, actions - eps, "l2", None, {"eps": eps, "t": t}, {})
 
     def predict_chunk(self, obs, prefix=None, delay=0, *, method="hold", num_steps=None, init="prefix",
@@ -52,13 +53,14 @@ class FlowPolicy(DenoiserPolicy):
         tm = None if mask is None else mask[..., 0].float()
         held = None if mask is None else ~mask[..., 0]  # rows < d: held at the clean prefix
         rtc = use_prefix and method == "rtc"
+        # the held rows at the clean time: every step's modulation made once per chunk
+        ft = None if rtc else self._clean_time(held, tokens, [i / n for i in range(n)])
         if rtc:
             w = self._rtc_weights(rtc_weights, prefix)
             tokens = tokens.detach()
         for i in range(n):
             tau = i / n
             t = torch.full((b,), tau, device=self.device)
-            tt = self._token_times(t, held)
             if rtc:
                 with torch.enable_grad():
                     xg = x.detach().requires_grad_(True)
@@ -67,7 +69,7 @@ class FlowPolicy(DenoiserPolicy):
                     (g,) = torch.autograd.grad(x1_hat, xg, w * (prefix - x1_hat.detach()))
                 x = (xg + (v + self._rtc_guidance_weight(tau, rtc_beta) * g) / n).detach()
             else:
-                x = x + self.net(x, tokens, t, tm, tt) / n
+                x = x + self.net(x, tokens, t, tm, fixed=None if ft is None else ft[i]) / n
                 if mask is not None:
                     x = torch.where(mask, x, prefix)
         return x
