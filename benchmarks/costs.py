@@ -86,13 +86,14 @@ def comparison_costs(a) -> dict:
     import method_costs as mc
 
     overrides = VARIANT_OVERRIDES
-    runs = Path(a.runs) if a.runs else None
+    runs = (ROOT / a.runs if not Path(a.runs).is_absolute() else Path(a.runs)) if a.runs else None
     cfg = mc.recipe_config(a.recipe, overrides)
+    base_dir = str(ROOT / a.base) if a.base and not Path(a.base).is_absolute() else a.base
     print(f"training steps: {a.recipe}, {a.train_rounds} rounds x {a.train_steps} steps x {len(mc.PROGRESS)} "
           f"schedule points per finetune, interleaved", flush=True)
-    train, modules = mc.training_costs(a.recipe, overrides, a.base, a.train_rounds, a.train_steps)
+    train, modules = mc.training_costs(a.recipe, overrides, base_dir, a.train_rounds, a.train_steps)
     merged = mc.merged_policies(a.recipe, overrides, modules, runs)
-    base, stats = mc.fresh_policy(cfg, a.base)
+    base, stats = mc.fresh_policy(cfg, base_dir)
     p = base.chunk_size
     h, d = a.h, a.d
     if not 0 < h <= p - d:
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=20, help="recipes section: timed calls per latency")
     ap.add_argument("--recipe", default="flow_transfer_cube_dyn", help="comparison: the recipe")
     ap.add_argument("--base", help="comparison: the base policy directory (default: fresh recipe-sized weights)")
-    ap.add_argument("--runs", default=str(ROOT / "runs" / "mc" / "moving_ref"),
+    ap.add_argument("--runs", default="runs/mc/moving_ref",
                     help="comparison: the finetunes <name>_s<seed>/{remac,ttrtc} (wall times; merged models of seed 0)")
     ap.add_argument("--h", type=int, default=4)
     ap.add_argument("--d", type=int, default=2)

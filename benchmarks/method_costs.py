@@ -24,6 +24,7 @@ does not depend on the weights' values).
 from __future__ import annotations
 
 import json
+import os
 import random
 import statistics
 import time
@@ -62,6 +63,7 @@ METHODS: dict[str, tuple[str | None, str, str]] = {
     "remac_best+rtc": ("best", "remac+rtc", "noise"),
 }
 PROGRESS = (0.1, 0.5, 0.9)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def interleaved(fns: dict, rounds: int, warmup: int = 3, seed: int = 0) -> dict:
@@ -173,7 +175,7 @@ def merged_policies(recipe: str, overrides, modules: dict, runs: Path | None, se
         sub = "ttrtc" if name == "ttrtc" else "remac"
         real = runs / f"{name}_s{seed}" / sub if runs else None
         if real is not None and (real / "config.json").exists():
-            out[name] = (load_remac_merged(real)[0], str(real))
+            out[name] = (load_remac_merged(real)[0], os.path.relpath(real.resolve(), ROOT))
         else:
             out[name] = (merge(m.peft).eval(), "the microbenchmark's few-step finetune, merged")
     return out
