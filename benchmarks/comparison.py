@@ -36,8 +36,10 @@ def pooled_row(cells: list[tuple[int, dict]], **key) -> dict:
             "per_seed": {str(s): c["success_rate"] for s, c in sorted(cells, key=lambda x: x[0])}}
 
 
-def merge_rows(new_rows: list[dict], command: str, path: Path = PATH) -> dict:
-    """Replace the rows of ``path`` that share a key with ``new_rows``; keep all others."""
+def merge_rows(new_rows: list[dict], command: str, path: Path = PATH, owned: dict | None = None) -> dict:
+    """Replace the rows of ``path`` that share a key with ``new_rows``; keep all others. With
+    ``owned`` (key -> value), the rows matching all of it belong to the caller and are all
+    replaced (so a row the caller no longer produces does not linger)."""
     path = Path(path)
     data = json.loads(path.read_text()) if path.exists() else {"command": "", "rows": []}
     for r in new_rows:
@@ -45,7 +47,8 @@ def merge_rows(new_rows: list[dict], command: str, path: Path = PATH) -> dict:
         if missing:
             raise ValueError(f"method_comparison row {r} lacks the keys {missing}")
     fresh = {tuple(r[k] for k in KEY) for r in new_rows}
-    rows = [r for r in data.get("rows", []) if tuple(r.get(k) for k in KEY) not in fresh] + list(new_rows)
+    keep = [r for r in data.get("rows", []) if not (owned and all(r.get(k) == v for k, v in owned.items()))]
+    rows = [r for r in keep if tuple(r.get(k) for k in KEY) not in fresh] + list(new_rows)
     rows.sort(key=lambda r: tuple(str(r[k]).zfill(4) if k in ("d", "h") else str(r[k]) for k in KEY))
     commands = [c for c in str(data.get("command", "")).split(" && ") if c]
     if command not in commands:

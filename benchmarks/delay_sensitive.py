@@ -82,10 +82,14 @@ RUNS = {
     "flow_moving_ref_full_s1": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_s1", 1,
                                    "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
                                    "data.dir=data/ds_moving_ref seed=1 run_dir=runs/ds_flow_moving_ref_full_s1"),
+    # its third training seed (benchmarks/method_comparison.py pools seeds 0-2)
+    "flow_moving_ref_full_s2": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_s2", 2,
+                                   "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
+                                   "data.dir=data/ds_moving_ref seed=2 run_dir=runs/ds_flow_moving_ref_full_s2"),
     # the recipe's REMAC (3000 steps) on the seed-0 full base: RUN/base is a copy of runs/ds_flow_moving_ref_full/base
     "flow_moving_ref_full_remac": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_remac", 0,
                                       "cp -r runs/ds_flow_moving_ref_full/base runs/ds_flow_moving_ref_full_remac/base",
-                                      "remac-ft fit recipe=flow_transfer_cube_dyn data.strategies=ref "
+                                      "remac-ft fit recipe=flow_transfer_cube_dyn data.strategies=ref remac.preset=paper "
                                       "data.dir=data/ds_moving_ref seed=0 run_dir=runs/ds_flow_moving_ref_full_remac "
                                       "eval.delays=4 eval.horizons=4 eval.episodes=15 eval.num_envs=15"),
 }

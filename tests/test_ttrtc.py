@@ -282,8 +282,8 @@ def test_presets_resolve_to_documented_keys():
 
 
 def test_preset_leaves_explicit_keys_and_resolves_once(tmp_path):
-    cfg = load_config(["recipe=flow_transfer_cube", "remac.preset=best", "remac.anneal_delays=true"], command="fit")
-    assert cfg.remac.anneal_delays is True and cfg.remac.self_cond_rows == "prefix"
+    cfg = load_config(["recipe=flow_transfer_cube", "remac.preset=best", "remac.anneal_delays=false"], command="fit")
+    assert cfg.remac.anneal_delays is False and cfg.remac.self_cond_rows == "prefix"
     # the saved resolved recipe reads back to the same configuration
     f = tmp_path / "r.yaml"
     f.write_text(OmegaConf.to_yaml(cfg))
@@ -291,7 +291,7 @@ def test_preset_leaves_explicit_keys_and_resolves_once(tmp_path):
     assert resolved_dict(again) == resolved_dict(cfg)
     # ACT has no time: best leaves prefix_time at chunk, and asking for it is a config error
     act = load_config(["recipe=act_transfer_cube", "remac.preset=best"], command="fit")
-    assert act.remac.prefix_time == "chunk" and act.remac.anneal_delays is False
+    assert act.remac.prefix_time == "chunk" and act.remac.self_cond_rows == "prefix"
     with pytest.raises(ConfigError, match="per-token time"):
         load_config(["recipe=act_transfer_cube", "remac.method=ttrtc"], command="fit")
     with pytest.raises(ConfigError, match="remac.preset must be one of paper, best"):

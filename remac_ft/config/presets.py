@@ -4,20 +4,27 @@ A preset is a table of ordinary keys; it fills only the keys that the recipe and
 command line leave unset (explicit keys win), and the resolved recipe a run saves holds
 the resulting keys, so re-reading it gives the same configuration.
 
-``paper`` is the schema's defaults for these keys: the paper's REMAC, unchanged.
-``best`` is provisional: the combination that docs/results.md's measurements support so
-far (each key undoes one measured loss of the paper's method), to be replaced by the one
-issue 13's comparison on the delay-sensitive variants selects on validation seeds:
+``paper`` is the schema's defaults for these keys: the paper's REMAC, unchanged, and the
+default of every recipe except the delay-sensitive flow and diffusion ones. ``best`` is the
+combination issue 13's comparison chose on the *validation* seeds of the delay-sensitive flow
+variant (``python benchmarks/method_comparison.py select``; docs/results/method_comparison.md)
+among the provisional keys below and each of them put back; those recipes
+(``{flow,diffusion}_transfer_cube_dyn``) set ``remac.preset: best``. Each key undoes one
+measured loss of the paper's method:
 
-* ``remac.anneal_delays=false``: the annealed interval starves a chunk's first rows
-  (ACT, h = 4: +0.12 to +0.30 at d = 0-2 without annealing);
+* ``remac.anneal_delays`` stays ``true`` (the paper's): the provisional preset turned it off
+  (ACT, h = 4: +0.12 to +0.30 at d = 0-2 without annealing), but on the delay-sensitive flow
+  variant's validation seeds annealing measured 0.90 against 0.88 without it, at every d level or
+  better; with the other three keys the first rows are trained (the failure at small d was the
+  start A^0 = A_p, not the annealing);
 * ``remac.self_cond_rows=prefix``: A~ in every row trains diffusion on the base's own
   samples (-0.11 at d = 0; prefix-only self-conditioning recovers it; flow unchanged);
 * ``sampling.init=noise``: A^0 = A_p is a start the flow's velocity field never trained
   from (0.08 vs 0.73 at d = 0, flow h = 4);
 * ``remac.prefix_time=clean``: the held prefix rows carry the clean time (per-token time),
-  so the model is told which rows are given; SPEC section 9's conditioning. Not measured
-  yet; ACT has no time and refuses it, so ``best`` is for flow and diffusion.
+  so the model is told which rows are given; SPEC section 9's conditioning (validation,
+  flow: the chunk's time instead loses 0.04 at d = 2-4). ACT has no time, so for ACT the
+  preset leaves it at "chunk" and ``best`` is not measured there.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ PRESETS: dict[str, dict[str, object]] = {
         "sampling.init": "prefix",
     },
     "best": {
-        "remac.anneal_delays": False,
+        "remac.anneal_delays": True,  # the paper's annealing: validation 0.90 vs 0.88 without it
         "remac.self_cond_rows": "prefix",
         "remac.prefix_time": "clean",
         "sampling.init": "noise",

@@ -1,0 +1,461 @@
+"""Every method on one harness, on the delay-sensitive variant (issue 13): ``method_comparison.json``.
+
+    python benchmarks/method_comparison.py --list              # stages, jobs and what is done
+    python benchmarks/method_comparison.py select              # validation seeds: which REMAC recipe is "best"
+    python benchmarks/method_comparison.py flow_dyn            # test seeds: the table (resumes)
+    python benchmarks/method_comparison.py flow_dyn --worker 0/2 & python benchmarks/method_comparison.py flow_dyn --worker 1/2
+    python benchmarks/method_comparison.py --report            # only rebuild the results file
+
+A stage is a list of *rows* (a method, the finetune it runs on, eval overrides) over
+training seeds and delays; every valid h of each d is evaluated (P = 8: h from max(1, d) to
+P - d). Each (row, seed, d) is one job, and each finetune it needs is a job before it:
+
+* bases: the delay-sensitive study's full-length flow bases (``benchmarks/delay_sensitive.py``
+  RUNS ``flow_moving_ref_full`` and its seeds), pretrained first if missing;
+* finetunes: ``runs/mc/<variant>/<finetune>_s<seed>/`` (base linked in), made by
+  ``run_finetune`` (the code of ``remac-ft fit``) with ``resume=true``;
+* evaluations: ``<run>/eval_mc/<stage>_<method>_d<d>/results.json`` (``run_eval``, the code
+  of ``remac-ft eval``). A cell already measured with the same settings anywhere under the
+  run (e.g. by ``delay_sensitive.py``, ``<run>/eval_ds``) counts as done and is reused.
+
+Several workers share a stage: each claims a job by creating ``<job>.claim`` (holding its
+pid) and skips jobs claimed by a live process, so ``--worker 0/2`` and ``1/2`` never train
+the same finetune twice; a worker's own share starts at its index so both begin at once.
+
+Rows of ``benchmarks/results/method_comparison.json`` (merged by key with the rows other
+studies wrote, ``benchmarks/comparison.py``): one per (method, d, h) and one per (method, d)
+with ``h = "mean"``, each pooling the training seeds (``per_seed`` keeps the spread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from comparison import merge_rows, pooled_row  # noqa: E402
+from delay_sensitive import RUNS as DS_RUNS  # noqa: E402
+
+from remac_ft.seeds import TEST_EVAL_SEED, VALIDATION_EVAL_SEED  # noqa: E402
+
+CHUNK = 8
+EPISODES = 100
+NOISE = 0.02  # the variant's execution noise (rad), as in its demonstrations
+COMMON = ("data.strategies=ref", "data.dir=data/ds_moving_ref")  # the calibrated variant (issue 12)
+RECIPE = "flow_transfer_cube_dyn"
+VARIANT = "moving_ref"  # moving cube, the `ref` strategy only, noise 0.02 (docs/results/delay_sensitive.md)
+BASES = {0: "flow_moving_ref_full", 1: "flow_moving_ref_full_s1", 2: "flow_moving_ref_full_s2"}  # seed -> DS_RUNS
+
+# finetunes: remac.* overrides on the recipe (the same data and seed as its base)
+OFF = ("remac.prefix_mask=false", "remac.curriculum=false", "remac.delta_loss=false")
+FINETUNES: dict[str, tuple[str, ...]] = {
+    # (remac.preset=paper pinned: the _dyn recipes default to best, chosen by this comparison)
+    "lora": (*OFF, "remac.preset=paper"),  # the paper's "+LoRA": the finetune with every REMAC component off
+    "ttrtc": ("remac.method=ttrtc", "remac.preset=paper"),  # training-time RTC (SPEC section 9)
+    "paper": ("remac.preset=paper",),  # the paper's REMAC (the recipe's `remac-ft fit` before this comparison)
+    # the provisional preset (before `select`): anneal_delays=false, self_cond_rows=prefix,
+    # prefix_time=clean, init noise
+    "best": ("remac.preset=best", "remac.anneal_delays=false"),
+    # candidates: one key of the provisional preset put back each (`select`, validation seeds)
+    "best_chunk_time": ("remac.preset=best", "remac.anneal_delays=false", "remac.prefix_time=chunk"),
+    # the chosen one, today's remac.preset=best (annealing explicit: it is what `select` chose)
+    "best_anneal": ("remac.preset=best", "remac.anneal_delays=true"),
+}
+
+
+@dataclass(frozen=True)
+class Row:
+    method: str  # the row's name in method_comparison.json
+    harness: str  # the eval method (remac_ft.execution.strategies)
+    finetune: str = ""  # a key of FINETUNES; "" = the base
+    overrides: tuple[str, ...] = ()  # eval overrides (sampling.init=...)
+    delays: tuple[int, ...] = (1, 2, 3, 4)
+    #: training seeds on which only the h = d cells are run (where naive fails; the whole row
+    #: at d = 4, the largest delay, whose only valid h is 4): the CPU budget's cut
+    hd_seeds: tuple[int, ...] = ()
+    #: delays at which every seed runs the h = d cell only (d = 1, where naive does not fail)
+    hd_delays: tuple[int, ...] = ()
+
+
+ALL_D = (0, 1, 2, 3, 4)
+# every finetuned row names its sampling start, so rows sharing a finetune never share cells
+NOISE_INIT, PREFIX_INIT = ("sampling.init=noise",), ("sampling.init=prefix",)
+
+
+@dataclass
+class Stage:
+    note: str
+    rows: list[Row]
+    seeds: tuple[int, ...]
+    eval_seed: int
+    cells: tuple[tuple[int, int], ...] = ()  # (d, h) subset; () = every valid h of the row's delays
+    episodes: int = EPISODES
+    to_comparison: bool = True
+
+
+HD12 = (1, 2)  # the second and third training seeds of the rows that are cut to h = d
+PEERS = [Row("sync", "sync", delays=(0,)), Row("naive", "naive"), Row("te", "te", hd_seeds=HD12),
+         Row("rtc", "rtc", hd_seeds=HD12), Row("bid", "bid", hd_seeds=HD12), Row("lora", "remac", "lora", NOISE_INIT, ALL_D, hd_seeds=HD12, hd_delays=(1,)),
+         Row("ttrtc", "ttrtc", "ttrtc", (), ALL_D), Row("remac", "remac", "paper", PREFIX_INIT, ALL_D, hd_seeds=HD12, hd_delays=(1,))]
+# remac_best: today's preset (`select`'s choice); the provisional preset's rows were measured
+# before the choice and stay as their own rows (cut to h = d on the later seeds' d = 1-3)
+BEST = [Row("remac_best", "remac", "best_anneal", NOISE_INIT, ALL_D),
+        Row("remac_best+rtc", "remac+rtc", "best_anneal", NOISE_INIT, ALL_D, hd_seeds=(0, 1, 2)),
+        Row("remac_provisional", "remac", "best", NOISE_INIT, ALL_D, hd_seeds=HD12, hd_delays=(1,)),
+        Row("remac_provisional+rtc", "remac+rtc", "best", NOISE_INIT, ALL_D, hd_seeds=(0, 1, 2))]
+# validation: the cells that tell (d = 0 at short and long h; h = d, where naive fails; h > d)
+SELECT_CELLS = ((0, 2), (0, 4), (0, 8), (1, 1), (2, 2), (2, 4), (3, 3), (4, 4))
+
+STAGES = {
+    "select": Stage("which REMAC recipe is `best`: candidates on the seed-0 base, validation seeds",
+                    [Row("remac", "remac", "paper", PREFIX_INIT, ALL_D),
+                     Row("provisional", "remac", "best", NOISE_INIT, ALL_D),
+                     Row("provisional+init_prefix", "remac", "best", PREFIX_INIT, ALL_D),
+                     Row("provisional+chunk_time", "remac", "best_chunk_time", NOISE_INIT, ALL_D),
+                     Row("provisional+anneal", "remac", "best_anneal", NOISE_INIT, ALL_D),
+                     Row("lora", "remac", "lora", NOISE_INIT, ALL_D), Row("ttrtc", "ttrtc", "ttrtc", (), ALL_D),
+                     Row("naive", "naive", delays=(1, 2, 3, 4)), Row("sync", "sync", delays=(0,))],
+                    seeds=(0,), eval_seed=VALIDATION_EVAL_SEED, cells=SELECT_CELLS, to_comparison=False),
+    "flow_dyn": Stage("every method on the calibrated flow variant, training seeds 0-2, test seeds",
+                      BEST + PEERS, seeds=(0, 1, 2), eval_seed=TEST_EVAL_SEED),
+}
+
+
+# ----------------------------------------------------------------------------- where things are
+
+def base_run(seed: int) -> Path:
+    return ROOT / DS_RUNS[BASES[seed]].run_dir
+
+
+def finetune_run(name: str, seed: int) -> Path:
+    return ROOT / "runs" / "mc" / VARIANT / f"{name}_s{seed}"
+
+
+def row_run(row: Row, seed: int) -> Path:
+    return finetune_run(row.finetune, seed) if row.finetune else base_run(seed)
+
+
+def horizons(stage: Stage, d: int, row: Row | None = None, seed: int | None = None) -> list[int]:
+    """The h evaluated at d: every valid h (P = 8), or the stage's subset, or h = d only for a
+    row's ``hd_seeds``."""
+    hs = list(range(max(1, d), CHUNK - d + 1))
+    if row is not None and (seed in row.hd_seeds or d in row.hd_delays):
+        hs = [h for h in hs if h == d]
+    return [h for h in hs if not stage.cells or (d, h) in stage.cells]
+
+
+_CACHE: dict[Path, tuple[float, dict]] = {}
+
+
+def _results(run: Path) -> list[dict]:
+    out = []
+    for f in sorted(run.glob("eval_*/*/results.json")):
+        m = f.stat().st_mtime
+        if f not in _CACHE or _CACHE[f][0] != m:
+            _CACHE[f] = (m, json.loads(f.read_text()))
+        out.append(_CACHE[f][1])
+    return out
+
+
+def _init(row: Row) -> str | None:
+    for o in row.overrides:
+        if o.startswith("sampling.init="):
+            return o.split("=", 1)[1]
+    return None
+
+
+def find_cell(stage: Stage, row: Row, seed: int, d: int, h: int) -> dict | None:
+    """The measured (row, seed, d, h) cell with this stage's settings, wherever under the run it is."""
+    for res in _results(row_run(row, seed)):
+        c = res["config"]
+        if (c["episodes"] != stage.episodes or c["seed"] != stage.eval_seed
+                or abs(float(c["action_noise_std"]) - NOISE) > 1e-9 or not c.get("stop_on_success")):
+            continue
+        if _init(row) is not None and c.get("init") != _init(row):
+            continue
+        for cell in res["cells"]:
+            if cell["method"] == row.harness and cell["delay"] == d and cell["horizon"] == h:
+                return cell
+    return None
+
+
+# ----------------------------------------------------------------------------- jobs
+
+@dataclass(frozen=True)
+class Job:
+    kind: str  # "base" | "finetune" | "eval"
+    seed: int
+    finetune: str = ""
+    row: Row | None = None
+    d: int = 0
+
+    @property
+    def name(self) -> str:
+        if self.kind == "base":
+            return f"base_s{self.seed}"
+        if self.kind == "finetune":
+            return f"{self.finetune}_s{self.seed}"
+        return f"{self.row.method.replace('+', '_')}_s{self.seed}_d{self.d}"
+
+
+def jobs(stage_name: str) -> list[Job]:
+    """Evaluation jobs in priority order (largest delay and d = 0 first), their finetunes before them."""
+    st = STAGES[stage_name]
+    out: list[Job] = []
+    order = [4, 0, 2, 3, 1]
+    for d in order:
+        for seed in st.seeds:
+            for row in st.rows:
+                if d not in row.delays or not horizons(st, d, row, seed):
+                    continue
+                if row.finetune:
+                    ft = Job("finetune", seed, row.finetune)
+                    if ft not in out:
+                        out.append(ft)
+                out.append(Job("eval", seed, row=row, d=d))
+    return out
+
+
+def is_done(stage_name: str, job: Job) -> bool:
+    from remac_ft.checkpoint import CONFIG_FILE
+    from remac_ft.remac.export import finetune_dir
+
+    if job.kind == "finetune":
+        method = "ttrtc" if "remac.method=ttrtc" in FINETUNES[job.finetune] else "remac"
+        return (finetune_run(job.finetune, job.seed) / finetune_dir(method) / CONFIG_FILE).exists()
+    st = STAGES[stage_name]
+    return all(find_cell(st, job.row, job.seed, job.d, h) is not None for h in horizons(st, job.d, job.row, job.seed))
+
+
+def _ready(stage_name: str, job: Job) -> bool:
+    return job.kind != "eval" or not job.row.finetune or is_done(stage_name, Job("finetune", job.seed, job.row.finetune))
+
+
+def _claim(stage_name: str, job: Job) -> Path | None:
+    claims = ROOT / "runs" / "mc" / "claims"
+    claims.mkdir(parents=True, exist_ok=True)
+    f = claims / (f"{stage_name}_{job.name}.claim" if job.kind == "eval" else f"{job.name}.claim")
+    if f.exists():
+        try:
+            os.kill(int(f.read_text() or 0), 0)
+            return None  # a live worker has it
+        except (ProcessLookupError, ValueError):
+            f.unlink(missing_ok=True)  # its worker died: take it over
+    try:
+        fd = os.open(f, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return None
+    os.write(fd, str(os.getpid()).encode())
+    os.close(fd)
+    return f
+
+
+def run_job(stage_name: str, job: Job) -> None:
+    from remac_ft.config.loader import load_config
+    from remac_ft.execution.evaluate import run_eval
+
+    if job.kind == "finetune":
+        from remac_ft.remac.fit import run_finetune
+
+        run = finetune_run(job.finetune, job.seed)
+        run.mkdir(parents=True, exist_ok=True)
+        base = _ensure_base(job.seed)
+        if not (run / "base").exists():
+            (run / "base").symlink_to(os.path.relpath(base, run))  # relative: runs/ may move
+        args = [f"recipe={RECIPE}", *COMMON, f"seed={job.seed}", f"run_dir={run}", "resume=true", *FINETUNES[job.finetune]]
+        print(f"[finetune] {' '.join(args)}", flush=True)
+        run_finetune(load_config(args, command="fit"), base)
+        return
+    st, row = STAGES[stage_name], job.row
+    run = row_run(row, job.seed)
+    if not row.finetune:
+        _ensure_base(job.seed)
+    todo = [h for h in horizons(st, job.d, row, job.seed) if find_cell(st, row, job.seed, job.d, h) is None]
+    out = run / "eval_mc" / f"{stage_name}_{job.name}"
+    args = [f"ckpt={run}", f"methods={row.harness}", f"delays={job.d}", f"horizons={','.join(map(str, todo))}",
+            f"eval.episodes={st.episodes}", f"eval.seed={st.eval_seed}", "eval.num_envs=15",
+            "eval.stop_on_success=true", f"out={out}", *row.overrides]
+    print(f"[eval] {stage_name} {job.name} h={todo}", flush=True)
+    run_eval(load_config(args, command="eval"))
+
+
+def _ensure_base(seed: int) -> Path:
+    import shlex
+    import subprocess
+
+    r = DS_RUNS[BASES[seed]]
+    base = ROOT / r.run_dir / "base"
+    if not (base / "recipe.yaml").exists():
+        cmd = [*shlex.split(r.pretrain), "resume=true"]
+        print(f"[pretrain] {' '.join(cmd)}", flush=True)
+        subprocess.run(cmd, cwd=ROOT, check=True)
+    return base
+
+
+def work(stage_name: str, worker: tuple[int, int]) -> None:
+    """Run this stage's jobs until none is left; several workers share them by claims."""
+    k, n = worker
+    js = jobs(stage_name)
+    js = js[k:] + js[:k] if n > 1 else js  # start at a different job than the other workers
+    while True:
+        todo = [j for j in js if not is_done(stage_name, j)]
+        if not todo:
+            return
+        progressed = False
+        for j in todo:
+            if not _ready(stage_name, j) or is_done(stage_name, j):
+                continue
+            claim = _claim(stage_name, j)
+            if claim is None:
+                continue
+            try:
+                run_job(stage_name, j)
+            finally:
+                claim.unlink(missing_ok=True)
+            progressed = True
+            break  # re-scan from the top: priorities first
+        if not progressed:
+            time.sleep(15)  # everything left is claimed by another worker or waits for its finetune
+
+
+# ----------------------------------------------------------------------------- report
+
+def collect(stage_name: str) -> list[dict]:
+    """Rows pooled over the stage's training seeds: every (method, d, h) and (method, d, "mean")."""
+    st = STAGES[stage_name]
+    rows = []
+    for row in st.rows:
+        for d in row.delays:
+            per_h = {}
+            for h in horizons(st, d):
+                cells = [(s, c) for s in st.seeds if (c := find_cell(st, row, s, d, h)) is not None]
+                if cells:
+                    per_h[h] = cells
+            key = {"task": "transfer_cube_moving", "variant": VARIANT, "policy": "flow", "method": row.method, "d": d}
+            extra = {"eval_seed": st.eval_seed, "harness": row.harness, "finetune": row.finetune or "base",
+                     "eval_overrides": list(row.overrides), "stage": stage_name}
+            for h, cells in per_h.items():
+                rows.append({**pooled_row(cells, **key, h=h), **extra})
+            valid = horizons(st, d)
+            full = [s for s in st.seeds if all(any(x == s for x, _ in per_h.get(h, [])) for h in valid)]
+            if full:  # the mean pools every valid h of the seeds that have them all, one Wilson interval
+                merged: dict[int, dict] = {}
+                for h in valid:
+                    for s, c in per_h[h]:
+                        if s in full:
+                            m = merged.setdefault(s, {"episodes": 0, "successes": 0})
+                            m["episodes"] += int(c["episodes"])
+                            m["successes"] += int(c["successes"])
+                for m in merged.values():
+                    m["success_rate"] = m["successes"] / m["episodes"]
+                rows.append({**pooled_row(list(merged.items()), **key, h="mean"), **extra, "horizons": valid})
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    """The mean over valid h per d (with its interval and how many training seeds it pools),
+    then the h = d cells, where naive fails (each pooled over the seeds that have it)."""
+    means = [r for r in rows if r["h"] == "mean"]
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    lines = ["| method | d=0 | d=1 | d=2 | d=3 | d=4 |", "|---|---|---|---|---|---|"]
+    for m in methods:
+        by_d = {r["d"]: r for r in means if r["method"] == m}
+        cells = [f"{by_d[d]['success']:.2f} [{by_d[d]['ci_low']:.2f}, {by_d[d]['ci_high']:.2f}] ({len(by_d[d]['seeds'])})"
+                 if d in by_d else "" for d in range(5)]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines.append("(mean over every valid h [95% Wilson], pooled over the training seeds that have every h (how many))")
+    lines += ["", "| method | h=d=1 | h=d=2 | h=d=3 | h=d=4 | d=0, h=1 | d=0, h=2 |", "|---|---|---|---|---|---|---|"]
+    per = {(r["method"], r["d"], r["h"]): r for r in rows if r["h"] != "mean"}
+    for m in methods:
+        cells = [per.get((m, d, d)) for d in (1, 2, 3, 4)] + [per.get((m, 0, h)) for h in (1, 2)]
+        if any(cells):
+            lines.append(f"| {m} | " + " | ".join(f"{c['success']:.2f} ({len(c['seeds'])})" if c else "" for c in cells) + " |")
+    lines.append("(per cell, pooled over the training seeds measured (how many); 100 episodes a seed)")
+    return "\n".join(lines)
+
+
+def targets(rows: list[dict]) -> list[str]:
+    """Issue 13's targets for remac_best on this variant (means over valid h; naive's d = 0 is sync)."""
+    mean = {(r["method"], r["d"]): r["success"] for r in rows if r["h"] == "mean"}
+    if ("sync", 0) in mean:
+        mean[("naive", 0)] = mean[("sync", 0)]
+    best, out = "remac_best", []
+    if (best, 4) not in mean or ("naive", 4) not in mean:
+        return ["targets: remac_best or naive at d = 4 not measured yet"]
+    b4 = mean[(best, 4)]
+    for peer, margin in (("naive", 0.20), ("rtc", 0.0), ("ttrtc", 0.0), ("te", 0.0)):
+        if (peer, 4) in mean:
+            need = mean[(peer, 4)] + margin
+            out.append(f"d=4: remac_best {b4:.3f} >= {peer} {mean[(peer, 4)]:.3f}{f' + {margin:.2f}' if margin else ''}: "
+                       f"{'met' if b4 >= need - 1e-9 else f'missed by {need - b4:.3f}'}")
+    for d in range(5):
+        if (best, d) in mean and ("naive", d) in mean:
+            gap = mean[(best, d)] - (mean[("naive", d)] - 0.02)
+            out.append(f"d={d}: remac_best {mean[(best, d)]:.3f} >= naive {mean[('naive', d)]:.3f} - 0.02: "
+                       f"{'met' if gap >= -1e-9 else f'missed by {-gap:.3f}'}")
+    if (best, 0) in mean:
+        drop, ndrop = mean[(best, 0)] - b4, mean[("naive", 0)] - mean[("naive", 4)]
+        out.append(f"drop d=0 -> 4: remac_best {drop:.3f} <= half of naive's {ndrop:.3f}: "
+                   f"{'met' if drop <= ndrop / 2 + 1e-9 else 'missed'}; moonshot <= 0.05: {'met' if drop <= 0.05 else 'missed'}")
+    return out
+
+
+def report(stage_name: str) -> list[dict]:
+    rows = collect(stage_name)
+    if STAGES[stage_name].to_comparison and rows:
+        merge_rows(rows, f"python benchmarks/method_comparison.py {stage_name}",
+                   owned={"variant": VARIANT, "stage": stage_name})
+    else:
+        out = ROOT / "benchmarks" / "results" / f"method_comparison_{stage_name}.json"
+        from remac_ft.execution.report import write_json
+
+        write_json(out, {"command": f"python benchmarks/method_comparison.py {stage_name}",
+                         "note": STAGES[stage_name].note, "rows": rows})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("stages", nargs="*", help=f"stages to run: {', '.join(STAGES)}")
+    ap.add_argument("--list", action="store_true")
+    ap.add_argument("--report", action="store_true", help="only rebuild the results of the given stages (default all)")
+    ap.add_argument("--worker", default="0/1", help="K/N: this is worker K of N sharing the stage")
+    a = ap.parse_args(argv)
+    try:
+        k, n = map(int, a.worker.split("/"))
+        assert 0 <= k < n
+    except (ValueError, AssertionError):
+        print(f"--worker {a.worker!r}: expected K/N with 0 <= K < N, e.g. --worker 0/2", file=sys.stderr)
+        return 2
+    bad = [s for s in a.stages if s not in STAGES]
+    if bad:
+        print(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}", file=sys.stderr)
+        return 2
+    if a.list:
+        for name in a.stages or STAGES:
+            js = jobs(name)
+            done = sum(is_done(name, j) for j in js)
+            print(f"{name}: {STAGES[name].note}; {done}/{len(js)} jobs done")
+        return 0
+    if not a.report:
+        for s in a.stages:
+            work(s, (k, n))
+            report(s)
+    for s in a.stages or list(STAGES):
+        rows = report(s)
+        print(f"## {s}\n{markdown(rows)}")
+        if s == "flow_dyn":
+            print("\n".join(targets(rows)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
