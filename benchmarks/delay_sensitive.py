@@ -86,6 +86,10 @@ RUNS = {
     "flow_moving_ref_full_s2": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_s2", 2,
                                    "remac-ft pretrain recipe=flow_transfer_cube_dyn data.strategies=ref "
                                    "data.dir=data/ds_moving_ref seed=2 run_dir=runs/ds_flow_moving_ref_full_s2"),
+    # the same variant with the recipe's full-length diffusion base (issue 12's second policy)
+    "diffusion_moving_ref_full": Run("diffusion_transfer_cube_dyn", "runs/ds_diffusion_moving_ref_full", 0,
+                                     "remac-ft pretrain recipe=diffusion_transfer_cube_dyn data.strategies=ref "
+                                     "data.dir=data/ds_moving_ref seed=0 run_dir=runs/ds_diffusion_moving_ref_full"),
     # the recipe's REMAC (3000 steps) on the seed-0 full base: RUN/base is a copy of runs/ds_flow_moving_ref_full/base
     "flow_moving_ref_full_remac": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_remac", 0,
                                       "cp -r runs/ds_flow_moving_ref_full/base runs/ds_flow_moving_ref_full_remac/base",
@@ -169,6 +173,9 @@ STAGES = {
     "full_flow_test": Stage("the candidate's full-length flow base (8000 steps) on the test seeds, every valid h",
                             _full_cells("flow_moving_ref_full"), episodes=100, eval_seed=TEST_EVAL_SEED,
                             status="pilot (test seeds, one training seed)"),
+    "full_diffusion_test": Stage("the candidate's full-length diffusion base (8000 steps) on the test seeds, every valid h",
+                                 _full_cells("diffusion_moving_ref_full"), episodes=100, eval_seed=TEST_EVAL_SEED,
+                                 status="pilot (test seeds, one training seed)"),
     "full_flow_base_methods": Stage("te, rtc, bid on the full-length flow base (seed 0), d = 1..4, every valid h (test seeds)",
                                     _base_method_cells("flow_moving_ref_full"), episodes=100,
                                     eval_seed=TEST_EVAL_SEED, status="pilot (test seeds, one training seed)"),
