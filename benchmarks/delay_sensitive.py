@@ -297,6 +297,17 @@ def markdown(res: dict) -> str:
     return "\n".join(lines)
 
 
+def parse_share(text: str, flag: str) -> tuple[int, int] | None:
+    """K/N (this process's share of N) from a command-line flag; None after printing the error."""
+    try:
+        k, n = map(int, text.split("/"))
+        assert 0 <= k < n
+    except (ValueError, AssertionError):
+        print(f"{flag} {text!r}: expected K/N with 0 <= K < N, e.g. {flag} 0/2", file=sys.stderr)
+        return None
+    return k, n
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("stages", nargs="*", help=f"stages to run: {', '.join(STAGES)}")
@@ -305,12 +316,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", action="append", help="only the evaluations of this RUNS key (repeatable)")
     ap.add_argument("--part", default="0/1", help="K/N: only every N-th evaluation from the K-th (run N processes)")
     a = ap.parse_args(argv)
-    try:
-        k, n = map(int, a.part.split("/"))
-        assert 0 <= k < n
-    except (ValueError, AssertionError):
-        print(f"--part {a.part!r}: expected K/N with 0 <= K < N, e.g. --part 0/2", file=sys.stderr)
+    share = parse_share(a.part, "--part")
+    if share is None:
         return 2
+    k, n = share
     if a.list:
         for name, st in STAGES.items():
             done = sum((_eval_dir(name, ev) / "results.json").exists() for ev in st.evals)

@@ -42,7 +42,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from comparison import merge_rows, pooled_row  # noqa: E402
-from delay_sensitive import RUNS as DS_RUNS  # noqa: E402
+from delay_sensitive import RUNS as DS_RUNS, parse_share  # noqa: E402
 
 from remac_ft.seeds import TEST_EVAL_SEED, VALIDATION_EVAL_SEED  # noqa: E402
 
@@ -429,12 +429,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", action="store_true", help="only rebuild the results of the given stages (default all)")
     ap.add_argument("--worker", default="0/1", help="K/N: this is worker K of N sharing the stage")
     a = ap.parse_args(argv)
-    try:
-        k, n = map(int, a.worker.split("/"))
-        assert 0 <= k < n
-    except (ValueError, AssertionError):
-        print(f"--worker {a.worker!r}: expected K/N with 0 <= K < N, e.g. --worker 0/2", file=sys.stderr)
+    share = parse_share(a.worker, "--worker")
+    if share is None:
         return 2
+    k, n = share
     bad = [s for s in a.stages if s not in STAGES]
     if bad:
         print(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}", file=sys.stderr)
