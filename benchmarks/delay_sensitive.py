@@ -90,6 +90,13 @@ RUNS = {
     "diffusion_moving_ref_full": Run("diffusion_transfer_cube_dyn", "runs/ds_diffusion_moving_ref_full", 0,
                                      "remac-ft pretrain recipe=diffusion_transfer_cube_dyn data.strategies=ref "
                                      "data.dir=data/ds_moving_ref seed=0 run_dir=runs/ds_diffusion_moving_ref_full"),
+    # its second and third training seeds (benchmarks/method_comparison.py stage diffusion_dyn)
+    "diffusion_moving_ref_full_s1": Run("diffusion_transfer_cube_dyn", "runs/ds_diffusion_moving_ref_full_s1", 1,
+                                        "remac-ft pretrain recipe=diffusion_transfer_cube_dyn data.strategies=ref "
+                                        "data.dir=data/ds_moving_ref seed=1 run_dir=runs/ds_diffusion_moving_ref_full_s1"),
+    "diffusion_moving_ref_full_s2": Run("diffusion_transfer_cube_dyn", "runs/ds_diffusion_moving_ref_full_s2", 2,
+                                        "remac-ft pretrain recipe=diffusion_transfer_cube_dyn data.strategies=ref "
+                                        "data.dir=data/ds_moving_ref seed=2 run_dir=runs/ds_diffusion_moving_ref_full_s2"),
     # the recipe's REMAC (3000 steps) on the seed-0 full base: RUN/base is a copy of runs/ds_flow_moving_ref_full/base
     "flow_moving_ref_full_remac": Run("flow_transfer_cube_dyn", "runs/ds_flow_moving_ref_full_remac", 0,
                                       "cp -r runs/ds_flow_moving_ref_full/base runs/ds_flow_moving_ref_full_remac/base",

@@ -4,10 +4,19 @@ cost of the full pilot and of RTC's protocol.
 
     python benchmarks/kinetix_pilot.py speed  --level grasp_easy --batches 2,64
     python benchmarks/kinetix_pilot.py expert --level grasp_easy --expert runs/kinetix_experts/grasp_easy/seed_0
+    python benchmarks/kinetix_pilot.py scout  --level grasp_easy,car_launch,...  [--episodes 64]
+    python benchmarks/kinetix_pilot.py policy --run runs/flow_kinetix_<level> [--eval-dir eval_fit]
     python benchmarks/kinetix_pilot.py write  [--out benchmarks/results/kinetix.json]
 
-``speed`` and ``expert`` each add their figures to ``runs/kinetix_pilot/figures.json``
-(so a long measurement can be rerun alone); ``write`` turns them into the results file.
+``scout`` is the level choice's cheap pilot: the solve rate, return and episode length of an
+untrained (freshly initialised, seed 0) PPO policy on each level. PPO on a sparse success
+reward learns first where exploration already finds the goal sometimes.
+
+``policy`` records the flow policy's evaluation (every method, d and h of one run's results).
+``speed``, ``scout``, ``expert`` and ``policy`` each add their figures to
+``runs/kinetix_pilot/figures.json`` (so a long measurement can be rerun alone); ``write``
+turns them into the results file, keeping the figures the committed file already holds
+(runs/ is empty on a new machine) unless a fresh one has the same key.
 Train the expert first with ``remac-ft kinetix train-expert`` (its command and wall time
 are recorded by ``expert --train-command``). Compile time is reported apart from
 steady-state speed: one Kinetix physics step compiles in tens of seconds, once per batch
@@ -123,20 +132,90 @@ def expert(level: str, expert_dir: Path, episodes: int, num_envs: int, train_com
     return out
 
 
-def write(out: Path, command: str) -> dict:
-    fig = _load()
+def scout(level: str, episodes: int, num_envs: int) -> dict:
+    import jax
+
+    from remac_ft.kinetix.env import get_level
+    from remac_ft.kinetix.ppo import evaluate_expert, init_params
+    from remac_ft.seeds import eval_seeds
+
+    t0 = time.time()
+    lv = get_level(level)
+    params = init_params(jax.random.PRNGKey(0), lv.obs_dim, lv.action_dim, 256)
+    res = evaluate_expert(level, params, eval_seeds(0, episodes), num_envs=num_envs)
+    out = {"level": level, "episodes": res["episodes"], "solved": res["solved"],
+           "solve_rate": res["solved"] / res["episodes"], "mean_length": float(np.mean(res["lengths"])),
+           "wall_s": round(time.time() - t0, 1), "load_avg": _load_avg()}
+    print(f"{level}: untrained policy solves {res['solved']}/{res['episodes']}, mean length "
+          f"{out['mean_length']:.0f} steps ({out['wall_s']:.0f} s incl. compile)", flush=True)
+    return out
+
+
+def policy(run: Path, eval_dir: str, command: str | None) -> dict:
+    """The flow policy's evaluation cells of one run (``remac-ft fit``'s ``eval_fit`` or a
+    ``remac-ft eval out=``), kept per method so ``write`` can pool them over h."""
+    res = json.loads((run / eval_dir / "results.json").read_text())
+    out = {}
+    for m in dict.fromkeys(c["method"] for c in res["cells"]):
+        out[m] = {"level": res["task"]["name"].removeprefix("kinetix_"), "run": str(run), "eval": eval_dir, "method": m,
+                  "config": res["config"], "command": command,
+                  "cells": [{k: c[k] for k in ("delay", "horizon", "episodes", "successes", "success_rate")}
+                            for c in res["cells"] if c["method"] == m]}
+        cells = out[m]["cells"]
+        print(f"{run.name} {m}: " + ", ".join(
+            f"d={d} {np.mean([c['success_rate'] for c in cells if c['delay'] == d]):.3f}"
+            for d in sorted({c["delay"] for c in cells})) + " (unweighted mean over h)", flush=True)
+    return out
+
+
+#: the results file's figure sections (figures.json key prefix -> section)
+SECTIONS = {"speed": "speed", "scout": "scout", "expert": "experts", "policy": "policies"}
+
+
+def _policy_rows(e: dict) -> list[dict]:
+    from remac_ft.execution.metrics import mean_over_horizons, wilson_interval
+
+    key = {"task": e["level"], "variant": "pilot", "policy": "flow", "method": e["method"],
+           "seeds": [0], "eval_seed": e["config"]["seed"], "run": e["run"]}
     rows = []
-    for key, e in sorted(fig.items()):
-        if not key.startswith("expert:"):
-            continue
+    for d in sorted({c["delay"] for c in e["cells"]}):
+        cells = [c for c in e["cells"] if c["delay"] == d]
+        for c in cells:
+            lo, hi = wilson_interval(c["successes"], c["episodes"])
+            rows.append({**key, "d": d, "h": c["horizon"], "success": c["success_rate"], "ci_low": lo, "ci_high": hi,
+                         "episodes": c["episodes"]})
+        m = mean_over_horizons(cells)
+        rows.append({**key, "d": d, "h": "mean", "success": m["success_rate"], "ci_low": m["success_ci"][0],
+                     "ci_high": m["success_ci"][1], "episodes": m["episodes"],
+                     "horizons": [c["horizon"] for c in cells]})
+    return rows
+
+
+def write(out: Path, command: str) -> dict:
+    """The results file from this machine's figures *and* the committed file's: a new machine
+    starts with an empty runs/, so the file is the lasting state; a fresh figure replaces the
+    committed one of the same key."""
+    fig = _load()
+    old = json.loads(out.read_text()) if out.exists() else {}
+    sec = {name: dict(old.get(name, {})) for name in SECTIONS.values()}
+    for k, v in fig.items():
+        name = SECTIONS.get(k.split(":", 1)[0])
+        if name:
+            sec[name][k] = v
+    rows = []
+    for key, e in sorted(sec["experts"].items()):
         h = e["heldout"]
         steps = h.get("env_steps", e["env_steps"])  # the evaluated checkpoint's
         rows.append({"task": e["level"], "variant": f"pilot_expert_{steps}_steps", "policy": "ppo_expert",
                      "method": "expert (every step, no chunking)", "d": 0, "h": 1, "success": h["solve_rate"],
                      "ci_low": h["ci"][0], "ci_high": h["ci"][1], "episodes": h["episodes"], "seeds": h["seeds"],
                      "env_steps": steps, "train_wall_s": e["train_wall_s"]})
+    for key, e in sorted(sec["policies"].items()):
+        rows += _policy_rows(e)
     proj = {}
-    sps = [e["ppo_steps_per_s_steady"] for k, e in fig.items() if k.startswith("expert:")]
+    # the projection uses the RTC levels' experts (the medium pilot level is far cheaper per step)
+    sps = [e["ppo_steps_per_s_steady"] for e in sec["experts"].values() if "/" not in e["level"]]
+    sps = sps or [e["ppo_steps_per_s_steady"] for e in sec["experts"].values()]
     if sps:
         s = float(np.mean(sps))
         proj = {"ppo_steps_per_s_used": round(s, 1),
@@ -144,11 +223,10 @@ def write(out: Path, command: str) -> dict:
                 "issue_pilot_hours (4 levels x 2 seeds x 16 M steps)": round(4 * 2 * 16e6 / s / 3600, 1),
                 "issue_pilot_hours (3 levels x 2 seeds x 10 M steps)": round(3 * 2 * 10e6 / s / 3600, 1),
                 "one_level_first_sitting_hours (1 seed x 5 M steps)": round(5e6 / s / 3600, 1)}
-    res = {"command": command, "commands": fig.get("commands", []), "rows": rows, "speed": {k: v for k, v in fig.items() if k.startswith("speed:")},
-           "experts": {k: {kk: vv for kk, vv in v.items()} for k, v in fig.items() if k.startswith("expert:")},
-           "projection": proj,
-           "note": "micro pilot on a shared 2-core CPU (load averages recorded); no flow/REMAC rows: "
-                   "no expert reached a qualifying solve rate in the pilot's budget"}
+    commands = list(dict.fromkeys([*old.get("commands", []), *fig.get("commands", [])]))
+    res = {"command": command, "commands": commands, "rows": rows, **sec, "projection": proj,
+           "note": "pilot on a 2-core CPU (load averages recorded). Flow/REMAC rows exist only for levels whose "
+                   "experts qualified (solve rate >= 0.65); see docs/results/kinetix.md"}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(res, indent=1))
@@ -159,7 +237,7 @@ def write(out: Path, command: str) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("speed", "expert", "write"))
+    ap.add_argument("what", choices=("speed", "expert", "scout", "policy", "write"))
     ap.add_argument("--level", default="grasp_easy")
     ap.add_argument("--batches", default="2,64")
     ap.add_argument("--steps", type=int, default=50)
@@ -167,11 +245,22 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=256)
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--train-command")
+    ap.add_argument("--run", type=Path, help="policy: the run directory of `remac-ft fit recipe=flow_kinetix_...`")
+    ap.add_argument("--eval-dir", default="eval_fit", help="policy: the evaluation folder under --run")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/kinetix.json"))
     a = ap.parse_args(argv)
     fig = _load()
     if a.what == "speed":
         fig[f"speed:{a.level}"] = speed(a.level, [int(b) for b in a.batches.split(",")], a.steps)
+    elif a.what == "scout":
+        for lvl in a.level.split(","):
+            fig[f"scout:{lvl}"] = scout(lvl, a.episodes, a.num_envs)
+            _save(fig)
+    elif a.what == "policy":
+        if a.run is None:
+            ap.error("policy needs --run DIR")
+        for m, e in policy(a.run, a.eval_dir, a.train_command).items():
+            fig[f"policy:{e['level']}:{a.run}:{a.eval_dir}:{m}"] = e
     elif a.what == "expert":
         if a.expert is None:
             ap.error("expert needs --expert DIR")

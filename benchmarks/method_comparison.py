@@ -3,6 +3,7 @@
     python benchmarks/method_comparison.py --list              # stages, jobs and what is done
     python benchmarks/method_comparison.py select              # validation seeds: which REMAC recipe is "best"
     python benchmarks/method_comparison.py flow_dyn            # test seeds: the table (resumes)
+    python benchmarks/method_comparison.py diffusion_dyn       # the same rows on the diffusion base
     python benchmarks/method_comparison.py flow_dyn --worker 0/2 & python benchmarks/method_comparison.py flow_dyn --worker 1/2
     python benchmarks/method_comparison.py --report            # only rebuild the results file
 
@@ -10,9 +11,11 @@ A stage is a list of *rows* (a method, the finetune it runs on, eval overrides) 
 training seeds and delays; every valid h of each d is evaluated (P = 8: h from max(1, d) to
 P - d). Each (row, seed, d) is one job, and each finetune it needs is a job before it:
 
-* bases: the delay-sensitive study's full-length flow bases (``benchmarks/delay_sensitive.py``
-  RUNS ``flow_moving_ref_full`` and its seeds), pretrained first if missing;
-* finetunes: ``runs/mc/<variant>/<finetune>_s<seed>/`` (base linked in), made by
+* bases: the delay-sensitive study's full-length flow or diffusion bases (a stage's ``Setup``;
+  ``benchmarks/delay_sensitive.py`` RUNS ``flow_moving_ref_full``, ``diffusion_moving_ref_full``
+  and their seeds), pretrained first if missing (pretrain them before starting two workers:
+  a base has no claim);
+* finetunes: ``runs/mc/<setup>/<finetune>_s<seed>/`` (base linked in), made by
   ``run_finetune`` (the code of ``remac-ft fit``) with ``resume=true``;
 * evaluations: ``<run>/eval_mc/<stage>_<method>_d<d>/results.json`` (``run_eval``, the code
   of ``remac-ft eval``). A cell already measured with the same settings anywhere under the
@@ -50,9 +53,27 @@ CHUNK = 8
 EPISODES = 100
 NOISE = 0.02  # the variant's execution noise (rad), as in its demonstrations
 COMMON = ("data.strategies=ref", "data.dir=data/ds_moving_ref")  # the calibrated variant (issue 12)
-RECIPE = "flow_transfer_cube_dyn"
 VARIANT = "moving_ref"  # moving cube, the `ref` strategy only, noise 0.02 (docs/results/delay_sensitive.md)
-BASES = {0: "flow_moving_ref_full", 1: "flow_moving_ref_full_s1", 2: "flow_moving_ref_full_s2"}  # seed -> DS_RUNS
+
+
+@dataclass(frozen=True)
+class Setup:
+    """One policy on the variant: its recipe, its bases (training seed -> delay_sensitive.py
+    RUNS key) and the folder of its finetunes, ``runs/mc/<runs>/``."""
+    policy: str
+    recipe: str
+    bases: tuple[tuple[int, str], ...]
+    runs: str
+
+    def base_key(self, seed: int) -> str:
+        return dict(self.bases)[seed]
+
+
+FLOW = Setup("flow", "flow_transfer_cube_dyn",
+             ((0, "flow_moving_ref_full"), (1, "flow_moving_ref_full_s1"), (2, "flow_moving_ref_full_s2")), VARIANT)
+DIFFUSION = Setup("diffusion", "diffusion_transfer_cube_dyn",
+                  ((0, "diffusion_moving_ref_full"), (1, "diffusion_moving_ref_full_s1"),
+                   (2, "diffusion_moving_ref_full_s2")), f"{VARIANT}_diffusion")
 
 # finetunes: remac.* overrides on the recipe (the same data and seed as its base)
 OFF = ("remac.prefix_mask=false", "remac.curriculum=false", "remac.delta_loss=false")
@@ -83,6 +104,8 @@ class Row:
     hd_seeds: tuple[int, ...] = ()
     #: delays at which every seed runs the h = d cell only (d = 1, where naive does not fail)
     hd_delays: tuple[int, ...] = ()
+    #: the training seeds the row runs on at all (() = the stage's)
+    seeds: tuple[int, ...] = ()
 
 
 ALL_D = (0, 1, 2, 3, 4)
@@ -99,6 +122,7 @@ class Stage:
     cells: tuple[tuple[int, int], ...] = ()  # (d, h) subset; () = every valid h of the row's delays
     episodes: int = EPISODES
     to_comparison: bool = True
+    setup: Setup = FLOW
 
 
 HD12 = (1, 2)  # the second and third training seeds of the rows that are cut to h = d
@@ -111,6 +135,19 @@ BEST = [Row("remac_best", "remac", "best_anneal", NOISE_INIT, ALL_D),
         Row("remac_best+rtc", "remac+rtc", "best_anneal", NOISE_INIT, ALL_D, hd_seeds=(0, 1, 2)),
         Row("remac_provisional", "remac", "best", NOISE_INIT, ALL_D, hd_seeds=HD12, hd_delays=(1,)),
         Row("remac_provisional+rtc", "remac+rtc", "best", NOISE_INIT, ALL_D, hd_seeds=(0, 1, 2))]
+# diffusion: the same methods, cut harder to fit the CPU (a diffusion BID cell costs ~8 min
+# here, a finetune ~8 min): every valid h on seed 0 for each row and on seed 1 for the base and
+# remac_best; elsewhere h = d only (where naive fails); finetunes on seeds 0-1 (remac_best,
+# ttrtc) or seed 0 (lora, paper); BID on seed 0 at h = d
+_S01, _S0 = (0, 1), (0,)
+DIFFUSION_ROWS = [Row("remac_best", "remac", "best_anneal", NOISE_INIT, ALL_D, seeds=_S01),
+                  Row("remac_best+rtc", "remac+rtc", "best_anneal", NOISE_INIT, ALL_D, hd_seeds=_S01, seeds=_S01),
+                  Row("sync", "sync", delays=(0,), seeds=_S01), Row("naive", "naive", hd_seeds=(2,)),
+                  Row("te", "te", hd_seeds=(0, 1, 2)), Row("rtc", "rtc", hd_seeds=(0, 1, 2)),
+                  Row("bid", "bid", hd_seeds=_S0, seeds=_S0),
+                  Row("lora", "remac", "lora", NOISE_INIT, ALL_D, seeds=_S0),
+                  Row("ttrtc", "ttrtc", "ttrtc", (), ALL_D, hd_seeds=(1,), seeds=_S01),
+                  Row("remac", "remac", "paper", PREFIX_INIT, ALL_D, seeds=_S0)]
 # validation: the cells that tell (d = 0 at short and long h; h = d, where naive fails; h > d)
 SELECT_CELLS = ((0, 2), (0, 4), (0, 8), (1, 1), (2, 2), (2, 4), (3, 3), (4, 4))
 
@@ -126,27 +163,32 @@ STAGES = {
                     seeds=(0,), eval_seed=VALIDATION_EVAL_SEED, cells=SELECT_CELLS, to_comparison=False),
     "flow_dyn": Stage("every method on the calibrated flow variant, training seeds 0-2, test seeds",
                       BEST + PEERS, seeds=(0, 1, 2), eval_seed=TEST_EVAL_SEED),
+    # the same rows with the diffusion base (no `select` of its own: the preset chosen on flow)
+    "diffusion_dyn": Stage("every method on the calibrated variant with the diffusion base, training seeds 0-2, "
+                           "test seeds", DIFFUSION_ROWS, seeds=(0, 1, 2), eval_seed=TEST_EVAL_SEED, setup=DIFFUSION),
 }
 
 
 # ----------------------------------------------------------------------------- where things are
 
-def base_run(seed: int) -> Path:
-    return ROOT / DS_RUNS[BASES[seed]].run_dir
+def base_run(setup: Setup, seed: int) -> Path:
+    return ROOT / DS_RUNS[setup.base_key(seed)].run_dir
 
 
-def finetune_run(name: str, seed: int) -> Path:
-    return ROOT / "runs" / "mc" / VARIANT / f"{name}_s{seed}"
+def finetune_run(setup: Setup, name: str, seed: int) -> Path:
+    return ROOT / "runs" / "mc" / setup.runs / f"{name}_s{seed}"
 
 
-def row_run(row: Row, seed: int) -> Path:
-    return finetune_run(row.finetune, seed) if row.finetune else base_run(seed)
+def row_run(setup: Setup, row: Row, seed: int) -> Path:
+    return finetune_run(setup, row.finetune, seed) if row.finetune else base_run(setup, seed)
 
 
 def horizons(stage: Stage, d: int, row: Row | None = None, seed: int | None = None) -> list[int]:
     """The h evaluated at d: every valid h (P = 8), or the stage's subset, or h = d only for a
     row's ``hd_seeds``."""
     hs = list(range(max(1, d), CHUNK - d + 1))
+    if row is not None and row.seeds and seed not in row.seeds:
+        return []
     if row is not None and (seed in row.hd_seeds or d in row.hd_delays):
         hs = [h for h in hs if h == d]
     return [h for h in hs if not stage.cells or (d, h) in stage.cells]
@@ -172,9 +214,55 @@ def _init(row: Row) -> str | None:
     return None
 
 
+def results_path(stage_name: str) -> Path:
+    """The committed results file a stage's rows go to."""
+    if STAGES[stage_name].to_comparison:
+        return ROOT / "benchmarks" / "results" / "method_comparison.json"
+    return ROOT / "benchmarks" / "results" / f"method_comparison_{stage_name}.json"
+
+
+_RECORDED: dict[str, tuple[float, dict]] = {}  # stage -> (file mtime, cells)
+
+
+def recorded_cells(stage_name: str) -> dict[tuple[str, int, int, int], dict]:
+    """(method, training seed, d, h) -> cell, rebuilt from the stage's rows in its committed
+    results file (``per_seed`` holds each seed's success over ``stage.episodes`` episodes).
+
+    A machine here starts with an empty ``runs/``: these cells let a later session skip what
+    an earlier one measured (and the finetunes only those cells needed) instead of dropping
+    the rows it cannot remeasure."""
+    st, path = STAGES[stage_name], results_path(stage_name)
+    if not path.exists():
+        return {}
+    mtime = path.stat().st_mtime
+    if _RECORDED.get(stage_name, (None,))[0] != mtime:
+        out = {}
+        for r in json.loads(path.read_text()).get("rows", []):
+            if (r.get("stage") != stage_name or r["h"] == "mean" or r.get("eval_seed") != st.eval_seed
+                    or r.get("variant") != VARIANT or r.get("policy") != st.setup.policy
+                    or int(r["episodes"]) != st.episodes * len(r["seeds"])):
+                continue
+            for s, rate in r["per_seed"].items():
+                k = round(float(rate) * st.episodes)
+                out[(r["method"], int(s), int(r["d"]), int(r["h"]))] = {
+                    "method": r.get("harness"), "delay": int(r["d"]), "horizon": int(r["h"]),
+                    "episodes": st.episodes, "successes": k, "success_rate": k / st.episodes, "recorded": True}
+        _RECORDED[stage_name] = (mtime, out)
+    return _RECORDED[stage_name][1]
+
+
 def find_cell(stage: Stage, row: Row, seed: int, d: int, h: int) -> dict | None:
-    """The measured (row, seed, d, h) cell with this stage's settings, wherever under the run it is."""
-    for res in _results(row_run(row, seed)):
+    """The measured (row, seed, d, h) cell with this stage's settings, wherever under the run it
+    is, else the one the committed results file recorded."""
+    cell = _find_on_disk(stage, row, seed, d, h)
+    if cell is None:
+        name = next(k for k, v in STAGES.items() if v is stage)
+        cell = recorded_cells(name).get((row.method, seed, d, h))
+    return cell
+
+
+def _find_on_disk(stage: Stage, row: Row, seed: int, d: int, h: int) -> dict | None:
+    for res in _results(row_run(stage.setup, row, seed)):
         c = res["config"]
         if (c["episodes"] != stage.episodes or c["seed"] != stage.eval_seed
                 or abs(float(c["action_noise_std"]) - NOISE) > 1e-9 or not c.get("stop_on_success")):
@@ -230,7 +318,8 @@ def is_done(stage_name: str, job: Job) -> bool:
 
     if job.kind == "finetune":
         method = "ttrtc" if "remac.method=ttrtc" in FINETUNES[job.finetune] else "remac"
-        return (finetune_run(job.finetune, job.seed) / finetune_dir(method) / CONFIG_FILE).exists()
+        return (finetune_run(STAGES[stage_name].setup, job.finetune, job.seed) / finetune_dir(method)
+                / CONFIG_FILE).exists()
     st = STAGES[stage_name]
     return all(find_cell(st, job.row, job.seed, job.d, h) is not None for h in horizons(st, job.d, job.row, job.seed))
 
@@ -242,7 +331,9 @@ def _ready(stage_name: str, job: Job) -> bool:
 def _claim(stage_name: str, job: Job) -> Path | None:
     claims = ROOT / "runs" / "mc" / "claims"
     claims.mkdir(parents=True, exist_ok=True)
-    f = claims / (f"{stage_name}_{job.name}.claim" if job.kind == "eval" else f"{job.name}.claim")
+    # a finetune is shared by the stages of one setup, an evaluation belongs to its stage
+    f = claims / (f"{stage_name}_{job.name}.claim" if job.kind == "eval"
+                  else f"{STAGES[stage_name].setup.runs}_{job.name}.claim")
     if f.exists():
         try:
             os.kill(int(f.read_text() or 0), 0)
@@ -262,22 +353,23 @@ def run_job(stage_name: str, job: Job) -> None:
     from remac_ft.config.loader import load_config
     from remac_ft.execution.evaluate import run_eval
 
+    setup = STAGES[stage_name].setup
     if job.kind == "finetune":
         from remac_ft.remac.fit import run_finetune
 
-        run = finetune_run(job.finetune, job.seed)
+        run = finetune_run(setup, job.finetune, job.seed)
         run.mkdir(parents=True, exist_ok=True)
-        base = _ensure_base(job.seed)
+        base = _ensure_base(setup, job.seed)
         if not (run / "base").exists():
             (run / "base").symlink_to(os.path.relpath(base, run))  # relative: runs/ may move
-        args = [f"recipe={RECIPE}", *COMMON, f"seed={job.seed}", f"run_dir={run}", "resume=true", *FINETUNES[job.finetune]]
+        args = [f"recipe={setup.recipe}", *COMMON, f"seed={job.seed}", f"run_dir={run}", "resume=true", *FINETUNES[job.finetune]]
         print(f"[finetune] {' '.join(args)}", flush=True)
         run_finetune(load_config(args, command="fit"), base)
         return
     st, row = STAGES[stage_name], job.row
-    run = row_run(row, job.seed)
+    run = row_run(setup, row, job.seed)
     if not row.finetune:
-        _ensure_base(job.seed)
+        _ensure_base(setup, job.seed)
     todo = [h for h in horizons(st, job.d, row, job.seed) if find_cell(st, row, job.seed, job.d, h) is None]
     out = run / "eval_mc" / f"{stage_name}_{job.name}"
     args = [f"ckpt={run}", f"methods={row.harness}", f"delays={job.d}", f"horizons={','.join(map(str, todo))}",
@@ -287,11 +379,11 @@ def run_job(stage_name: str, job: Job) -> None:
     run_eval(load_config(args, command="eval"))
 
 
-def _ensure_base(seed: int) -> Path:
+def _ensure_base(setup: Setup, seed: int) -> Path:
     import shlex
     import subprocess
 
-    r = DS_RUNS[BASES[seed]]
+    r = DS_RUNS[setup.base_key(seed)]
     base = ROOT / r.run_dir / "base"
     if not (base / "recipe.yaml").exists():
         cmd = [*shlex.split(r.pretrain), "resume=true"]
@@ -300,13 +392,19 @@ def _ensure_base(seed: int) -> Path:
     return base
 
 
-def work(stage_name: str, worker: tuple[int, int]) -> None:
-    """Run this stage's jobs until none is left; several workers share them by claims."""
+def work(stage_name: str, worker: tuple[int, int], seeds: tuple[int, ...] | None = None,
+         rows: tuple[str, ...] | None = None) -> None:
+    """Run this stage's jobs (of the given training seeds and rows, default all) until none is
+    left; several workers share them by claims."""
     k, n = worker
-    js = jobs(stage_name)
+    js = [j for j in jobs(stage_name) if (seeds is None or j.seed in seeds)
+          and (rows is None or j.kind != "eval" or j.row.method in rows)]
     js = js[k:] + js[:k] if n > 1 else js  # start at a different job than the other workers
     while True:
-        todo = [j for j in js if not is_done(stage_name, j)]
+        evals = [j for j in js if j.kind == "eval" and not is_done(stage_name, j)]
+        needed = {(j.seed, j.row.finetune) for j in evals if j.row.finetune}  # a finetune only for cells still to do
+        todo = [j for j in js if (j in evals) or (j.kind == "finetune" and (j.seed, j.finetune) in needed
+                                                  and not is_done(stage_name, j))]
         if not todo:
             return
         progressed = False
@@ -339,7 +437,7 @@ def collect(stage_name: str) -> list[dict]:
                 cells = [(s, c) for s in st.seeds if (c := find_cell(st, row, s, d, h)) is not None]
                 if cells:
                     per_h[h] = cells
-            key = {"task": "transfer_cube_moving", "variant": VARIANT, "policy": "flow", "method": row.method, "d": d}
+            key = {"task": "transfer_cube_moving", "variant": VARIANT, "policy": st.setup.policy, "method": row.method, "d": d}
             extra = {"eval_seed": st.eval_seed, "harness": row.harness, "finetune": row.finetune or "base",
                      "eval_overrides": list(row.overrides), "stage": stage_name}
             for h, cells in per_h.items():
@@ -410,11 +508,13 @@ def targets(rows: list[dict]) -> list[str]:
 
 def report(stage_name: str) -> list[dict]:
     rows = collect(stage_name)
-    if STAGES[stage_name].to_comparison and rows:
-        merge_rows(rows, f"python benchmarks/method_comparison.py {stage_name}",
+    if not rows:  # nothing measured here (a fresh checkout): keep the committed results as they are
+        return rows
+    if STAGES[stage_name].to_comparison:
+        merge_rows(rows, f"python benchmarks/method_comparison.py {stage_name}", path=results_path(stage_name),
                    owned={"variant": VARIANT, "stage": stage_name})
     else:
-        out = ROOT / "benchmarks" / "results" / f"method_comparison_{stage_name}.json"
+        out = results_path(stage_name)
         from remac_ft.execution.report import write_json
 
         write_json(out, {"command": f"python benchmarks/method_comparison.py {stage_name}",
@@ -428,7 +528,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--report", action="store_true", help="only rebuild the results of the given stages (default all)")
     ap.add_argument("--worker", default="0/1", help="K/N: this is worker K of N sharing the stage")
+    ap.add_argument("--seeds", help="only the jobs of these training seeds (comma-separated), e.g. while "
+                                    "another process still pretrains the other bases")
+    ap.add_argument("--rows", help="only the evaluations of these rows (comma-separated methods as the results "
+                                   "name them, e.g. remac_best,naive,sync): what to measure first")
     a = ap.parse_args(argv)
+    rows = tuple(a.rows.split(",")) if a.rows else None
+    unknown = sorted(set(rows or ()) - {r.method for st in STAGES.values() for r in st.rows})
+    if unknown:
+        print(f"unknown row(s) {unknown} for --rows; rows: "
+              f"{', '.join(sorted({r.method for st in STAGES.values() for r in st.rows}))}", file=sys.stderr)
+        return 2
+    seeds = None
+    if a.seeds:
+        try:
+            seeds = tuple(int(x) for x in a.seeds.split(","))
+        except ValueError:
+            print(f"--seeds takes comma-separated training seeds, e.g. --seeds 0,1; got {a.seeds!r}", file=sys.stderr)
+            return 2
     share = parse_share(a.worker, "--worker")
     if share is None:
         return 2
@@ -445,12 +562,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not a.report:
         for s in a.stages:
-            work(s, (k, n))
+            work(s, (k, n), seeds, rows)
             report(s)
     for s in a.stages or list(STAGES):
         rows = report(s)
         print(f"## {s}\n{markdown(rows)}")
-        if s == "flow_dyn":
+        if STAGES[s].to_comparison:
             print("\n".join(targets(rows)))
     return 0
 

@@ -376,10 +376,27 @@ def cmd_data_info(args: list[str]) -> int:
         s = split_statistics(d, cfg.task.obs, str(cfg.data.format), cfg.task.name, float(cfg.data.val_fraction),
                              int(cfg.data.split_seed), tuple(cfg.task.cameras))
     except DatasetError as e:
-        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})")
+        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})" + _recorded_task_hint(d, cfg))
         return 0
     print(format_statistics(s, cfg.task.obs, float(cfg.data.val_fraction), int(cfg.data.split_seed)))
     return 0
+
+
+def _recorded_task_hint(d: Path, cfg) -> str:
+    """Where the episodes record another task than the one asked for, how to ask for theirs."""
+    import h5py
+
+    from remac_ft.data.episodes import DatasetError, episode_files
+
+    try:
+        with h5py.File(episode_files(d)[0], "r") as f:
+            task, obs = f.attrs.get("task"), f.attrs.get("obs_mode")
+    except (DatasetError, OSError, IndexError):
+        return ""
+    if task is None or str(task) == cfg.task.name:
+        return ""
+    obs_key = f" task.obs={obs}" if obs is not None else ""
+    return f"; its episodes record task={task}: pass task.name={task}{obs_key} (or that task's recipe=)"
 
 
 def _info_lerobot(d: Path) -> None:

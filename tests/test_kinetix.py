@@ -156,6 +156,10 @@ def test_data_info_counts_a_kinetix_recording(tmp_path, experts, capsys):
     assert "tried 0" not in out and "kept 0" not in out
     assert f"Kinetix level {LEVEL}: 3 episodes, all kept (solved {solved} of 3)" in out
     assert "expert checkpoints from seeds [0, 1]" in out
+    # asked without the task, the statistics line says which task the episodes record
+    assert main(["data", "info", f"path={tmp_path / 'd'}"]) == 0
+    out = capsys.readouterr().out
+    assert f"its episodes record task=kinetix_{LEVEL}: pass task.name=kinetix_{LEVEL} task.obs=symbolic" in out
 
 
 def test_harness_runs_on_kinetix():

@@ -1,0 +1,52 @@
+# Flow policy on Kinetix level m/h10_thrust_right_easy (a medium level the package ships, not one of RTC's twelve): the pilot's first level end to end
+#   remac-ft kinetix train-expert level=m/h10_thrust_right_easy seed=0 steps=503808   (and seed=1; or let fit train them)
+#   remac-ft fit recipe=flow_kinetix_m_h10_thrust_right_easy                         (demos from the experts, base, REMAC, eval)
+#   remac-ft eval ckpt=runs/flow_kinetix_m_h10_thrust_right_easy methods=naive,bid,rtc,remac
+#   (append smoke=true for a minutes-long CPU check: two tiny experts, two demos)
+# Chosen for the CPU pilot because PPO solves it within 0.5 M steps here (docs/results/kinetix.md);
+# its episodes are short (~45 steps), so 2000 demonstrations are ~100 k transitions.
+task:
+  name: kinetix_m/h10_thrust_right_easy
+  obs: symbolic
+  episode_len: 256
+data:
+  dir: data/kinetix_m_h10_thrust_right_easy
+  episodes: 2000
+kinetix:
+  expert_seeds: [0, 1]
+  expert_steps: 503808  # 123 PPO updates of 64 envs x 64 steps
+  min_solve_rate: 0.65
+  noise_std: 0.1
+policy:
+  type: flow
+  chunk_size: 8
+  dim: 64
+  num_layers: 2
+  num_heads: 4
+pretrain:
+  max_steps: 10000
+  batch_size: 64
+  val_every: 1000
+  optim:
+    lr: 3.0e-4
+    warmup_steps: 300
+remac:
+  q_max: 4
+  train:
+    max_steps: 3000
+    batch_size: 64
+    val_every: 500
+    optim:
+      lr: 5.0e-4
+      warmup_steps: 100
+sampling:
+  num_steps: 5
+eval:
+  episodes: 256
+  methods: [naive, bid, rtc, remac]
+  delays: [0, 1, 2, 3, 4]
+  horizons: all  # RTC's sweep: every h from max(1, d) to P - d
+  action_noise_std: 0.1  # RTC's noise on executed actions (the executor adds it)
+  stop_on_success: true
+  num_envs: 64
+  workers: 0
