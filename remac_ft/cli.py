@@ -367,8 +367,9 @@ def cmd_data_info(args: list[str]) -> int:
     d = Path(cfg.data.dir)
     if dataset_format(d, str(cfg.data.format)) == "lerobot":
         _info_lerobot(d)
+        attrs = {}
     else:
-        _info_hdf5(d)
+        attrs = _info_hdf5(d)
     from remac_ft.data.episodes import DatasetError
     from remac_ft.data.summary import format_statistics, split_statistics
 
@@ -376,23 +377,15 @@ def cmd_data_info(args: list[str]) -> int:
         s = split_statistics(d, cfg.task.obs, str(cfg.data.format), cfg.task.name, float(cfg.data.val_fraction),
                              int(cfg.data.split_seed), tuple(cfg.task.cameras))
     except DatasetError as e:
-        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})" + _recorded_task_hint(d, cfg))
+        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})" + _recorded_task_hint(attrs, cfg))
         return 0
     print(format_statistics(s, cfg.task.obs, float(cfg.data.val_fraction), int(cfg.data.split_seed)))
     return 0
 
 
-def _recorded_task_hint(d: Path, cfg) -> str:
+def _recorded_task_hint(attrs: dict, cfg) -> str:
     """Where the episodes record another task than the one asked for, how to ask for theirs."""
-    import h5py
-
-    from remac_ft.data.episodes import DatasetError, episode_files
-
-    try:
-        with h5py.File(episode_files(d)[0], "r") as f:
-            task, obs = f.attrs.get("task"), f.attrs.get("obs_mode")
-    except (DatasetError, OSError, IndexError):
-        return ""
+    task, obs = attrs.get("task"), attrs.get("obs_mode")
     if task is None or str(task) == cfg.task.name:
         return ""
     obs_key = f" task.obs={obs}" if obs is not None else ""
@@ -418,7 +411,8 @@ def _info_lerobot(d: Path) -> None:
         print("tasks:     " + "; ".join(tasks))
 
 
-def _info_hdf5(d: Path) -> None:
+def _info_hdf5(d: Path) -> dict:
+    """Prints the episodes' summary; returns the first episode's attributes."""
     import json
 
     import numpy as np
@@ -451,6 +445,7 @@ def _info_hdf5(d: Path) -> None:
 
     mpath = d / "manifest.json"
     print(manifest_summary(json.loads(mpath.read_text()) if mpath.exists() else None, [ep.attrs for ep in eps]))
+    return first.attrs
 
 
 def cmd_data_export(args: list[str]) -> int:
