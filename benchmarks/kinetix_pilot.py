@@ -151,13 +151,18 @@ def scout(level: str, episodes: int, num_envs: int) -> dict:
     return out
 
 
-def policy(run: Path, eval_dir: str, command: str | None) -> dict:
+def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str] | None = None) -> dict:
     """The flow policy's evaluation cells of one run (``remac-ft fit``'s ``eval_fit`` or a
-    ``remac-ft eval out=``), kept per method so ``write`` can pool them over h."""
+    ``remac-ft eval out=``), kept per method so ``write`` can pool them over h. With ``rename``
+    (harness method -> row name), only those methods are kept, under their row names (a second
+    finetune of the same base, e.g. ``remac`` -> ``remac_best``)."""
     res = json.loads((run / eval_dir / "results.json").read_text())
     out = {}
     for m in dict.fromkeys(c["method"] for c in res["cells"]):
-        out[m] = {"level": res["task"]["name"].removeprefix("kinetix_"), "run": str(run), "eval": eval_dir, "method": m,
+        if rename is not None and m not in rename:
+            continue
+        out[m] = {"level": res["task"]["name"].removeprefix("kinetix_"), "run": str(run), "eval": eval_dir,
+                  "method": (rename or {}).get(m, m),
                   "config": res["config"], "command": command,
                   "cells": [{k: c[k] for k in ("delay", "horizon", "episodes", "successes", "success_rate")}
                             for c in res["cells"] if c["method"] == m]}
@@ -247,6 +252,8 @@ def main(argv=None) -> int:
     ap.add_argument("--train-command")
     ap.add_argument("--run", type=Path, help="policy: the run directory of `remac-ft fit recipe=flow_kinetix_...`")
     ap.add_argument("--eval-dir", default="eval_fit", help="policy: the evaluation folder under --run")
+    ap.add_argument("--rename", help="policy: keep only these methods, renamed (harness=row, comma-separated), "
+                                     "e.g. remac=remac_best for a second finetune of the same base")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/kinetix.json"))
     a = ap.parse_args(argv)
     fig = _load()
@@ -259,7 +266,13 @@ def main(argv=None) -> int:
     elif a.what == "policy":
         if a.run is None:
             ap.error("policy needs --run DIR")
-        for m, e in policy(a.run, a.eval_dir, a.train_command).items():
+        rename = None
+        if a.rename:
+            try:
+                rename = dict(kv.split("=", 1) for kv in a.rename.split(","))
+            except ValueError:
+                ap.error(f"--rename takes harness=row pairs, e.g. remac=remac_best; got {a.rename!r}")
+        for m, e in policy(a.run, a.eval_dir, a.train_command, rename).items():
             fig[f"policy:{e['level']}:{a.run}:{a.eval_dir}:{m}"] = e
     elif a.what == "expert":
         if a.expert is None:

@@ -21,7 +21,8 @@ P - d). Each (row, seed, d) is one job, and each finetune it needs is a job befo
   of ``remac-ft eval``). A cell already measured with the same settings anywhere under the
   run (e.g. by ``delay_sensitive.py``, ``<run>/eval_ds``) counts as done and is reused.
 
-Several workers share a stage: each claims a job by creating ``<job>.claim`` (holding its
+Several workers share a stage (each then runs torch on one thread, unless ``OMP_NUM_THREADS``
+says otherwise: two threads a worker oversubscribe the cores): each claims a job by creating ``<job>.claim`` (holding its
 pid) and skips jobs claimed by a live process, so ``--worker 0/2`` and ``1/2`` never train
 the same finetune twice; a worker's own share starts at its index so both begin at once.
 
@@ -45,25 +46,37 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from comparison import merge_rows, pooled_row  # noqa: E402
-from delay_sensitive import RUNS as DS_RUNS, parse_share  # noqa: E402
+from delay_sensitive import RUNS as DS_RUNS, Run, parse_share  # noqa: E402
 
 from remac_ft.seeds import TEST_EVAL_SEED, VALIDATION_EVAL_SEED  # noqa: E402
 
-CHUNK = 8
 EPISODES = 100
 NOISE = 0.02  # the variant's execution noise (rad), as in its demonstrations
 COMMON = ("data.strategies=ref", "data.dir=data/ds_moving_ref")  # the calibrated variant (issue 12)
 VARIANT = "moving_ref"  # moving cube, the `ref` strategy only, noise 0.02 (docs/results/delay_sensitive.md)
 
+# the bases: the delay-sensitive study's, and the shipped flow transfer cube's (the recipe as
+# `remac-ft pretrain` runs it; the no-regression check of the preset on the original task)
+BASES: dict[str, Run] = {
+    **DS_RUNS,
+    "flow_transfer_cube": Run("flow_transfer_cube", "runs/flow_transfer_cube", 0,
+                              "remac-ft pretrain recipe=flow_transfer_cube seed=0 run_dir=runs/flow_transfer_cube"),
+}
+
 
 @dataclass(frozen=True)
 class Setup:
-    """One policy on the variant: its recipe, its bases (training seed -> delay_sensitive.py
-    RUNS key) and the folder of its finetunes, ``runs/mc/<runs>/``."""
+    """One policy on one task variant: its recipe, its bases (training seed -> ``BASES`` key),
+    the folder of its finetunes, ``runs/mc/<runs>/``, and what its rows are keyed by."""
     policy: str
     recipe: str
     bases: tuple[tuple[int, str], ...]
     runs: str
+    data: tuple[str, ...] = COMMON  # data overrides of every finetune
+    noise: float = NOISE  # the execution noise its evaluations run with (the recipe's)
+    task: str = "transfer_cube_moving"
+    variant: str = VARIANT
+    chunk: int = 8
 
     def base_key(self, seed: int) -> str:
         return dict(self.bases)[seed]
@@ -74,6 +87,9 @@ FLOW = Setup("flow", "flow_transfer_cube_dyn",
 DIFFUSION = Setup("diffusion", "diffusion_transfer_cube_dyn",
                   ((0, "diffusion_moving_ref_full"), (1, "diffusion_moving_ref_full_s1"),
                    (2, "diffusion_moving_ref_full_s2")), f"{VARIANT}_diffusion")
+# the shipped task (static cube, joint velocities observed, no execution noise, P = 16)
+FLOW_TC = Setup("flow", "flow_transfer_cube", ((0, "flow_transfer_cube"),), "flow_transfer_cube", data=(),
+                noise=0.0, task="transfer_cube", variant="standard", chunk=16)
 
 # finetunes: remac.* overrides on the recipe (the same data and seed as its base)
 OFF = ("remac.prefix_mask=false", "remac.curriculum=false", "remac.delta_loss=false")
@@ -89,6 +105,10 @@ FINETUNES: dict[str, tuple[str, ...]] = {
     "best_chunk_time": ("remac.preset=best", "remac.anneal_delays=false", "remac.prefix_time=chunk"),
     # the chosen one, today's remac.preset=best (annealing explicit: it is what `select` chose)
     "best_anneal": ("remac.preset=best", "remac.anneal_delays=true"),
+    # diffusion's candidates (`diffusion_select`): today's preset with its curriculum off. (The
+    # Delta term is not a candidate: L_delta equals L_m in value and gradient, so with AdamW it
+    # only rescales the loss; remac_ft/remac/losses.py)
+    "best_anneal_nocurr": ("remac.preset=best", "remac.anneal_delays=true", "remac.curriculum=false"),
 }
 
 
@@ -106,6 +126,8 @@ class Row:
     hd_delays: tuple[int, ...] = ()
     #: the training seeds the row runs on at all (() = the stage's)
     seeds: tuple[int, ...] = ()
+    #: of its ``hd_seeds``, those that still run every h at d = 0 (which has no h = d cell)
+    d0_seeds: tuple[int, ...] = ()
 
 
 ALL_D = (0, 1, 2, 3, 4)
@@ -137,12 +159,16 @@ BEST = [Row("remac_best", "remac", "best_anneal", NOISE_INIT, ALL_D),
         Row("remac_provisional+rtc", "remac+rtc", "best", NOISE_INIT, ALL_D, hd_seeds=(0, 1, 2))]
 # diffusion: the same methods, cut harder to fit the CPU (a diffusion BID cell costs ~8 min
 # here, a finetune ~8 min): every valid h on seed 0 for each row and on seed 1 for the base and
-# remac_best; elsewhere h = d only (where naive fails); finetunes on seeds 0-1 (remac_best,
-# ttrtc) or seed 0 (lora, paper); BID on seed 0 at h = d
+# remac_flow_best; elsewhere h = d only (where naive fails); finetunes on seeds 0-1
+# (remac_flow_best, ttrtc) or seed 0 (paper); BID on seed 0 at h = d.
+# remac_best is diffusion's own preset (`diffusion_select`: every REMAC training term off, so
+# its finetune is lora's, presets.POLICY_PRESETS); seeds 1 and 2 at d = 0 and h = d.
+# remac_flow_best is the preset chosen on flow (the `best` of the first diffusion run).
 _S01, _S0 = (0, 1), (0,)
-DIFFUSION_ROWS = [Row("remac_best", "remac", "best_anneal", NOISE_INIT, ALL_D, seeds=_S01),
-                  Row("remac_best+rtc", "remac+rtc", "best_anneal", NOISE_INIT, ALL_D, hd_seeds=_S01, seeds=_S01),
-                  Row("sync", "sync", delays=(0,), seeds=_S01), Row("naive", "naive", hd_seeds=(2,)),
+DIFFUSION_ROWS = [Row("remac_best", "remac", "lora", NOISE_INIT, ALL_D, hd_seeds=(1, 2), d0_seeds=(1, 2)),
+                  Row("remac_flow_best", "remac", "best_anneal", NOISE_INIT, ALL_D, seeds=_S01),
+                  Row("remac_flow_best+rtc", "remac+rtc", "best_anneal", NOISE_INIT, ALL_D, hd_seeds=_S01, seeds=_S01),
+                  Row("sync", "sync", delays=(0,)), Row("naive", "naive", hd_seeds=(2,)),
                   Row("te", "te", hd_seeds=(0, 1, 2)), Row("rtc", "rtc", hd_seeds=(0, 1, 2)),
                   Row("bid", "bid", hd_seeds=_S0, seeds=_S0),
                   Row("lora", "remac", "lora", NOISE_INIT, ALL_D, seeds=_S0),
@@ -150,6 +176,9 @@ DIFFUSION_ROWS = [Row("remac_best", "remac", "best_anneal", NOISE_INIT, ALL_D, s
                   Row("remac", "remac", "paper", PREFIX_INIT, ALL_D, seeds=_S0)]
 # validation: the cells that tell (d = 0 at short and long h; h = d, where naive fails; h > d)
 SELECT_CELLS = ((0, 2), (0, 4), (0, 8), (1, 1), (2, 2), (2, 4), (3, 3), (4, 4))
+# diffusion's validation asks where remac_best loses d = 0 (test seeds: 0.76 against sync 0.84):
+# four d = 0 cells, and h = d at d = 2 and 4 (where naive fails) to keep what the preset wins
+DIFFUSION_SELECT_CELLS = ((0, 1), (0, 2), (0, 4), (0, 8), (2, 2), (4, 4))
 
 STAGES = {
     "select": Stage("which REMAC recipe is `best`: candidates on the seed-0 base, validation seeds",
@@ -161,18 +190,38 @@ STAGES = {
                      Row("lora", "remac", "lora", NOISE_INIT, ALL_D), Row("ttrtc", "ttrtc", "ttrtc", (), ALL_D),
                      Row("naive", "naive", delays=(1, 2, 3, 4)), Row("sync", "sync", delays=(0,))],
                     seeds=(0,), eval_seed=VALIDATION_EVAL_SEED, cells=SELECT_CELLS, to_comparison=False),
+    # which REMAC component costs diffusion its d = 0 (one finetune a key, seed-0 base, validation seeds):
+    # the annealed delay interval (the provisional preset turns it off), the curriculum, or both
+    # with the mask (lora: every component off)
+    "diffusion_select": Stage("which REMAC recipe is `best` on diffusion: candidates on the seed-0 diffusion "
+                              "base, validation seeds",
+                              [Row("flow_best", "remac", "best_anneal", NOISE_INIT, ALL_D),
+                               Row("provisional", "remac", "best", NOISE_INIT, ALL_D),
+                               Row("flow_best-curriculum", "remac", "best_anneal_nocurr", NOISE_INIT, ALL_D),
+                               Row("lora", "remac", "lora", NOISE_INIT, ALL_D),
+                               Row("naive", "naive", delays=(2, 4)), Row("sync", "sync", delays=(0,))],
+                              seeds=(0,), eval_seed=VALIDATION_EVAL_SEED, cells=DIFFUSION_SELECT_CELLS,
+                              to_comparison=False, setup=DIFFUSION),
     "flow_dyn": Stage("every method on the calibrated flow variant, training seeds 0-2, test seeds",
                       BEST + PEERS, seeds=(0, 1, 2), eval_seed=TEST_EVAL_SEED),
     # the same rows with the diffusion base (no `select` of its own: the preset chosen on flow)
     "diffusion_dyn": Stage("every method on the calibrated variant with the diffusion base, training seeds 0-2, "
                            "test seeds", DIFFUSION_ROWS, seeds=(0, 1, 2), eval_seed=TEST_EVAL_SEED, setup=DIFFUSION),
+    # no regression on the shipped task: the preset against the base on the transfer cube cells
+    # the earlier benchmark measured (h = 4, 8, 12; docs/results/transfer_cube.md)
+    "flow_tc": Stage("REMAC (best) on the shipped flow transfer cube (static cube, joint velocities, no noise), "
+                     "training seed 0, test seeds",
+                     [Row("remac_best", "remac", "best_anneal", NOISE_INIT, ALL_D), Row("sync", "sync", delays=(0,)),
+                      Row("naive", "naive")],
+                     seeds=(0,), eval_seed=TEST_EVAL_SEED, setup=FLOW_TC,
+                     cells=tuple((d, h) for d in ALL_D for h in (4, 8, 12))),
 }
 
 
 # ----------------------------------------------------------------------------- where things are
 
 def base_run(setup: Setup, seed: int) -> Path:
-    return ROOT / DS_RUNS[setup.base_key(seed)].run_dir
+    return ROOT / BASES[setup.base_key(seed)].run_dir
 
 
 def finetune_run(setup: Setup, name: str, seed: int) -> Path:
@@ -186,10 +235,10 @@ def row_run(setup: Setup, row: Row, seed: int) -> Path:
 def horizons(stage: Stage, d: int, row: Row | None = None, seed: int | None = None) -> list[int]:
     """The h evaluated at d: every valid h (P = 8), or the stage's subset, or h = d only for a
     row's ``hd_seeds``."""
-    hs = list(range(max(1, d), CHUNK - d + 1))
+    hs = list(range(max(1, d), stage.setup.chunk - d + 1))
     if row is not None and row.seeds and seed not in row.seeds:
         return []
-    if row is not None and (seed in row.hd_seeds or d in row.hd_delays):
+    if row is not None and (seed in row.hd_seeds or d in row.hd_delays) and not (d == 0 and seed in row.d0_seeds):
         hs = [h for h in hs if h == d]
     return [h for h in hs if not stage.cells or (d, h) in stage.cells]
 
@@ -239,7 +288,7 @@ def recorded_cells(stage_name: str) -> dict[tuple[str, int, int, int], dict]:
         out = {}
         for r in json.loads(path.read_text()).get("rows", []):
             if (r.get("stage") != stage_name or r["h"] == "mean" or r.get("eval_seed") != st.eval_seed
-                    or r.get("variant") != VARIANT or r.get("policy") != st.setup.policy
+                    or r.get("variant") != st.setup.variant or r.get("policy") != st.setup.policy
                     or int(r["episodes"]) != st.episodes * len(r["seeds"])):
                 continue
             for s, rate in r["per_seed"].items():
@@ -265,7 +314,7 @@ def _find_on_disk(stage: Stage, row: Row, seed: int, d: int, h: int) -> dict | N
     for res in _results(row_run(stage.setup, row, seed)):
         c = res["config"]
         if (c["episodes"] != stage.episodes or c["seed"] != stage.eval_seed
-                or abs(float(c["action_noise_std"]) - NOISE) > 1e-9 or not c.get("stop_on_success")):
+                or abs(float(c["action_noise_std"]) - stage.setup.noise) > 1e-9 or not c.get("stop_on_success")):
             continue
         if _init(row) is not None and c.get("init") != _init(row):
             continue
@@ -362,7 +411,7 @@ def run_job(stage_name: str, job: Job) -> None:
         base = _ensure_base(setup, job.seed)
         if not (run / "base").exists():
             (run / "base").symlink_to(os.path.relpath(base, run))  # relative: runs/ may move
-        args = [f"recipe={setup.recipe}", *COMMON, f"seed={job.seed}", f"run_dir={run}", "resume=true", *FINETUNES[job.finetune]]
+        args = [f"recipe={setup.recipe}", *setup.data, f"seed={job.seed}", f"run_dir={run}", "resume=true", *FINETUNES[job.finetune]]
         print(f"[finetune] {' '.join(args)}", flush=True)
         run_finetune(load_config(args, command="fit"), base)
         return
@@ -383,7 +432,7 @@ def _ensure_base(setup: Setup, seed: int) -> Path:
     import shlex
     import subprocess
 
-    r = DS_RUNS[setup.base_key(seed)]
+    r = BASES[setup.base_key(seed)]
     base = ROOT / r.run_dir / "base"
     if not (base / "recipe.yaml").exists():
         cmd = [*shlex.split(r.pretrain), "resume=true"]
@@ -437,13 +486,14 @@ def collect(stage_name: str) -> list[dict]:
                 cells = [(s, c) for s in st.seeds if (c := find_cell(st, row, s, d, h)) is not None]
                 if cells:
                     per_h[h] = cells
-            key = {"task": "transfer_cube_moving", "variant": VARIANT, "policy": st.setup.policy, "method": row.method, "d": d}
+            key = {"task": st.setup.task, "variant": st.setup.variant, "policy": st.setup.policy, "method": row.method,
+                   "d": d}
             extra = {"eval_seed": st.eval_seed, "harness": row.harness, "finetune": row.finetune or "base",
                      "eval_overrides": list(row.overrides), "stage": stage_name}
             for h, cells in per_h.items():
                 rows.append({**pooled_row(cells, **key, h=h), **extra})
             valid = horizons(st, d)
-            full = [s for s in st.seeds if all(any(x == s for x, _ in per_h.get(h, [])) for h in valid)]
+            full = [s for s in st.seeds if valid and all(any(x == s for x, _ in per_h.get(h, [])) for h in valid)]
             if full:  # the mean pools every valid h of the seeds that have them all, one Wilson interval
                 merged: dict[int, dict] = {}
                 for h in valid:
@@ -512,7 +562,7 @@ def report(stage_name: str) -> list[dict]:
         return rows
     if STAGES[stage_name].to_comparison:
         merge_rows(rows, f"python benchmarks/method_comparison.py {stage_name}", path=results_path(stage_name),
-                   owned={"variant": VARIANT, "stage": stage_name})
+                   owned={"variant": STAGES[stage_name].setup.variant, "stage": stage_name})
     else:
         out = results_path(stage_name)
         from remac_ft.execution.report import write_json
@@ -550,6 +600,12 @@ def main(argv: list[str] | None = None) -> int:
     if share is None:
         return 2
     k, n = share
+    if n > 1 and "OMP_NUM_THREADS" not in os.environ:
+        # workers share the cores: torch's default intra-op threads then oversubscribe them, and a
+        # diffusion finetune ran 3-5x slower (80 vs 240-390 steps/min, two workers beside a pretrain)
+        import torch
+
+        torch.set_num_threads(1)
     bad = [s for s in a.stages if s not in STAGES]
     if bad:
         print(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}", file=sys.stderr)

@@ -26,7 +26,7 @@ pretrain:
     lr: 3.0e-4
     warmup_steps: 300
 remac:
-  preset: best  # what the method comparison supports (docs/results/method_comparison.md); remac.preset=paper: the paper's REMAC
+  preset: best  # diffusion's own validation choice: REMAC's training terms off, the prefix held (docs/results/method_comparison.md); remac.preset=paper: the paper's REMAC
   q_max: 4
   train:
     max_steps: 3000

@@ -1,17 +1,20 @@
 # Flow policy on Kinetix level h17_unicycle (RTC's benchmark): P = 8, 5 flow steps, small transformer
-#   remac-ft kinetix train-expert level=h17_unicycle seed=0 steps=5000000   (and seed=1; or let fit train them)
+#   remac-ft kinetix train-expert level=h17_unicycle seed=0 steps=503808   (and seed=1; or let fit train them)
 #   remac-ft fit recipe=flow_kinetix_h17_unicycle                         (demos from the experts, base, REMAC, eval)
 #   remac-ft eval ckpt=runs/flow_kinetix_h17_unicycle methods=naive,bid,rtc,remac
 #   (append smoke=true for a minutes-long CPU check: two tiny experts, two demos)
+# The CPU pilot's RTC level (docs/results/kinetix.md): PPO solves it within 0.5 M steps here
+# (seed 0 1.00 at 307 k); its solved episodes are short (~33 steps), so 3000 demonstrations
+# are ~100 k transitions.
 task:
   name: kinetix_h17_unicycle
   obs: symbolic
   episode_len: 256
 data:
-  episodes: 500  # ~100 k transitions at RTC's episode lengths
+  episodes: 3000  # ~100 k transitions at this level's ~33-step episodes
 kinetix:
   expert_seeds: [0, 1]
-  expert_steps: 5000000
+  expert_steps: 503808  # 123 PPO updates of 64 envs x 64 steps (RTC: 65 M; the CPU pilot's budget)
   min_solve_rate: 0.65
   noise_std: 0.1
 policy:

@@ -298,6 +298,35 @@ def test_preset_leaves_explicit_keys_and_resolves_once(tmp_path):
         load_config(["recipe=flow_transfer_cube", "remac.preset=fastest"], command="fit")
 
 
+def test_best_on_diffusion_is_its_own_validation_choice():
+    """Diffusion's `best` (chosen by its own validation stage) turns REMAC's training terms off and
+    keeps the chunk's time for the held rows: the keys of the comparison's lora finetune."""
+    import importlib.util
+    import sys
+
+    diff = load_config(["recipe=diffusion_transfer_cube_dyn"], command="fit")  # the recipe says preset: best
+    assert diff.remac.preset == "best"
+    assert (diff.remac.prefix_mask, diff.remac.curriculum, diff.remac.delta_loss) == (False, False, False)
+    assert diff.remac.prefix_time == "chunk" and diff.sampling.init == "noise"
+    flow = load_config(["recipe=flow_transfer_cube_dyn"], command="fit")
+    assert (flow.remac.prefix_mask, flow.remac.curriculum, flow.remac.delta_loss) == (True, True, True)
+    assert flow.remac.prefix_time == "clean"
+    # explicit keys still win over the policy's preset
+    on = load_config(["recipe=diffusion_transfer_cube_dyn", "remac.prefix_mask=true"], command="fit")
+    assert on.remac.prefix_mask is True and on.remac.curriculum is False
+    # the measured finetune: the comparison's lora keys train what the preset trains
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location("mc_preset_t", ROOT / "benchmarks" / "method_comparison.py")
+    mc = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mc
+    spec.loader.exec_module(mc)
+    lora = load_config(["recipe=diffusion_transfer_cube_dyn", *mc.COMMON, *mc.FINETUNES["lora"]], command="fit")
+    trained = ("prefix_mask", "curriculum", "delta_loss", "prefix_time", "method", "lora_rank", "lora_alpha",
+               "q_min", "q_max", "lambda_m", "prefix_input", "mask_embedding")
+    assert {k: lora.remac[k] for k in trained} == {k: diff.remac[k] for k in trained}
+    assert lora.remac.train == diff.remac.train
+
+
 def test_ttrtc_saved_recipe_says_clean_time(tmp_path):
     """ttrtc always uses the clean time for the held rows; the saved recipe says so."""
     from remac_ft.config.loader import save_resolved

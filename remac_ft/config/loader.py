@@ -527,7 +527,7 @@ def _apply_preset(cfg: DictConfig, explicit: set[str]) -> None:
     ``remac.prefix_time`` only applies to policies with a denoising time (their config has a
     ``prefix_time`` field); for the others (ACT) the preset leaves it at "chunk"."""
     try:
-        keys = preset_keys(str(cfg.remac.preset))
+        keys = preset_keys(str(cfg.remac.preset), cfg.policy.get("type"))
     except ValueError as ex:
         raise ConfigError(str(ex)) from None
     fields = policy_field_defaults(cfg.policy.get("type"))

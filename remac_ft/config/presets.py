@@ -1,5 +1,8 @@
 """Named finetune recipes: ``remac.preset=paper|best`` resolves to documented keys.
 
+``best`` depends on the policy: the flow keys below were chosen on flow; diffusion's own
+validation chose other ones (``POLICY_PRESETS``).
+
 A preset is a table of ordinary keys; it fills only the keys that the recipe and the
 command line leave unset (explicit keys win), and the resolved recipe a run saves holds
 the resulting keys, so re-reading it gives the same configuration.
@@ -31,12 +34,18 @@ from __future__ import annotations
 
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {
+        "remac.prefix_mask": True,
+        "remac.curriculum": True,
+        "remac.delta_loss": True,
         "remac.anneal_delays": True,
         "remac.self_cond_rows": "all",
         "remac.prefix_time": "chunk",
         "sampling.init": "prefix",
     },
     "best": {
+        "remac.prefix_mask": True,
+        "remac.curriculum": True,
+        "remac.delta_loss": True,
         "remac.anneal_delays": True,  # the paper's annealing: validation 0.90 vs 0.88 without it
         "remac.self_cond_rows": "prefix",
         "remac.prefix_time": "clean",
@@ -44,9 +53,25 @@ PRESETS: dict[str, dict[str, object]] = {
     },
 }
 
+#: (preset, policy type) -> the keys a policy's own validation stage chose differently.
+#: Diffusion (``python benchmarks/method_comparison.py diffusion_select``, validation seeds):
+#: every REMAC training term off, the held prefix at the chunk's time, i.e. a plain LoRA
+#: finetune sampled with the executed prefix held. With the terms on, the finetune moves
+#: the d = 0 chunk ~10x further from the base (``benchmarks/row_error.py``) and loses at
+#: d = 0 and at h = d (docs/results/method_comparison.md).
+POLICY_PRESETS: dict[tuple[str, str], dict[str, object]] = {
+    ("best", "diffusion"): {
+        "remac.prefix_mask": False,
+        "remac.curriculum": False,
+        "remac.delta_loss": False,
+        "remac.prefix_time": "chunk",
+    },
+}
 
-def preset_keys(name: str) -> dict[str, object]:
-    """The keys preset ``name`` sets; ValueError naming the valid presets."""
+
+def preset_keys(name: str, policy_type: str | None = None) -> dict[str, object]:
+    """The keys preset ``name`` sets for a policy of ``policy_type``; ValueError naming the
+    valid presets."""
     if name not in PRESETS:
         raise ValueError(f"remac.preset must be one of {', '.join(PRESETS)}, got {name!r}")
-    return dict(PRESETS[name])
+    return {**PRESETS[name], **POLICY_PRESETS.get((name, str(policy_type)), {})}
