@@ -204,7 +204,7 @@ STAGES = {
                               to_comparison=False, setup=DIFFUSION),
     "flow_dyn": Stage("every method on the calibrated flow variant, training seeds 0-2, test seeds",
                       BEST + PEERS, seeds=(0, 1, 2), eval_seed=TEST_EVAL_SEED),
-    # the same rows with the diffusion base (no `select` of its own: the preset chosen on flow)
+    # the same rows with the diffusion base; remac_best is diffusion's own preset (`diffusion_select`)
     "diffusion_dyn": Stage("every method on the calibrated variant with the diffusion base, training seeds 0-2, "
                            "test seeds", DIFFUSION_ROWS, seeds=(0, 1, 2), eval_seed=TEST_EVAL_SEED, setup=DIFFUSION),
     # no regression on the shipped task: the preset against the base on the transfer cube cells
@@ -233,8 +233,8 @@ def row_run(setup: Setup, row: Row, seed: int) -> Path:
 
 
 def horizons(stage: Stage, d: int, row: Row | None = None, seed: int | None = None) -> list[int]:
-    """The h evaluated at d: every valid h (P = 8), or the stage's subset, or h = d only for a
-    row's ``hd_seeds``."""
+    """The h evaluated at d: every valid h (h <= P - d, P the setup's chunk), or the stage's
+    subset, or h = d only for a row's ``hd_seeds`` (except d = 0 for its ``d0_seeds``)."""
     hs = list(range(max(1, d), stage.setup.chunk - d + 1))
     if row is not None and row.seeds and seed not in row.seeds:
         return []

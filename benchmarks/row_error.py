@@ -14,7 +14,9 @@ reports per chunk row, in normalized action units:
 * ``drift``: the squared difference between the finetune's row and the base's row.
 
 The evaluation success is what counts; this says *where* the finetune's change sits, without
-simulation (seconds on a CPU). Results: one row per (run, policy, chunk row).
+simulation (seconds on a CPU). Results: one row per (run, chunk row). ``benchmarks/chunk_error.py``
+is the coarser sibling: one l1 error over rows >= d per saved checkpoint (``base/``, ``merged/``),
+each sampled from its own noise, so it cannot tell a finetune's drift from sampling spread.
 """
 
 from __future__ import annotations

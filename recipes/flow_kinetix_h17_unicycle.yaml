@@ -4,14 +4,14 @@
 #   remac-ft eval ckpt=runs/flow_kinetix_h17_unicycle methods=naive,bid,rtc,remac
 #   (append smoke=true for a minutes-long CPU check: two tiny experts, two demos)
 # The CPU pilot's RTC level (docs/results/kinetix.md): PPO solves it within 0.5 M steps here
-# (seed 0 1.00 at 307 k); its solved episodes are short (~33 steps), so 3000 demonstrations
-# are ~100 k transitions.
+# (seed 0 1.00 at 307 k). Its demonstrations run 52-256 steps (mean 134), so 3000 of them are
+# ~400 k transitions, four times the pilot's ~100 k (750 would do; 3000 is what the pilot ran).
 task:
   name: kinetix_h17_unicycle
   obs: symbolic
   episode_len: 256
 data:
-  episodes: 3000  # ~100 k transitions at this level's ~33-step episodes
+  episodes: 3000  # ~400 k transitions (mean 134 steps an episode)
 kinetix:
   expert_seeds: [0, 1]
   expert_steps: 503808  # 123 PPO updates of 64 envs x 64 steps (RTC: 65 M; the CPU pilot's budget)
