@@ -153,24 +153,45 @@ def scout(level: str, episodes: int, num_envs: int) -> dict:
 
 def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str] | None = None) -> dict:
     """The flow policy's evaluation cells of one run (``remac-ft fit``'s ``eval_fit`` or a
-    ``remac-ft eval out=``), kept per method so ``write`` can pool them over h. With ``rename``
-    (harness method -> row name), only those methods are kept, under their row names (a second
-    finetune of the same base, e.g. ``remac`` -> ``remac_best``)."""
-    res = json.loads((run / eval_dir / "results.json").read_text())
-    out = {}
-    for m in dict.fromkeys(c["method"] for c in res["cells"]):
-        if rename is not None and m not in rename:
-            continue
-        out[m] = {"level": res["task"]["name"].removeprefix("kinetix_"), "run": str(run), "eval": eval_dir,
-                  "method": (rename or {}).get(m, m),
-                  "config": res["config"], "command": command,
-                  "cells": [{k: c[k] for k in ("delay", "horizon", "episodes", "successes", "success_rate")}
-                            for c in res["cells"] if c["method"] == m]}
-        cells = out[m]["cells"]
+    ``remac-ft eval out=``), kept per method so ``write`` can pool them over h. ``eval_dir``
+    may name several folders (comma-separated: a sweep run a delay at a time, or the rest of a
+    sweep beside cells evaluated earlier); their cells are pooled per method, and they must
+    share the evaluation's episodes, seed and noise (else the pooled mean would mix protocols)
+    and not repeat a (method, d, h). With ``rename`` (harness method -> row name), only those
+    methods are kept, under their row names (a second finetune of the same base, e.g.
+    ``remac`` -> ``remac_best``)."""
+    dirs = [d for d in eval_dir.split(",") if d.strip()]
+    results = [(d, json.loads((run / d / "results.json").read_text())) for d in dirs]
+    proto = lambda r: {k: r["config"].get(k) for k in ("seed", "episodes", "action_noise_std")}  # noqa: E731
+    for d, r in results[1:]:
+        if proto(r) != proto(results[0][1]):
+            raise SystemExit(f"{run / d}: evaluated with {proto(r)}, {run / dirs[0]} with {proto(results[0][1])}; "
+                             "pool only folders of one protocol")
+    out, seen = {}, {}
+    for d, res in results:
+        for c in res["cells"]:
+            m = c["method"]
+            if rename is not None and m not in rename:
+                continue
+            cell = (m, c["delay"], c["horizon"])
+            if cell in seen:
+                raise SystemExit(f"method {m} at d={c['delay']}, h={c['horizon']} is in both {seen[cell]} and {d}")
+            seen[cell] = d
+            e = out.setdefault(m, {"level": res["task"]["name"].removeprefix("kinetix_"), "run": str(run),
+                                   "eval": ",".join(dirs), "method": (rename or {}).get(m, m),
+                                   "config": res["config"], "command": command, "cells": []})
+            e["cells"].append({k: c[k] for k in ("delay", "horizon", "episodes", "successes", "success_rate")})
+    for m, e in out.items():
+        cells = e["cells"] = sorted(e["cells"], key=lambda c: (c["delay"], c["horizon"]))
         print(f"{run.name} {m}: " + ", ".join(
             f"d={d} {np.mean([c['success_rate'] for c in cells if c['delay'] == d]):.3f}"
             for d in sorted({c["delay"] for c in cells})) + " (unweighted mean over h)", flush=True)
     return out
+
+
+def _policy_id(e: dict) -> tuple:
+    """What a policy entry is rows of: a newer entry with the same id supersedes an older one."""
+    return e["level"], e["run"], e["method"]
 
 
 #: the results file's figure sections (figures.json key prefix -> section)
@@ -203,6 +224,8 @@ def write(out: Path, command: str) -> dict:
     fig = _load()
     old = json.loads(out.read_text()) if out.exists() else {}
     sec = {name: dict(old.get(name, {})) for name in SECTIONS.values()}
+    fresh = {_policy_id(v) for k, v in fig.items() if k.startswith("policy:")}
+    sec["policies"] = {k: v for k, v in sec["policies"].items() if _policy_id(v) not in fresh}
     for k, v in fig.items():
         name = SECTIONS.get(k.split(":", 1)[0])
         if name:
@@ -251,7 +274,8 @@ def main(argv=None) -> int:
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--train-command")
     ap.add_argument("--run", type=Path, help="policy: the run directory of `remac-ft fit recipe=flow_kinetix_...`")
-    ap.add_argument("--eval-dir", default="eval_fit", help="policy: the evaluation folder under --run")
+    ap.add_argument("--eval-dir", default="eval_fit", help="policy: the evaluation folder(s) under --run, comma-separated "
+                                                          "to pool cells of one protocol")
     ap.add_argument("--rename", help="policy: keep only these methods, renamed (harness=row, comma-separated), "
                                      "e.g. remac=remac_best for a second finetune of the same base")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/kinetix.json"))
@@ -273,7 +297,9 @@ def main(argv=None) -> int:
             except ValueError:
                 ap.error(f"--rename takes harness=row pairs, e.g. remac=remac_best; got {a.rename!r}")
         for m, e in policy(a.run, a.eval_dir, a.train_command, rename).items():
-            fig[f"policy:{e['level']}:{a.run}:{a.eval_dir}:{m}"] = e
+            for k in [k for k, v in fig.items() if k.startswith("policy:") and _policy_id(v) == _policy_id(e)]:
+                del fig[k]  # superseded: the same rows from fewer cells
+            fig[f"policy:{e['level']}:{a.run}:{e['method']}"] = e
     elif a.what == "expert":
         if a.expert is None:
             ap.error("expert needs --expert DIR")

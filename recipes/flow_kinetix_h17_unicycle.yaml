@@ -6,6 +6,9 @@
 # The CPU pilot's RTC level (docs/results/kinetix.md): PPO solves it within 0.5 M steps here
 # (seed 0 1.00 at 307 k). Its demonstrations run 52-256 steps (mean 134), so 3000 of them are
 # ~400 k transitions, four times the pilot's ~100 k (750 would do; 3000 is what the pilot ran).
+# Its full evaluation (24 cells a method at 256 rollouts) takes ~30 min a method on one core here;
+# the pilot ran it a delay at a time (eval.delays=D, out=RUN/eval_<D>) and pooled the folders with
+# `python benchmarks/kinetix_pilot.py policy --run RUN --eval-dir A,B,...`.
 task:
   name: kinetix_h17_unicycle
   obs: symbolic

@@ -1,8 +1,11 @@
 # Flow policy on Kinetix level mjc_swimmer (RTC's benchmark): P = 8, 5 flow steps, small transformer
-#   remac-ft kinetix train-expert level=mjc_swimmer seed=0 steps=5000000   (and seed=1; or let fit train them)
+#   remac-ft kinetix train-expert level=mjc_swimmer seed=0 steps=503808   (and seed=1; or let fit train them)
 #   remac-ft fit recipe=flow_kinetix_mjc_swimmer                         (demos from the experts, base, REMAC, eval)
 #   remac-ft eval ckpt=runs/flow_kinetix_mjc_swimmer methods=naive,bid,rtc,remac
 #   (append smoke=true for a minutes-long CPU check: two tiny experts, two demos)
+# The CPU pilot's second RTC level (docs/results/kinetix.md): of four RTC levels given ~200 k PPO
+# steps each, only this one started solving (0.16 at 213 k); seed 0 reached 0.73 at 504 k.
+# Its episodes are long (~220 steps even when solved), so 500 demonstrations are ~110 k transitions.
 task:
   name: kinetix_mjc_swimmer
   obs: symbolic
@@ -11,7 +14,7 @@ data:
   episodes: 500  # ~100 k transitions at RTC's episode lengths
 kinetix:
   expert_seeds: [0, 1]
-  expert_steps: 5000000
+  expert_steps: 503808  # 123 PPO updates of 64 envs x 64 steps (RTC: 65 M; the CPU pilot's budget)
   min_solve_rate: 0.65
   noise_std: 0.1
 policy:

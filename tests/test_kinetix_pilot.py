@@ -40,3 +40,46 @@ def test_policy_renames_and_keeps_only_the_named_methods(tmp_path):
     rows = kp._policy_rows(best["remac"])
     assert {r["method"] for r in rows} == {"remac_best"} and {r["task"] for r in rows} == {"h17_unicycle"}
     assert [r["success"] for r in rows if r["d"] == 4 and r["h"] == "mean"] == [250 / 256]
+
+
+def _folder(run: Path, name: str, cells, seed: int = 0) -> None:
+    (run / name).mkdir(parents=True)
+    (run / name / "results.json").write_text(json.dumps(
+        {"task": {"name": "kinetix_h17_unicycle"}, "config": {"seed": seed, "episodes": 256},
+         "cells": [{"method": m, "delay": d, "horizon": h, "episodes": 256, "successes": k, "success_rate": k / 256}
+                   for m, d, h, k in cells]}))
+
+
+def test_policy_pools_a_sweep_run_in_parts_and_supersedes_the_part(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    _folder(run, "eval_h4", [("naive", 0, 4, 128), ("naive", 4, 4, 64)])
+    _folder(run, "eval_d0", [("naive", 0, 1, 256), ("naive", 0, 2, 192)])
+    e = kp.policy(run, "eval_h4,eval_d0", None)["naive"]
+    assert [(c["delay"], c["horizon"]) for c in e["cells"]] == [(0, 1), (0, 2), (0, 4), (4, 4)]
+    d0 = [r for r in kp._policy_rows(e) if r["d"] == 0 and r["h"] == "mean"][0]
+    assert d0["horizons"] == [1, 2, 4] and abs(d0["success"] - (256 + 192 + 128) / 3 / 256) < 1e-12
+
+    # the pooled entry replaces the h = 4 entry of the same run and method, here and in the file
+    monkeypatch.setattr(kp, "FIG", tmp_path / "figures.json")
+    out = tmp_path / "kinetix.json"
+    kp.main(["policy", "--run", str(run), "--eval-dir", "eval_h4"])
+    kp.main(["write", "--out", str(out)])
+    assert {r["h"] for r in json.loads(out.read_text())["rows"]} == {4, "mean"}
+    kp.FIG.unlink()  # a new machine: only the committed file remembers the h = 4 entry
+    kp.main(["policy", "--run", str(run), "--eval-dir", "eval_h4,eval_d0"])
+    kp.main(["write", "--out", str(out)])
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["h"] for r in rows if r["d"] == 0] == [1, 2, 4, "mean"]  # once each, not twice
+
+
+def test_policy_refuses_to_pool_two_protocols_or_a_repeated_cell(tmp_path):
+    run = tmp_path / "run"
+    _folder(run, "a", [("naive", 0, 4, 128)])
+    _folder(run, "b", [("naive", 0, 1, 200)], seed=1)
+    _folder(run, "c", [("naive", 0, 4, 100)])
+    import pytest
+
+    with pytest.raises(SystemExit, match="one protocol"):
+        kp.policy(run, "a,b", None)
+    with pytest.raises(SystemExit, match="d=0, h=4 is in both a and c"):
+        kp.policy(run, "a,c", None)
