@@ -5,14 +5,16 @@ cost of the full pilot and of RTC's protocol.
     python benchmarks/kinetix_pilot.py speed  --level grasp_easy --batches 2,64
     python benchmarks/kinetix_pilot.py expert --level grasp_easy --expert runs/kinetix_experts/grasp_easy/seed_0
     python benchmarks/kinetix_pilot.py scout  --level grasp_easy,car_launch,...  [--episodes 64]
-    python benchmarks/kinetix_pilot.py policy --run runs/flow_kinetix_<level> [--eval-dir eval_fit]
+    python benchmarks/kinetix_pilot.py policy --run runs/flow_kinetix_<level> [--eval-dir eval_fit | --eval-dir A,B,...]
     python benchmarks/kinetix_pilot.py write  [--out benchmarks/results/kinetix.json]
 
 ``scout`` is the level choice's cheap pilot: the solve rate, return and episode length of an
 untrained (freshly initialised, seed 0) PPO policy on each level. PPO on a sparse success
 reward learns first where exploration already finds the goal sometimes.
 
-``policy`` records the flow policy's evaluation (every method, d and h of one run's results).
+``policy`` records the flow policy's evaluation (every method, d and h of one run's results;
+several folders of one run pool into one entry, which supersedes an earlier entry of the same
+level, run and method, here and in the committed file).
 ``speed``, ``scout``, ``expert`` and ``policy`` each add their figures to
 ``runs/kinetix_pilot/figures.json`` (so a long measurement can be rerun alone); ``write``
 turns them into the results file, keeping the figures the committed file already holds
