@@ -5,13 +5,13 @@
 #   (append smoke=true for a minutes-long CPU check: two tiny experts, two demos)
 # The CPU pilot's second RTC level (docs/results/kinetix.md): of four RTC levels given ~200 k PPO
 # steps each, only this one started solving (0.16 at 213 k); seed 0 reached 0.73 at 504 k.
-# Its episodes are long (~220 steps even when solved), so 500 demonstrations are ~110 k transitions.
+# Its episodes are long (144-256 steps, mean 231), so 500 demonstrations are ~116 k transitions.
 task:
   name: kinetix_mjc_swimmer
   obs: symbolic
   episode_len: 256
 data:
-  episodes: 500  # ~100 k transitions at RTC's episode lengths
+  episodes: 500  # ~116 k transitions (mean 231 steps an episode)
 kinetix:
   expert_seeds: [0, 1]
   expert_steps: 503808  # 123 PPO updates of 64 envs x 64 steps (RTC: 65 M; the CPU pilot's budget)

@@ -1,5 +1,7 @@
 """benchmarks/kinetix_pilot.py's `policy`: a second finetune of the same base is recorded under
-its own row name, so it does not collide with the first run's `remac` rows."""
+its own row name, so it does not collide with the first run's `remac` rows; a sweep evaluated
+in several folders pools into one entry that replaces the partial one, and folders of two
+protocols (or a cell twice) are refused."""
 
 from __future__ import annotations
 
@@ -7,6 +9,8 @@ import importlib.util
 import json
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,8 +81,6 @@ def test_policy_refuses_to_pool_two_protocols_or_a_repeated_cell(tmp_path):
     _folder(run, "a", [("naive", 0, 4, 128)])
     _folder(run, "b", [("naive", 0, 1, 200)], seed=1)
     _folder(run, "c", [("naive", 0, 4, 100)])
-    import pytest
-
     with pytest.raises(SystemExit, match="one protocol"):
         kp.policy(run, "a,b", None)
     with pytest.raises(SystemExit, match="d=0, h=4 is in both a and c"):
