@@ -7,6 +7,7 @@ cost of the full pilot and of RTC's protocol.
     python benchmarks/kinetix_pilot.py scout  --level grasp_easy,car_launch,...  [--episodes 64]
     python benchmarks/kinetix_pilot.py policy --run runs/flow_kinetix_<level> [--eval-dir eval_fit | --eval-dir A,B,...]
     python benchmarks/kinetix_pilot.py write  [--out benchmarks/results/kinetix.json]
+    python benchmarks/kinetix_pilot.py levels --level h17_unicycle,mjc_swimmer [--h 4]
 
 ``scout`` is the level choice's cheap pilot: the solve rate, return and episode length of an
 untrained (freshly initialised, seed 0) PPO policy on each level. PPO on a sparse success
@@ -15,6 +16,8 @@ reward learns first where exploration already finds the goal sometimes.
 ``policy`` records the flow policy's evaluation (every method, d and h of one run's results;
 several folders of one run pool into one entry, which supersedes an earlier entry of the same
 level, run and method, here and in the committed file).
+``levels`` prints the unweighted mean over the named levels, per method and d, of the results
+file's ``pilot`` rows at one h (or ``mean``, RTC's mean over h), for the methods every level has.
 ``speed``, ``scout``, ``expert`` and ``policy`` each add their figures to
 ``runs/kinetix_pilot/figures.json`` (so a long measurement can be rerun alone); ``write``
 turns them into the results file, keeping the figures the committed file already holds
@@ -153,7 +156,8 @@ def scout(level: str, episodes: int, num_envs: int) -> dict:
     return out
 
 
-def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str] | None = None) -> dict:
+def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str] | None = None,
+           variant: str = "pilot") -> dict:
     """The flow policy's evaluation cells of one run (``remac-ft fit``'s ``eval_fit`` or a
     ``remac-ft eval out=``), kept per method so ``write`` can pool them over h. ``eval_dir``
     may name several folders (comma-separated: a sweep run a delay at a time, or the rest of a
@@ -161,7 +165,8 @@ def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str]
     share the evaluation's episodes, seed and noise (else the pooled mean would mix protocols)
     and not repeat a (method, d, h). With ``rename`` (harness method -> row name), only those
     methods are kept, under their row names (a second finetune of the same base, e.g.
-    ``remac`` -> ``remac_best``)."""
+    ``remac`` -> ``remac_best``). ``variant`` is the rows' ``variant`` (``pilot``; another name
+    keeps an earlier version of a level's pilot beside the current one, e.g. its one-seed base)."""
     dirs = [d for d in eval_dir.split(",") if d.strip()]
     results = [(d, json.loads((run / d / "results.json").read_text())) for d in dirs]
     proto = lambda r: {k: r["config"].get(k) for k in ("seed", "episodes", "action_noise_std")}  # noqa: E731
@@ -180,7 +185,7 @@ def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str]
                 raise SystemExit(f"method {m} at d={c['delay']}, h={c['horizon']} is in both {seen[cell]} and {d}")
             seen[cell] = d
             e = out.setdefault(m, {"level": res["task"]["name"].removeprefix("kinetix_"), "run": str(run),
-                                   "eval": ",".join(dirs), "method": (rename or {}).get(m, m),
+                                   "eval": ",".join(dirs), "method": (rename or {}).get(m, m), "variant": variant,
                                    "config": res["config"], "command": command, "cells": []})
             e["cells"].append({k: c[k] for k in ("delay", "horizon", "episodes", "successes", "success_rate")})
     for m, e in out.items():
@@ -203,7 +208,7 @@ SECTIONS = {"speed": "speed", "scout": "scout", "expert": "experts", "policy": "
 def _policy_rows(e: dict) -> list[dict]:
     from remac_ft.execution.metrics import mean_over_horizons, wilson_interval
 
-    key = {"task": e["level"], "variant": "pilot", "policy": "flow", "method": e["method"],
+    key = {"task": e["level"], "variant": e.get("variant", "pilot"), "policy": "flow", "method": e["method"],
            "seeds": [0], "eval_seed": e["config"]["seed"], "run": e["run"]}
     rows = []
     for d in sorted({c["delay"] for c in e["cells"]}):
@@ -239,7 +244,7 @@ def write(out: Path, command: str) -> dict:
         rows.append({"task": e["level"], "variant": f"pilot_expert_{steps}_steps", "policy": "ppo_expert",
                      "method": "expert (every step, no chunking)", "d": 0, "h": 1, "success": h["solve_rate"],
                      "ci_low": h["ci"][0], "ci_high": h["ci"][1], "episodes": h["episodes"], "seeds": h["seeds"],
-                     "env_steps": steps, "train_wall_s": e["train_wall_s"]})
+                     "expert": e["expert_dir"], "env_steps": steps, "train_wall_s": e["train_wall_s"]})
     for key, e in sorted(sec["policies"].items()):
         rows += _policy_rows(e)
     proj = {}
@@ -265,9 +270,31 @@ def write(out: Path, command: str) -> dict:
     return res
 
 
+def level_mean(rows: list[dict], levels: list[str], h, variant: str = "pilot") -> dict[str, dict[int, float]]:
+    """method -> d -> the unweighted mean over ``levels`` of the success at ``h``; only methods
+    and delays that every level has (a mean over fewer levels would not be the same figure) and,
+    for ``h="mean"``, whose levels' means cover the same horizons (h = 4 alone on one level and
+    RTC's whole sweep on another are not one figure)."""
+    sel = [r for r in rows if r.get("variant") == variant and r.get("policy") == "flow" and r["h"] == h]
+    cell = {(r["task"], r["method"], r["d"]): r["success"] for r in sel}
+    hs = {(r["task"], r["method"], r["d"]): tuple(r.get("horizons", [])) for r in sel}
+    missing = [lv for lv in levels if not any(k[0] == lv for k in cell)]
+    if missing:
+        raise SystemExit(f"no {variant} rows at h={h} for {', '.join(missing)}; run `policy` for them first")
+    out = {}
+    for m in sorted({k[1] for k in cell}):
+        ds = sorted({k[2] for k in cell if k[1] == m})
+        per = {d: [cell.get((lv, m, d)) for lv in levels] for d in ds
+               if len({hs.get((lv, m, d)) for lv in levels}) == 1}
+        per = {d: float(np.mean(v)) for d, v in per.items() if None not in v}
+        if per:
+            out[m] = per
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("speed", "expert", "scout", "policy", "write"))
+    ap.add_argument("what", choices=("speed", "expert", "scout", "policy", "write", "levels"))
     ap.add_argument("--level", default="grasp_easy")
     ap.add_argument("--batches", default="2,64")
     ap.add_argument("--steps", type=int, default=50)
@@ -280,8 +307,21 @@ def main(argv=None) -> int:
                                                           "to pool cells of one protocol")
     ap.add_argument("--rename", help="policy: keep only these methods, renamed (harness=row, comma-separated), "
                                      "e.g. remac=remac_best for a second finetune of the same base")
+    ap.add_argument("--variant", default="pilot", help="policy: the rows' variant (default pilot)")
+    ap.add_argument("--h", default="4", help="levels: the horizon (an integer, or mean)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/kinetix.json"))
     a = ap.parse_args(argv)
+    if a.what == "levels":
+        levels = [lv for lv in a.level.split(",") if lv]
+        h = a.h if a.h == "mean" else int(a.h)
+        table = level_mean(json.loads(a.out.read_text())["rows"], levels, h)
+        ds = sorted({d for per in table.values() for d in per})
+        print(f"unweighted mean over {len(levels)} levels ({', '.join(levels)}), h = {h}")
+        print("| method | " + " | ".join(f"d={d}" for d in ds) + " |")
+        print("|---|" + "---|" * len(ds))
+        for m, per in table.items():
+            print(f"| {m} | " + " | ".join(f"{per[d]:.3f}" if d in per else "–" for d in ds) + " |")
+        return 0
     fig = _load()
     if a.what == "speed":
         fig[f"speed:{a.level}"] = speed(a.level, [int(b) for b in a.batches.split(",")], a.steps)
@@ -298,7 +338,7 @@ def main(argv=None) -> int:
                 rename = dict(kv.split("=", 1) for kv in a.rename.split(","))
             except ValueError:
                 ap.error(f"--rename takes harness=row pairs, e.g. remac=remac_best; got {a.rename!r}")
-        for m, e in policy(a.run, a.eval_dir, a.train_command, rename).items():
+        for m, e in policy(a.run, a.eval_dir, a.train_command, rename, a.variant).items():
             for k in [k for k, v in fig.items() if k.startswith("policy:") and _policy_id(v) == _policy_id(e)]:
                 del fig[k]  # superseded: the same rows from fewer cells
             fig[f"policy:{e['level']}:{a.run}:{e['method']}"] = e

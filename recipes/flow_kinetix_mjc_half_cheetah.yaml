@@ -1,17 +1,20 @@
 # Flow policy on Kinetix level mjc_half_cheetah (RTC's benchmark): P = 8, 5 flow steps, small transformer
-#   remac-ft kinetix train-expert level=mjc_half_cheetah seed=0 steps=5000000   (and seed=1; or let fit train them)
+#   remac-ft kinetix train-expert level=mjc_half_cheetah seed=0 steps=1007616  (and seed=1; or let fit train them)
 #   remac-ft fit recipe=flow_kinetix_mjc_half_cheetah                         (demos from the experts, base, REMAC, eval)
 #   remac-ft eval ckpt=runs/flow_kinetix_mjc_half_cheetah methods=naive,bid,rtc,remac
 #   (append smoke=true for a minutes-long CPU check: two tiny experts, two demos)
+# The CPU pilot's third RTC level (docs/results/kinetix.md, tenth session): in the level scout's
+# 420 s (225 k PPO steps) its return rose steadily and it solved its first episodes at ~200 k;
+# continued, seed 0 passed 0.65 at 586 k and seed 1 at 664 k (held-out 0.99 and 0.96 at 1 M).
 task:
   name: kinetix_mjc_half_cheetah
   obs: symbolic
   episode_len: 256
 data:
-  episodes: 500  # ~100 k transitions at RTC's episode lengths
+  episodes: 1500  # ~142 k transitions (mean 95 steps an episode; the pilot recorded 1387 solved)
 kinetix:
   expert_seeds: [0, 1]
-  expert_steps: 5000000
+  expert_steps: 1007616  # 246 PPO updates of 64 envs x 64 steps (RTC: 65 M; the CPU pilot's budget)
   min_solve_rate: 0.65
   noise_std: 0.1
 policy:

@@ -1,7 +1,8 @@
 """benchmarks/kinetix_pilot.py's `policy`: a second finetune of the same base is recorded under
 its own row name, so it does not collide with the first run's `remac` rows; a sweep evaluated
 in several folders pools into one entry that replaces the partial one, and folders of two
-protocols (or a cell twice) are refused."""
+protocols (or a cell twice) are refused; an earlier pilot of a level keeps its own variant; the
+mean over levels covers only what every level has."""
 
 from __future__ import annotations
 
@@ -85,3 +86,34 @@ def test_policy_refuses_to_pool_two_protocols_or_a_repeated_cell(tmp_path):
         kp.policy(run, "a,b", None)
     with pytest.raises(SystemExit, match="d=0, h=4 is in both a and c"):
         kp.policy(run, "a,c", None)
+
+
+def test_variant_keeps_an_earlier_pilot_of_the_level_apart(tmp_path, monkeypatch):
+    """A level's earlier pilot (e.g. its one-expert-seed base) stays in the file under its own
+    variant beside the current one, so (task, variant, method, d, h) never repeats."""
+    old, new = tmp_path / "old", tmp_path / "new"
+    _folder(old, "eval_h4", [("naive", 0, 4, 100)])
+    _folder(new, "eval_h4", [("naive", 0, 4, 200)])
+    monkeypatch.setattr(kp, "FIG", tmp_path / "figures.json")
+    out = tmp_path / "kinetix.json"
+    kp.main(["policy", "--run", str(old), "--eval-dir", "eval_h4", "--variant", "pilot_one_expert_seed"])
+    kp.main(["policy", "--run", str(new), "--eval-dir", "eval_h4"])
+    kp.main(["write", "--out", str(out)])
+    rows = [r for r in json.loads(out.read_text())["rows"] if r["h"] == 4]
+    assert sorted((r["variant"], r["success"]) for r in rows) == [("pilot", 200 / 256),
+                                                                  ("pilot_one_expert_seed", 100 / 256)]
+
+
+def test_level_mean_only_over_what_every_level_has():
+    def row(task, method, d, h, success, horizons=None):
+        r = {"task": task, "variant": "pilot", "policy": "flow", "method": method, "d": d, "h": h, "success": success}
+        return r | ({"horizons": horizons} if horizons else {})
+
+    rows = [row("a", "naive", 0, 4, 0.8), row("b", "naive", 0, 4, 0.4), row("a", "rtc", 0, 4, 0.9),
+            row("a", "naive", 0, "mean", 0.7, [1, 2, 4]), row("b", "naive", 0, "mean", 0.4, [4]),
+            row("a", "naive", 4, "mean", 0.5, [4]), row("b", "naive", 4, "mean", 0.1, [4])]
+    assert kp.level_mean(rows, ["a", "b"], 4) == {"naive": {0: pytest.approx(0.6)}}  # rtc: level b lacks it
+    # RTC's mean over h on one level and h = 4 alone on the other are not averaged
+    assert kp.level_mean(rows, ["a", "b"], "mean") == {"naive": {4: pytest.approx(0.3)}}
+    with pytest.raises(SystemExit, match="no pilot rows at h=4 for c"):
+        kp.level_mean(rows, ["a", "c"], 4)
