@@ -350,7 +350,8 @@ def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp
         assert (held == held[0]).all()
         assert sum(q["used"] > f["end_tick"] - 1 for q in log.queries) >= 3  # it continued
         procs[1].send_signal(signal.SIGINT)  # Ctrl-C: clean stop
-        text, _ = procs[1].communicate(timeout=20)
+        # 60 s, not 20: once, at load 4 on 2 cores, the stop took longer than 20 s (not understood yet)
+        text, _ = procs[1].communicate(timeout=60)
         assert procs[1].returncode == 0 and "stopped" in text, text
     finally:
         stop.set()
