@@ -350,8 +350,7 @@ def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp
         assert (held == held[0]).all()
         assert sum(q["used"] > f["end_tick"] - 1 for q in log.queries) >= 3  # it continued
         procs[1].send_signal(signal.SIGINT)  # Ctrl-C: clean stop
-        # 60 s, not 20: once, at load 4 on 2 cores, the stop took longer than 20 s (not understood yet)
-        text, _ = procs[1].communicate(timeout=60)
+        text, _ = procs[1].communicate(timeout=20)
         assert procs[1].returncode == 0 and "stopped" in text, text
     finally:
         stop.set()
@@ -361,3 +360,29 @@ def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp
             if p.poll() is None:
                 p.kill()
                 p.wait(10)
+
+
+@pytest.mark.slow
+def test_cli_server_stops_on_ctrl_c_even_when_started_with_sigint_ignored(tmp_path):
+    """A server started in the background by a script inherits SIGINT ignored; Ctrl-C
+    (SIGINT) must still stop it cleanly, as SIGTERM does."""
+    from remac_ft.policies.base import ShapeMeta
+    from remac_ft.policies.registry import build_policy
+
+    pol = build_policy("flow", {"chunk_size": 8, "dim": 16, "num_heads": 2, "num_layers": 1, "num_steps": 2},
+                       ShapeMeta(35, 14))
+    save_policy(tmp_path / "run" / "base", pol, identity_stats(35, 14))
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "remac_ft.cli", "serve", f"ckpt={tmp_path / 'run'}", "method=naive",
+                          f"port={_free_port()}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        first = p.stdout.readline()  # blocks until it listens (or dies)
+        assert "listening on" in first, first + p.stdout.read()
+        p.send_signal(signal.SIGINT)
+        text, _ = p.communicate(timeout=20)
+        assert p.returncode == 0 and "stopped" in text, text
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)

@@ -157,14 +157,14 @@ def cmd_serve(args: list[str]) -> int:
           f"{', token required' if _token(cfg['token']) else ''}", flush=True)
     done = threading.Event()
 
-    def _term(signum, frame):  # SIGTERM: the same clean stop as Ctrl-C
+    def _term(signum, frame):  # SIGTERM and Ctrl-C: one clean stop
         done.set()
 
+    # SIGINT too: a server started in the background by a non-interactive shell inherits SIGINT
+    # ignored, and Python then never raises KeyboardInterrupt, so Ctrl-C (kill -INT) did nothing
     signal.signal(signal.SIGTERM, _term)
-    try:
-        while not done.wait(0.2):
-            pass
-    except KeyboardInterrupt:
+    signal.signal(signal.SIGINT, _term)
+    while not done.wait(0.2):
         pass
     server.stop(grace=1.0)
     print(f"[remac-ft serve] stopped ({server.servicer.requests} requests, {server.servicer.errors} errors)",
