@@ -302,24 +302,32 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _serve(ckpt, port) -> subprocess.Popen:
+def _serve(ckpt, port, **popen) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     return subprocess.Popen([sys.executable, "-m", "remac_ft.cli", "serve", f"ckpt={ckpt}", "method=naive",
-                             f"port={port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+                             f"port={port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
+                            **popen)
 
 
-@pytest.mark.slow
-def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp_path):
-    from remac_ft.envs.aloha import AlohaEnv
-    from remac_ft.execution.realtime import SimRobot
+def _tiny_flow_run(tmp_path) -> Path:
+    """A run directory holding a tiny untrained flow base for the ALOHA transfer cube's shapes."""
     from remac_ft.policies.base import ShapeMeta
     from remac_ft.policies.registry import build_policy
 
     pol = build_policy("flow", {"chunk_size": 8, "dim": 16, "num_heads": 2, "num_layers": 1, "num_steps": 2},
                        ShapeMeta(35, 14))
     save_policy(tmp_path / "run" / "base", pol, identity_stats(35, 14))
+    return tmp_path / "run"
+
+
+@pytest.mark.slow
+def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp_path):
+    from remac_ft.envs.aloha import AlohaEnv
+    from remac_ft.execution.realtime import SimRobot
+
+    run = _tiny_flow_run(tmp_path)
     port = _free_port()
-    procs = [_serve(tmp_path / "run", port)]
+    procs = [_serve(run, port)]
     env = AlohaEnv("transfer_cube")
     robot = SimRobot(env, seed=2_000_000_000)
     c = RobotClient(f"127.0.0.1:{port}", robot_spec("transfer_cube"), horizon=4, retry_after_s=0.5,
@@ -335,7 +343,7 @@ def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp
         procs[0].kill()  # SIGKILL: no goodbye
         procs[0].wait(10)
         time.sleep(0.5)
-        procs.append(_serve(tmp_path / "run", port))
+        procs.append(_serve(run, port))
         deadline = time.time() + 60
         while not (c.log.faults and len(c.log.queries) > 3 + 3) and time.time() < deadline:
             time.sleep(0.05)
@@ -366,16 +374,7 @@ def test_cli_server_killed_mid_episode_client_holds_reconnects_and_continues(tmp
 def test_cli_server_stops_on_ctrl_c_even_when_started_with_sigint_ignored(tmp_path):
     """A server started in the background by a script inherits SIGINT ignored; Ctrl-C
     (SIGINT) must still stop it cleanly, as SIGTERM does."""
-    from remac_ft.policies.base import ShapeMeta
-    from remac_ft.policies.registry import build_policy
-
-    pol = build_policy("flow", {"chunk_size": 8, "dim": 16, "num_heads": 2, "num_layers": 1, "num_steps": 2},
-                       ShapeMeta(35, 14))
-    save_policy(tmp_path / "run" / "base", pol, identity_stats(35, 14))
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    p = subprocess.Popen([sys.executable, "-m", "remac_ft.cli", "serve", f"ckpt={tmp_path / 'run'}", "method=naive",
-                          f"port={_free_port()}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    p = _serve(_tiny_flow_run(tmp_path), _free_port(), preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         first = p.stdout.readline()  # blocks until it listens (or dies)
         assert "listening on" in first, first + p.stdout.read()
