@@ -29,6 +29,7 @@ class LoadedRun:
     data_seeds: list[int] = field(default_factory=list)
     recipe: dict | None = None
     sampling: dict | None = None
+    a2c2: dict = field(default_factory=dict)  # A2C2 heads by the policy they correct: role -> (head, stats, cfg)
 
 
 def _recipe(d: Path) -> dict | None:
@@ -68,6 +69,27 @@ def _remac_entry(d: Path, run: LoadedRun) -> None:
         _policy_entry(base_dir, run)
 
 
+def _heads(p: Path, run: LoadedRun) -> None:
+    """RUN/a2c2/<role> heads, each checked against the policy it was trained on."""
+    from remac_ft.a2c2.store import ROLES, head_dir, is_head_dir, load_head
+    from remac_ft.checkpoint import weights_fingerprint
+
+    for role in ROLES:
+        d = head_dir(p, role)
+        entry = getattr(run, role)
+        if not is_head_dir(d) or entry is None:
+            continue
+        head, stats, cfg = load_head(d)
+        fp = weights_fingerprint(entry[0].state_dict())
+        if fp != cfg["policy_fingerprint"]:
+            raise CheckpointError(
+                f"A2C2 head {d} was trained on a {role} policy with fingerprint {cfg['policy_fingerprint']}, "
+                f"but the run's {role} policy has fingerprint {fp} (retrained or replaced); retrain the head "
+                f"with `remac-ft fit run_dir={p} remac.method=a2c2 a2c2.on={role}`"
+            )
+        run.a2c2[role] = (head, stats, cfg)
+
+
 def load_run(path: str | Path) -> LoadedRun:
     p = Path(path)
     run = LoadedRun(path=p)
@@ -86,6 +108,7 @@ def load_run(path: str | Path) -> LoadedRun:
             f"{p} is neither a run directory (with base/) nor a checkpoint (with {CONFIG_FILE}); "
             f"train one with `remac-ft pretrain recipe=...` or `remac-ft fit recipe=...`"
         )
+    _heads(p, run)
     some = run.base or run.remac or run.ttrtc
     sm = some[0].shape_meta
     task = dict((run.recipe or {}).get("task") or {})

@@ -35,8 +35,10 @@ PREFIX_INPUTS = ("clean", "noisy")
 SELF_COND_ROWS = ("all", "prefix")
 SAMPLING_INITS = ("prefix", "noise")
 DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
-EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc")
-FINETUNE_METHODS = ("remac", "ttrtc")
+EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc",
+                "a2c2", "remac+a2c2", "ttrtc+a2c2")
+FINETUNE_METHODS = ("remac", "ttrtc", "a2c2")  # a2c2: the correction head (remac_ft.a2c2)
+A2C2_ON = ("base", "remac", "ttrtc")
 PREFIX_TIMES = ("chunk", "clean")
 LR_SCHEDULES = ("cosine", "constant")
 LOGGERS = ("csv", "wandb", "none")
@@ -130,6 +132,13 @@ def validate(cfg: DictConfig) -> None:
     _positive("remac.lora_rank", r.lora_rank)
     _one_of("remac.method", r.method, FINETUNE_METHODS)
     _one_of("remac.preset", r.preset, tuple(PRESETS))
+    _one_of("a2c2.on", cfg.a2c2.on, A2C2_ON)
+    _positive("a2c2.epochs", cfg.a2c2.epochs)
+    _positive("a2c2.train.batch_size", cfg.a2c2.train.batch_size)
+    _positive("a2c2.train.val_every", cfg.a2c2.train.val_every)
+    if cfg.a2c2.train.max_steps < 0 or not cfg.a2c2.hidden or min(cfg.a2c2.hidden) < 1:
+        raise ConfigError("a2c2.train.max_steps must be >= 0 (0: a2c2.epochs decides) and a2c2.hidden a "
+                          f"non-empty list of positive widths; got {cfg.a2c2.train.max_steps}, {list(cfg.a2c2.hidden)}")
     _one_of("remac.prefix_time", r.prefix_time, PREFIX_TIMES)
     if r.method == "ttrtc" or r.prefix_time == "clean":
         fields = policy_field_defaults(cfg.policy.get("type"))

@@ -122,6 +122,18 @@ class RemacConfig:
 
 
 @dataclass
+class A2C2Config:
+    """The A2C2 correction head (remac_ft.a2c2; ``remac.method=a2c2`` trains it)."""
+
+    on: str = "base"  # the policy whose chunks it corrects: base (a2c2) | remac (remac+a2c2) | ttrtc (ttrtc+a2c2)
+    hidden: List[int] = field(default_factory=lambda: [256, 512])
+    epochs: int = 16  # the paper's; a2c2.train.max_steps > 0 overrides it
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(
+        max_steps=0, batch_size=512, val_every=200,
+        optim=OptimConfig(lr=1e-4, weight_decay=1e-3, warmup_steps=500, grad_clip=5.0)))
+
+
+@dataclass
 class SamplingConfig:
     num_steps: int = 10  # flow integration / DDIM steps
     init: str = "prefix"  # prefix | noise (start of prefix-preserved sampling)
@@ -174,6 +186,7 @@ class RecipeConfig:
     pretrain: TrainConfig = field(default_factory=TrainConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     remac: RemacConfig = field(default_factory=RemacConfig)
+    a2c2: A2C2Config = field(default_factory=A2C2Config)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     kinetix: KinetixConfig = field(default_factory=KinetixConfig)

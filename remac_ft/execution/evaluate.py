@@ -82,6 +82,12 @@ def _runners(run, device: str):
     return base, remac, (PolicyRunner(*ttrtc, device=device) if ttrtc is not None else None)
 
 
+def _heads(run, device: str) -> dict:
+    from remac_ft.a2c2.runner import HeadRunner
+
+    return {role: HeadRunner(h, stats, role, device) for role, (h, stats, _) in (getattr(run, "a2c2", None) or {}).items()}
+
+
 def _out_dir(cfg, ckpt: str) -> Path:
     """cfg.out; else beside the evaluated run (ckpt is a run directory); else <run_dir>/eval."""
     if _get(cfg, "out", None):
@@ -110,6 +116,7 @@ def run_eval(cfg, run=None) -> dict:
             raise ValueError("eval needs ckpt=RUN (a run directory or a policy checkpoint)")
         run = _load(ckpt)
     base, remac, ttrtc = _runners(run, str(_get(cfg, "device", "cpu")))
+    heads = _heads(run, str(_get(cfg, "device", "cpu")))
 
     recipe = _get(cfg, "name", "custom")
     recipe = "NAME" if recipe == "custom" else recipe
@@ -170,7 +177,7 @@ def run_eval(cfg, run=None) -> dict:
     strategies, not_applicable = {}, {}
     for m in methods:
         try:
-            strategies[m] = make_strategy(m, base, remac, ttrtc=ttrtc, **skw)
+            strategies[m] = make_strategy(m, base, remac, ttrtc=ttrtc, heads=heads, **skw)
         except NotApplicable as ex:
             not_applicable[m] = str(ex)
             msgs.append(str(ex))
@@ -236,6 +243,7 @@ def run_eval(cfg, run=None) -> dict:
         "ckpt": ckpt, "task": task, "chunk_size": chunk_size, "q_max": q_max,
         "policies": {k: (None if r is None else r.policy.policy_type or type(r.policy).__name__)
                      for k, r in (("base", base), ("remac", remac), ("ttrtc", ttrtc))},
+        "a2c2_heads": sorted(heads),
         "methods": methods, "delays": delays, "horizons": horizons, "config": ecfg,
         "seeds": {"first": seeds[0], "count": len(seeds)},
         "cells": cells, "by_delay": by_delay, "skipped": skipped,

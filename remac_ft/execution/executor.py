@@ -81,20 +81,26 @@ class _Track:
 
 
 def _action(tr: _Track, t: int, strategy: Strategy, horizon: int, chunk_size: int) -> tuple[np.ndarray, int]:
+    a, cid, _ = _entry(tr, t, strategy, horizon, chunk_size)
+    return a, cid
+
+
+def _entry(tr: _Track, t: int, strategy: Strategy, horizon: int, chunk_size: int) -> tuple[np.ndarray, int, int]:
+    """(action, chunk id, its position in the chunk; -1 for a held or ensembled action)."""
     tr.chunks = [c for c in tr.chunks if c.offset + chunk_size > t or c is tr.chunks[-1]]
     arrived = [c for c in tr.chunks if c.arrival <= t]
     if strategy.ensemble:
         cover = [c for c in arrived if c.offset <= t < c.offset + chunk_size]
         w = np.exp(-strategy.te_m * np.arange(len(cover)))  # cover is oldest first
         acts = np.stack([c.actions[t - c.offset] for c in cover])
-        return (w[:, None] * acts).sum(0) / w.sum(), cover[-1].index
+        return (w[:, None] * acts).sum(0) / w.sum(), cover[-1].index, -1
     c = arrived[-1]
     j = t - c.offset
     if strategy.schedule == "sync" and j >= horizon:
-        return tr.last, c.index  # waiting for the next chunk: hold the last command
+        return tr.last, c.index, -1  # waiting for the next chunk: hold the last command
     if j >= chunk_size:
         raise RuntimeError(f"executor bug: step {t} needs entry {j} of a {chunk_size}-step chunk")
-    return c.actions[j], c.index
+    return c.actions[j], c.index, j
 
 
 def run_episodes(
@@ -140,9 +146,15 @@ def run_episodes(
         if due:
             _query(strategy, tracks, due, obs, t, h, p)
         actions = np.zeros((n, tracks[0].chunks[-1].actions.shape[-1]))
-        for i in np.flatnonzero(active):
+        live = np.flatnonzero(active)
+        entries = [_entry(tracks[i], t, strategy, h, p) for i in live]
+        correct = getattr(strategy, "correct", None)  # A2C2: per executed action, from o_t
+        if correct is not None and len(live):
+            fixed = correct({k: np.asarray(v)[live] for k, v in obs.items()},
+                            np.stack([e[0] for e in entries]), np.array([e[2] for e in entries]))
+            entries = [(fixed[r], cid, j) for r, (_, cid, j) in enumerate(entries)]
+        for i, (a, cid, _) in zip(live, entries):
             tr = tracks[i]
-            a, cid = _action(tr, t, strategy, h, p)
             tr.last = a
             tr.log.actions.append(np.array(a, dtype=np.float32))
             tr.log.chunk_ids.append(cid)

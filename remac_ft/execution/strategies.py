@@ -174,6 +174,31 @@ class BidirectionalDecoding(Strategy):
         return cand[np.arange(b), costs.argmin(1)]
 
 
+class CorrectedStrategy(Strategy):
+    """A2C2 (``remac_ft.a2c2``): another method's chunks, every executed action corrected by a
+    small head from the latest observation. The executor calls ``correct`` once per step for
+    the episodes executing an action, with each action's position in its chunk (entry j of
+    the chunk planned at t_k is executed at t_k + j: the d stale actions of the previous
+    chunk carry their indices h..h+d-1, shifted past the new chunk's start by the staleness)."""
+
+    def __init__(self, name: str, inner: Strategy, head):
+        self.name, self.inner, self.head = name, inner, head
+        self.runner, self.method = inner.runner, inner.method
+        self.schedule, self.ensemble = inner.schedule, inner.ensemble
+        if head.chunk_size != inner.chunk_size:
+            raise ValueError(f"{name}: the A2C2 head was trained on {head.chunk_size}-step chunks, "
+                             f"the policy makes {inner.chunk_size}-step ones; retrain it (remac.method=a2c2)")
+
+    def reset(self, seed: int) -> None:
+        self.inner.reset(seed)
+
+    def propose(self, obs, prefix, delays, horizon):
+        return self.inner.propose(obs, prefix, delays, horizon)
+
+    def correct(self, obs: dict, actions: np.ndarray, index: np.ndarray) -> np.ndarray:
+        return self.head.correct(obs, actions, index)
+
+
 def _take(obs: dict, idx) -> dict:
     return {k: np.asarray(v)[idx] for k, v in obs.items()}
 
@@ -195,6 +220,8 @@ STRATEGIES: dict[str, tuple[str, type[Strategy], str]] = {
     # prefix held; the held rows carry the clean time because its policy says so
     "ttrtc": ("ttrtc", Strategy, "hold"),
 }
+# A2C2 (remac_ft.a2c2): method -> the method whose chunks its head corrects per executed action
+A2C2_METHODS = {"a2c2": "naive", "remac+a2c2": "remac", "ttrtc+a2c2": "ttrtc"}
 ROLE_NAMES = {"base": "base", "remac": "REMAC", "ttrtc": "training-time RTC (remac.method=ttrtc)"}
 # methods whose definition fixes the start of prefix-held sampling (SPEC section 9: the
 # rows after the held prefix integrate from noise), whatever sampling.init says
@@ -203,14 +230,28 @@ FIXED_INIT = {"ttrtc": "noise"}
 
 def strategy_policy(name: str) -> str:
     """Which policy a method runs on: "base", "remac" or "ttrtc"."""
+    name = A2C2_METHODS.get(name, name)
     if name not in STRATEGIES:
-        raise ValueError(f"unknown method {name!r}; valid methods: {', '.join(STRATEGIES)}")
+        raise ValueError(f"unknown method {name!r}; valid methods: {', '.join([*STRATEGIES, *A2C2_METHODS])}")
     return STRATEGIES[name][0]
 
 
 def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunner | None = None, *,
                   ttrtc: PolicyRunner | None = None, num_steps: int | None = None, init: str = "prefix", te_m: float = 0.01,
-                  bid_samples: int = 16, bid_rho: float = 0.9, rtc_beta: float = 5.0) -> Strategy:
+                  bid_samples: int = 16, bid_rho: float = 0.9, rtc_beta: float = 5.0,
+                  heads: dict | None = None) -> Strategy:
+    """``heads``: the run's A2C2 heads by the policy they correct ("base", "remac", "ttrtc")."""
+    if name in A2C2_METHODS:
+        inner_name = A2C2_METHODS[name]
+        inner = make_strategy(inner_name, base, remac, ttrtc=ttrtc, num_steps=num_steps, init=init,
+                              rtc_beta=rtc_beta)
+        role = strategy_policy(inner_name)
+        head = (heads or {}).get(role)
+        if head is None:
+            on = "" if role == "base" else f" a2c2.on={role}"
+            raise MissingPolicy(f"method {name!r} needs an A2C2 head trained on the {ROLE_NAMES[role]} policy: "
+                                f"train one with `remac-ft fit recipe=NAME run_dir=RUN remac.method=a2c2{on}`")
+        return CorrectedStrategy(name, inner, head)
     role = strategy_policy(name)
     _, cls, method = STRATEGIES[name]
     runner = {"base": base, "remac": remac, "ttrtc": ttrtc}[role]

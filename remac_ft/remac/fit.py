@@ -86,7 +86,12 @@ def run_fit(cfg) -> dict:
     if not (base / CONFIG_FILE).exists():
         print(f"[remac-ft] no base policy at {base}: pretraining it first")
         run_pretrain(cfg)
-    remac_dir = run_finetune(cfg, base)
+    if str(cfg.remac.method) == "a2c2":  # the correction head: no finetune of the policy
+        from remac_ft.a2c2.train import METHOD_OF, run_a2c2
+
+        remac_dir, eval_method = run_a2c2(cfg), METHOD_OF[str(cfg.a2c2.on)]
+    else:
+        remac_dir, eval_method = run_finetune(cfg, base), str(cfg.remac.method)
     result = {"run_dir": str(run_dir), "base": str(base), "remac": str(remac_dir)}
     if rank_zero_only.rank != 0:  # DDP: the other ranks re-run this script; only rank 0 evaluates
         return result
@@ -96,7 +101,7 @@ def run_fit(cfg) -> dict:
     ecfg = cfg.copy()
     OmegaConf.set_struct(ecfg, False)
     ecfg.ckpt = str(run_dir)
-    ecfg.eval.methods = ["naive", str(cfg.remac.method)]  # the harness names the methods alike
+    ecfg.eval.methods = ["naive", eval_method]  # the harness names the methods alike
     ecfg.out = str(run_dir / "eval_fit")
     res = run_eval(ecfg)
     result["eval"] = str(ecfg.out)

@@ -1,0 +1,124 @@
+"""A2C2: the correction head, its training target, its per-step application in the
+executor (latest observation, chunk index) and its training through `remac-ft fit`."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from remac_ft.a2c2.head import A2C2Head, index_features
+from remac_ft.a2c2.runner import HeadRunner
+from remac_ft.a2c2.train import A2C2Module, a2c2_targets, draw_index
+from remac_ft.execution.executor import run_episodes
+from remac_ft.execution.strategies import MissingPolicy, make_strategy
+from remac_ft.execution.toy import ClockEnv, ClockPolicy, identity_stats
+from remac_ft.policies.runner import PolicyRunner
+
+P = 8
+
+
+def clock_runner():
+    pol = ClockPolicy(P)
+    return PolicyRunner(pol, identity_stats(1, 2))
+
+
+def random_head(seed=0):
+    torch.manual_seed(seed)
+    head = A2C2Head(1, 2, P, hidden=(16, 16))
+    with torch.no_grad():
+        head.out.weight.normal_(0, 0.5)
+        head.out.bias.normal_(0, 0.5)
+    return head.eval()
+
+
+def test_untrained_head_is_the_identity_and_index_features():
+    head = A2C2Head(3, 2, P)
+    s, a = torch.randn(5, 3), torch.randn(5, 2)
+    assert torch.equal(head.correct(s, a, torch.arange(5)), a)  # zero-initialised last layer
+    f = index_features(torch.tensor([0, 2, 4]), P)
+    torch.testing.assert_close(f, torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]), atol=1e-6, rtol=0)
+    assert sum(p.numel() for p in head.parameters()) == (3 + 2 + 2) * 256 + 256 + 256 * 512 + 512 + 512 * 2 + 2
+
+
+@pytest.mark.parametrize("h,d", [(4, 2), (3, 3), (5, 0)])
+def test_every_executed_action_is_corrected_from_the_latest_observation(h, d):
+    """ClockPolicy's entry j of the chunk queried at t_k is 100 t_k + j and ClockEnv's state is
+    the step: the executed action at step t must be head.correct(o_t, base action, j)."""
+    head = random_head()
+    env = ClockEnv()
+    strat = make_strategy("a2c2", clock_runner(), heads={"base": HeadRunner(head, identity_stats(1, 2))})
+    logs = run_episodes(env, strat, [0], horizon=h, delay=d, episode_len=20)
+    naive_env = ClockEnv()
+    run_episodes(naive_env, make_strategy("naive", clock_runner()), [0], horizon=h, delay=d, episode_len=20)
+    base = naive_env.actions[:, 0, 0]  # 100 t_k + j: the planned action behind every step
+    t = torch.arange(20, dtype=torch.float32)[:, None]
+    j = torch.as_tensor(base % 100).long()
+    with torch.no_grad():
+        want = head.correct(t, torch.as_tensor(naive_env.actions[:, 0], dtype=torch.float32), j).numpy()
+    np.testing.assert_allclose(env.actions[:, 0], want, rtol=1e-5, atol=1e-4)
+    assert not np.allclose(env.actions[:, 0], naive_env.actions[:, 0])  # the head changed the actions
+    np.testing.assert_allclose(np.stack(logs[0].actions), want, rtol=1e-5, atol=1e-4)  # logged as commanded
+    if d:  # the d stale actions of the previous chunk carry their own indices h..h+d-1
+        assert list(j[h:h + d]) == list(range(h, h + d))
+
+
+def test_a2c2_methods_need_their_head():
+    with pytest.raises(MissingPolicy, match="remac.method=a2c2 a2c2.on=remac"):
+        make_strategy("remac+a2c2", clock_runner(), clock_runner(), heads={"base": object()})
+    with pytest.raises(MissingPolicy, match="remac.method=a2c2"):
+        make_strategy("a2c2", clock_runner())
+
+
+def test_training_target_is_demo_minus_the_policy_chunk_at_the_latest_observation():
+    b = 6
+    batch = {"state": torch.randn(b, 1), "actions": torch.randn(b, P, 2),
+             "states_along": torch.randn(b, P, 1), "is_pad": torch.zeros(b, P, dtype=torch.bool),
+             "index": torch.arange(b)}
+    batch["is_pad"][:, 5:] = True  # only positions 0..4 are real
+    g = torch.Generator().manual_seed(0)
+    k = draw_index(batch["is_pad"], g)
+    assert k.max() <= 4 and k.min() >= 0
+    chunks = torch.randn(b, P, 2)
+    state, base_a, target = a2c2_targets(batch, chunks, k)
+    r = torch.arange(b)
+    assert torch.equal(state, batch["states_along"][r, k]) and torch.equal(base_a, chunks[r, k])
+    assert torch.equal(target, batch["actions"][r, k] - chunks[r, k])
+    # the module's chunks are the frozen policy's, from the start observation (ClockPolicy: 100 s + j)
+    mod = A2C2Module(A2C2Head(1, 2, P, (8,)), ClockPolicy(P), None, 10)
+    out = mod.policy_chunks(batch)
+    torch.testing.assert_close(out[:, 3, 0], 100 * batch["state"][:, 0] + 3)
+    assert set(mod.cache) == set(range(b))
+
+
+def test_fit_trains_the_head_beside_the_run_and_eval_runs_a2c2(tc_demos, tmp_path):
+    from remac_ft.config.loader import load_config
+    from remac_ft.execution.evaluate import run_eval
+    from remac_ft.remac.fit import run_fit
+    from remac_ft.runs import load_run
+
+    args = ["recipe=flow_transfer_cube", "smoke=true", f"data.dir={tc_demos}", f"run_dir={tmp_path}",
+            "logger=none", "data.episodes=2", "pretrain.max_steps=4", "a2c2.train.max_steps=25",
+            "a2c2.train.optim.lr=1e-2", "a2c2.train.optim.warmup_steps=1", "remac.method=a2c2",
+            "eval.delays=2", "eval.horizons=4", "task.episode_len=30"]
+    res = run_fit(load_config(args, command="fit"))
+    saved = json.loads((tmp_path / "a2c2" / "base" / "config.json").read_text())
+    assert saved["kind"] == "a2c2" and saved["on"] == "base" and saved["metrics"]["steps"] == 25
+    assert [c["method"] for c in res["results"]["cells"]] == ["naive", "a2c2"]
+    run = load_run(tmp_path)
+    head = run.a2c2["base"][0]
+    assert head.out.weight.abs().sum() > 0  # trained: no longer the identity
+    # a head never meets a policy it was not trained on
+    from safetensors.torch import load_file, save_file
+
+    from remac_ft.checkpoint import CheckpointError
+
+    f = tmp_path / "base" / "model.safetensors"
+    sd = load_file(str(f))
+    k = next(iter(sd))
+    sd[k] = sd[k] + 0.01
+    save_file(sd, str(f))
+    with pytest.raises(CheckpointError, match="retrain the head"):
+        load_run(tmp_path)
