@@ -115,8 +115,9 @@ def test_remac_bid_with_prefix_init_warns_that_candidates_coincide():
 
 def test_method_names_match_the_config_check():
     from remac_ft.config.loader import EVAL_METHODS
+    from remac_ft.execution.strategies import A2C2_METHODS
 
-    assert set(EVAL_METHODS) == set(STRATEGIES)
+    assert set(EVAL_METHODS) == set(STRATEGIES) | set(A2C2_METHODS)
 
 
 def test_remac_naive_runs_the_finetuned_policy_without_the_prefix():
