@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from remac_ft.checkpoint import CONFIG_FILE, RECIPE_FILE, CheckpointError, load_policy
-from remac_ft.remac.export import REMAC_DIR, TTRTC_DIR, finetune_method, is_remac_dir, load_remac_merged
+from remac_ft.remac.export import REMAC_DIR, TTRTC_DIR, VLASH_DIR, finetune_method, is_remac_dir, load_remac_merged
 
 
 @dataclass
@@ -29,6 +29,8 @@ class LoadedRun:
     data_seeds: list[int] = field(default_factory=list)
     recipe: dict | None = None
     sampling: dict | None = None
+    vlash: tuple | None = None  # (merged VLASH finetune, stats)
+    vlash_q_max: int | None = None
     a2c2: dict = field(default_factory=dict)  # A2C2 heads by the policy they correct: role -> (head, stats, cfg)
 
 
@@ -55,6 +57,8 @@ def _policy_entry(d: Path, run: LoadedRun) -> None:
 def _finetuned(run: LoadedRun, remac_cfg: dict, entry: tuple, q_max: int) -> None:
     if finetune_method(remac_cfg) == "ttrtc":
         run.ttrtc, run.ttrtc_q_max = entry, q_max
+    elif finetune_method(remac_cfg) == "vlash":
+        run.vlash, run.vlash_q_max = entry, q_max
     else:
         run.remac, run.q_max = entry, q_max
 
@@ -100,7 +104,7 @@ def load_run(path: str | Path) -> LoadedRun:
             _policy_entry(p, run)
     elif (p / "base" / CONFIG_FILE).exists():
         _policy_entry(p / "base", run)
-        for sub in (REMAC_DIR, TTRTC_DIR):
+        for sub in (REMAC_DIR, TTRTC_DIR, VLASH_DIR):
             if is_remac_dir(p / sub):
                 _remac_entry(p / sub, run)
     else:
@@ -109,7 +113,7 @@ def load_run(path: str | Path) -> LoadedRun:
             f"train one with `remac-ft pretrain recipe=...` or `remac-ft fit recipe=...`"
         )
     _heads(p, run)
-    some = run.base or run.remac or run.ttrtc
+    some = run.base or run.remac or run.ttrtc or run.vlash
     sm = some[0].shape_meta
     task = dict((run.recipe or {}).get("task") or {})
     task.setdefault("name", "transfer_cube")

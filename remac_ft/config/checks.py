@@ -36,8 +36,8 @@ SELF_COND_ROWS = ("all", "prefix")
 SAMPLING_INITS = ("prefix", "noise")
 DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
 EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc",
-                "a2c2", "remac+a2c2", "ttrtc+a2c2")
-FINETUNE_METHODS = ("remac", "ttrtc", "a2c2")  # a2c2: the correction head (remac_ft.a2c2)
+                "a2c2", "remac+a2c2", "ttrtc+a2c2", "vlash")
+FINETUNE_METHODS = ("remac", "ttrtc", "a2c2", "vlash")  # a2c2: the correction head (remac_ft.a2c2)
 A2C2_ON = ("base", "remac", "ttrtc")
 PREFIX_TIMES = ("chunk", "clean")
 LR_SCHEDULES = ("cosine", "constant")
@@ -133,6 +133,11 @@ def validate(cfg: DictConfig) -> None:
     _one_of("remac.method", r.method, FINETUNE_METHODS)
     _one_of("remac.preset", r.preset, tuple(PRESETS))
     _one_of("a2c2.on", cfg.a2c2.on, A2C2_ON)
+    if r.method == "vlash" and (is_kinetix_task(cfg.task.name) or cfg.task.obs == "symbolic"):
+        raise ConfigError(
+            "remac.method=vlash needs actions that are absolute joint targets in the state's units (ALOHA's "
+            "qpos); a Kinetix action is a motor command, so the future state needs a simulator roll-forward "
+            "(privileged information), which is not built: use it on an ALOHA task")
     _positive("a2c2.epochs", cfg.a2c2.epochs)
     _positive("a2c2.train.batch_size", cfg.a2c2.train.batch_size)
     _positive("a2c2.train.val_every", cfg.a2c2.train.val_every)

@@ -82,6 +82,11 @@ def _runners(run, device: str):
     return base, remac, (PolicyRunner(*ttrtc, device=device) if ttrtc is not None else None)
 
 
+def _vlash_runner(run, device: str):
+    v = getattr(run, "vlash", None)
+    return PolicyRunner(*v, device=device) if v is not None else None
+
+
 def _heads(run, device: str) -> dict:
     from remac_ft.a2c2.runner import HeadRunner
 
@@ -92,7 +97,7 @@ def _out_dir(cfg, ckpt: str) -> Path:
     """cfg.out; else beside the evaluated run (ckpt is a run directory); else <run_dir>/eval."""
     if _get(cfg, "out", None):
         return Path(cfg.out)
-    if ckpt and any((Path(ckpt) / sub).is_dir() for sub in ("base", "remac", "ttrtc")):
+    if ckpt and any((Path(ckpt) / sub).is_dir() for sub in ("base", "remac", "ttrtc", "vlash")):
         return Path(ckpt) / "eval"
     if _get(cfg, "run_dir", None):
         return Path(cfg.run_dir) / "eval"
@@ -117,6 +122,7 @@ def run_eval(cfg, run=None) -> dict:
         run = _load(ckpt)
     base, remac, ttrtc = _runners(run, str(_get(cfg, "device", "cpu")))
     heads = _heads(run, str(_get(cfg, "device", "cpu")))
+    vlash = _vlash_runner(run, str(_get(cfg, "device", "cpu")))
 
     recipe = _get(cfg, "name", "custom")
     recipe = "NAME" if recipe == "custom" else recipe
@@ -132,12 +138,17 @@ def run_eval(cfg, run=None) -> dict:
                 f"method {m!r} needs a training-time RTC policy, but {ckpt or 'the run'} has none: finetune one "
                 f"with `remac-ft fit recipe={recipe} run_dir={ckpt or 'RUN'} remac.method=ttrtc` first"
             )
+        if role == "vlash" and vlash is None:
+            raise MissingPolicy(
+                f"method {m!r} needs a VLASH finetune, but {ckpt or 'the run'} has none: finetune one "
+                f"with `remac-ft fit recipe={recipe} run_dir={ckpt or 'RUN'} remac.method=vlash` first"
+            )
         if role == "base" and base is None:
             raise MissingPolicy(
                 f"method {m!r} needs the base (pretrained) policy, but {ckpt or 'the run'} has only a REMAC "
                 f"checkpoint: pass the run directory (with base/) or train one with `remac-ft pretrain recipe=NAME`"
             )
-    sizes = {r.chunk_size for r in (base, remac, ttrtc) if r is not None}
+    sizes = {r.chunk_size for r in (base, remac, ttrtc, vlash) if r is not None}
     if len(sizes) != 1:
         raise ValueError(f"the base and finetuned policies have different chunk sizes {sorted(sizes)}")
     chunk_size = sizes.pop()
@@ -152,7 +163,7 @@ def run_eval(cfg, run=None) -> dict:
         msgs.append(f"task.name={cfg.task.name} differs from the run's task {task['name']}; "
                     f"evaluating on {task['name']}")
     want = state_dim(task["name"], task["obs"])
-    for r in (base, remac, ttrtc):
+    for r in (base, remac, ttrtc, vlash):
         if r is not None and r.policy.shape_meta.state_dim != want:
             raise ValueError(
                 f"the policy takes state_dim={r.policy.shape_meta.state_dim} but {task['name']} with "
@@ -170,14 +181,15 @@ def run_eval(cfg, run=None) -> dict:
 
     todo, skipped = plan_cells(delays, horizons, chunk_size)
     q_max = getattr(run, "q_max", None)
-    trained_q_max = {"remac": q_max, "ttrtc": getattr(run, "ttrtc_q_max", None)}
+    trained_q_max = {"remac": q_max, "ttrtc": getattr(run, "ttrtc_q_max", None),
+                     "vlash": getattr(run, "vlash_q_max", None)}
     skw = {"num_steps": _get(cfg.sampling, "num_steps", None), "init": _get(cfg.sampling, "init", "prefix"),
            "te_m": float(e.te_m), "bid_samples": int(e.bid_samples), "bid_rho": float(e.bid_rho),
            "rtc_beta": float(e.rtc_beta)}
     strategies, not_applicable = {}, {}
     for m in methods:
         try:
-            strategies[m] = make_strategy(m, base, remac, ttrtc=ttrtc, heads=heads, **skw)
+            strategies[m] = make_strategy(m, base, remac, ttrtc=ttrtc, heads=heads, vlash=vlash, **skw)
         except NotApplicable as ex:
             not_applicable[m] = str(ex)
             msgs.append(str(ex))
@@ -242,7 +254,7 @@ def run_eval(cfg, run=None) -> dict:
     res = {
         "ckpt": ckpt, "task": task, "chunk_size": chunk_size, "q_max": q_max,
         "policies": {k: (None if r is None else r.policy.policy_type or type(r.policy).__name__)
-                     for k, r in (("base", base), ("remac", remac), ("ttrtc", ttrtc))},
+                     for k, r in (("base", base), ("remac", remac), ("ttrtc", ttrtc), ("vlash", vlash))},
         "a2c2_heads": sorted(heads),
         "methods": methods, "delays": delays, "horizons": horizons, "config": ecfg,
         "seeds": {"first": seeds[0], "count": len(seeds)},

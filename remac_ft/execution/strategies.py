@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from remac_ft.policies.runner import PolicyRunner
+from remac_ft.vlash.offsets import proprio_dims
 
 
 class NotApplicable(Exception):
@@ -199,6 +200,30 @@ class CorrectedStrategy(Strategy):
         return self.head.correct(obs, actions, index)
 
 
+class VlashStrategy(Strategy):
+    """VLASH (``remac_ft.vlash``): the finetune plans from the state the robot will be in when
+    the chunk starts (qpos := the last committed action, prefix row d - 1); its chunk is meant
+    for steps t_k + d onwards, so it is shifted right by the estimated delay d (rows < d keep
+    the prefix; they are never executed from this chunk)."""
+
+    def propose(self, obs, prefix, delays, horizon):
+        if prefix is None:
+            return self._sample(obs, None, delays, horizon)
+        delays = np.asarray(delays, dtype=np.int64)
+        p = self.chunk_size
+        out = np.array(prefix, dtype=np.float32, copy=True)
+        for d in np.unique(delays):
+            sel = np.flatnonzero(delays == d)
+            sub = _take(obs, sel)
+            if d > 0:
+                k = proprio_dims(sub["state"].shape[1], prefix.shape[-1])
+                sub["state"] = np.array(sub["state"], dtype=np.float32, copy=True)
+                sub["state"][:, :k] = prefix[sel, d - 1]
+            chunk = self._sample(sub, None, delays[sel], horizon)
+            out[sel, d:] = chunk[:, : p - d]
+        return out
+
+
 def _take(obs: dict, idx) -> dict:
     return {k: np.asarray(v)[idx] for k, v in obs.items()}
 
@@ -219,17 +244,20 @@ STRATEGIES: dict[str, tuple[str, type[Strategy], str]] = {
     # training-time RTC (SPEC section 9): its own finetune (RUN/ttrtc), sampled with the
     # prefix held; the held rows carry the clean time because its policy says so
     "ttrtc": ("ttrtc", Strategy, "hold"),
+    # VLASH (remac_ft.vlash): its own finetune (RUN/vlash), queried from the future state
+    "vlash": ("vlash", VlashStrategy, "none"),
 }
 # A2C2 (remac_ft.a2c2): method -> the method whose chunks its head corrects per executed action
 A2C2_METHODS = {"a2c2": "naive", "remac+a2c2": "remac", "ttrtc+a2c2": "ttrtc"}
-ROLE_NAMES = {"base": "base", "remac": "REMAC", "ttrtc": "training-time RTC (remac.method=ttrtc)"}
+ROLE_NAMES = {"base": "base", "remac": "REMAC", "ttrtc": "training-time RTC (remac.method=ttrtc)",
+              "vlash": "VLASH (remac.method=vlash)"}
 # methods whose definition fixes the start of prefix-held sampling (SPEC section 9: the
 # rows after the held prefix integrate from noise), whatever sampling.init says
 FIXED_INIT = {"ttrtc": "noise"}
 
 
 def strategy_policy(name: str) -> str:
-    """Which policy a method runs on: "base", "remac" or "ttrtc"."""
+    """Which policy a method runs on: "base", "remac", "ttrtc" or "vlash"."""
     name = A2C2_METHODS.get(name, name)
     if name not in STRATEGIES:
         raise ValueError(f"unknown method {name!r}; valid methods: {', '.join([*STRATEGIES, *A2C2_METHODS])}")
@@ -239,7 +267,7 @@ def strategy_policy(name: str) -> str:
 def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunner | None = None, *,
                   ttrtc: PolicyRunner | None = None, num_steps: int | None = None, init: str = "prefix", te_m: float = 0.01,
                   bid_samples: int = 16, bid_rho: float = 0.9, rtc_beta: float = 5.0,
-                  heads: dict | None = None) -> Strategy:
+                  heads: dict | None = None, vlash: PolicyRunner | None = None) -> Strategy:
     """``heads``: the run's A2C2 heads by the policy they correct ("base", "remac", "ttrtc")."""
     if name in A2C2_METHODS:
         inner_name = A2C2_METHODS[name]
@@ -254,7 +282,7 @@ def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunn
         return CorrectedStrategy(name, inner, head)
     role = strategy_policy(name)
     _, cls, method = STRATEGIES[name]
-    runner = {"base": base, "remac": remac, "ttrtc": ttrtc}[role]
+    runner = {"base": base, "remac": remac, "ttrtc": ttrtc, "vlash": vlash}[role]
     if runner is None:
         raise MissingPolicy(f"method {name!r} needs a {ROLE_NAMES[role]} policy")
     kw = {"num_steps": num_steps, "init": FIXED_INIT.get(name, init), "rtc_beta": rtc_beta}

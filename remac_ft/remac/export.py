@@ -29,9 +29,10 @@ from remac_ft.remac.lora import load_adapter, merge, save_adapter
 
 REMAC_DIR = "remac"
 TTRTC_DIR = "ttrtc"
+VLASH_DIR = "vlash"  # remac_ft.vlash: VLASH's offset finetune, the same layout
 ADAPTER_DIR = "adapter"
 #: remac.method -> the run subdirectory its finetune writes
-FINETUNE_DIRS = {"remac": REMAC_DIR, "ttrtc": TTRTC_DIR}
+FINETUNE_DIRS = {"remac": REMAC_DIR, "ttrtc": TTRTC_DIR, "vlash": VLASH_DIR}
 
 
 def finetune_dir(method: str) -> str:

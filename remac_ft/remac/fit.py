@@ -90,6 +90,10 @@ def run_fit(cfg) -> dict:
         from remac_ft.a2c2.train import METHOD_OF, run_a2c2
 
         remac_dir, eval_method = run_a2c2(cfg), METHOD_OF[str(cfg.a2c2.on)]
+    elif str(cfg.remac.method) == "vlash":  # VLASH's offset finetune (remac_ft.vlash)
+        from remac_ft.vlash.train import run_vlash
+
+        remac_dir, eval_method = run_vlash(cfg, base), "vlash"
     else:
         remac_dir, eval_method = run_finetune(cfg, base), str(cfg.remac.method)
     result = {"run_dir": str(run_dir), "base": str(base), "remac": str(remac_dir)}

@@ -1,0 +1,83 @@
+"""VLASH: the offset transform of a training batch, the shifted query at inference, and the
+finetune end to end (fit -> RUN/vlash -> eval `vlash`)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from remac_ft.execution.strategies import make_strategy
+from remac_ft.execution.toy import ClockPolicy, identity_stats
+from remac_ft.policies.runner import PolicyRunner
+from remac_ft.vlash.offsets import action_as_state, offset_batch
+from remac_ft.vlash.train import draw_offsets
+
+P, D, S = 8, 2, 5
+
+
+def stats():
+    return {"state_mean": torch.arange(S).float(), "state_std": torch.full((S,), 2.0),
+            "action_mean": torch.tensor([1.0, -1.0]), "action_std": torch.tensor([0.5, 3.0])}
+
+
+def test_offset_batch_shifts_the_target_and_puts_the_committed_action_in_the_state():
+    b, o_max = 3, 3
+    g = torch.Generator().manual_seed(0)
+    batch = {"state": torch.randn(b, S, generator=g), "actions_long": torch.randn(b, o_max + P, D, generator=g),
+             "is_pad_long": torch.zeros(b, o_max + P, dtype=torch.bool)}
+    o = torch.tensor([0, 1, 3])
+    out = offset_batch(batch, o, stats(), P)
+    for r in range(b):
+        assert torch.equal(out["actions"][r], batch["actions_long"][r, o[r]:o[r] + P])
+    assert torch.equal(out["state"][0], batch["state"][0])  # o = 0: the observed state
+    st = stats()
+    for r in (1, 2):
+        raw = batch["actions_long"][r, o[r] - 1] * st["action_std"] + st["action_mean"]
+        torch.testing.assert_close(out["state"][r, :D], (raw - st["state_mean"][:D]) / st["state_std"][:D])
+        assert torch.equal(out["state"][r, D:], batch["state"][r, D:])  # the rest of o_t stays
+    torch.testing.assert_close(action_as_state(torch.zeros(D), st), (st["action_mean"] - st["state_mean"][:D]) / 2)
+    # offsets never start the chunk past the episode's end
+    pad = torch.zeros(4, o_max + P, dtype=torch.bool)
+    pad[:, 2:] = True
+    assert draw_offsets(pad, o_max).max() <= 1
+
+
+@pytest.mark.parametrize("d", [1, 3])
+def test_vlash_queries_from_the_committed_state_and_shifts_its_chunk_by_the_delay(d):
+    pol = ClockPolicy(P, state_dim=S, action_dim=D)  # chunk entry j = 100 * state[0] + j
+    strat = make_strategy("vlash", vlash=PolicyRunner(pol, identity_stats(S, D)))
+    obs = {"state": np.full((2, S), 7.0, dtype=np.float32)}
+    prefix = np.random.default_rng(0).normal(size=(2, P, D)).astype(np.float32)
+    out = strat.propose(obs, prefix, np.array([d, d]), 4)
+    np.testing.assert_allclose(pol.calls[-1]["t"], prefix[:, d - 1, 0], rtol=1e-6)  # qpos := prefix row d - 1
+    want = 100 * prefix[:, d - 1, 0][:, None] + np.arange(P - d)[None, :]
+    np.testing.assert_allclose(out[:, d:, 0], want, rtol=1e-5)
+    np.testing.assert_array_equal(out[:, :d], prefix[:, :d])
+    first = strat.propose(obs, None, np.array([0, 0]), 4)  # the first chunk: no delay, no shift
+    np.testing.assert_allclose(first[:, :, 0], np.tile(700 + np.arange(P), (2, 1)))
+
+
+def test_vlash_refuses_kinetix():
+    from remac_ft.config.loader import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="privileged information"):
+        load_config(["recipe=flow_kinetix_h17_unicycle", "remac.method=vlash"], command="fit")
+
+
+def test_fit_vlash_writes_the_adapter_and_eval_runs_it(tc_demos, tmp_path):
+    from remac_ft.config.loader import load_config
+    from remac_ft.remac.fit import run_fit
+    from remac_ft.runs import load_run
+
+    args = ["recipe=flow_transfer_cube", "smoke=true", f"data.dir={tc_demos}", f"run_dir={tmp_path}",
+            "logger=none", "data.episodes=2", "pretrain.max_steps=4", "remac.train.max_steps=4",
+            "remac.method=vlash", "remac.q_max=3", "eval.delays=2", "eval.horizons=4", "task.episode_len=30"]
+    res = run_fit(load_config(args, command="fit"))
+    saved = json.loads((tmp_path / "vlash" / "config.json").read_text())
+    assert saved["remac"]["method"] == "vlash" and saved["metrics"]["steps"] == 4
+    assert [c["method"] for c in res["results"]["cells"]] == ["naive", "vlash"]
+    run = load_run(tmp_path)
+    assert run.vlash is not None and run.remac is None and run.vlash_q_max == 3
