@@ -39,11 +39,28 @@ EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "rema
                 "a2c2", "remac+a2c2", "ttrtc+a2c2", "vlash")
 FINETUNE_METHODS = ("remac", "ttrtc", "a2c2", "vlash")  # a2c2: the correction head (remac_ft.a2c2)
 A2C2_ON = ("base", "remac", "ttrtc")
+AUTO_PRESET = "auto"  # remac.preset=auto: remac_ft.auto chooses among candidate finetunes
 PREFIX_TIMES = ("chunk", "clean")
 LR_SCHEDULES = ("cosine", "constant")
 LOGGERS = ("csv", "wandb", "none")
 DATA_FORMATS = ("auto", "hdf5", "lerobot")  # remac_ft.data.dataset.DATA_FORMATS
 MAX_SEED = 20_000  # remac_ft.seeds: data and eval seeds live in [0, 20000)
+
+
+def _check_auto(cfg: DictConfig) -> None:
+    from remac_ft.auto.candidates import check_finetunes
+
+    if cfg.remac.method != "remac":
+        raise ConfigError(f"remac.preset=auto chooses the method itself; drop remac.method={cfg.remac.method}")
+    try:
+        check_finetunes(list(cfg.auto.finetunes), tuple(PRESETS))
+    except ValueError as ex:
+        raise ConfigError(str(ex)) from None
+    if not 0.0 <= cfg.auto.tolerance <= 1.0:
+        raise ConfigError(f"auto.tolerance must be in [0, 1], got {cfg.auto.tolerance}")
+    if cfg.auto.validation_seed == cfg.auto.test_seed:
+        raise ConfigError("auto.validation_seed and auto.test_seed must differ: nothing is reported on the "
+                          "episodes it was chosen on")
 
 
 def check_async_pair(d: int, h: int, P: int) -> None:
@@ -131,7 +148,9 @@ def validate(cfg: DictConfig) -> None:
     r = cfg.remac
     _positive("remac.lora_rank", r.lora_rank)
     _one_of("remac.method", r.method, FINETUNE_METHODS)
-    _one_of("remac.preset", r.preset, tuple(PRESETS))
+    _one_of("remac.preset", r.preset, (*PRESETS, AUTO_PRESET))
+    if r.preset == AUTO_PRESET:
+        _check_auto(cfg)
     _one_of("a2c2.on", cfg.a2c2.on, A2C2_ON)
     if r.method == "vlash" and (is_kinetix_task(cfg.task.name) or cfg.task.obs == "symbolic"):
         raise ConfigError(

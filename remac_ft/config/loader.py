@@ -101,6 +101,7 @@ from remac_ft.config.checks import (  # noqa: F401
 from remac_ft.config.errors import ConfigError, type_name, unwrap
 from remac_ft.config.policy_section import chunk_size, policy_field_defaults  # noqa: F401
 from remac_ft.config.presets import preset_keys
+from remac_ft.config.checks import AUTO_PRESET
 from remac_ft.config.recipes import available_recipes, find_recipe, read_recipe, recipe_description, recipe_dirs  # noqa: F401
 from remac_ft.config.schema import RecipeConfig
 from remac_ft.envs.layouts import data_obs
@@ -530,7 +531,10 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
 def _apply_preset(cfg: DictConfig, explicit: set[str]) -> None:
     """Fill the keys of ``remac.preset`` that the recipe and the command line left unset.
     ``remac.prefix_time`` only applies to policies with a denoising time (their config has a
-    ``prefix_time`` field); for the others (ACT) the preset leaves it at "chunk"."""
+    ``prefix_time`` field); for the others (ACT) the preset leaves it at "chunk".
+    ``auto`` sets nothing here: each of its candidates resolves its own preset (remac_ft.auto)."""
+    if str(cfg.remac.preset) == AUTO_PRESET:
+        return
     try:
         keys = preset_keys(str(cfg.remac.preset), cfg.policy.get("type"))
     except ValueError as ex:

@@ -134,6 +134,18 @@ class A2C2Config:
 
 
 @dataclass
+class AutoConfig:
+    """``remac.preset=auto`` (remac_ft.auto): which candidates `fit` trains and how it chooses."""
+
+    # the candidate finetunes (remac_ft.auto.candidates.FINETUNES), cheapest first; each also with the A2C2 head
+    finetunes: List[str] = field(default_factory=lambda: ["base", "lora", "ttrtc", "paper", "best", "official"])
+    heads: bool = True  # also every finetune with its A2C2 head
+    tolerance: float = 0.02  # never more than this below naive at any d
+    validation_seed: int = 1  # eval.seed of the episodes it chooses on (remac_ft.seeds.VALIDATION_EVAL_SEED)
+    test_seed: int = 2  # eval.seed of the episodes it reports (remac_ft.seeds.TEST_EVAL_SEED)
+
+
+@dataclass
 class SamplingConfig:
     num_steps: int = 10  # flow integration / DDIM steps
     init: str = "prefix"  # prefix | noise (start of prefix-preserved sampling)
@@ -187,6 +199,7 @@ class RecipeConfig:
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     remac: RemacConfig = field(default_factory=RemacConfig)
     a2c2: A2C2Config = field(default_factory=A2C2Config)
+    auto: AutoConfig = field(default_factory=AutoConfig)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     kinetix: KinetixConfig = field(default_factory=KinetixConfig)

@@ -86,6 +86,10 @@ def run_fit(cfg) -> dict:
     if not (base / CONFIG_FILE).exists():
         print(f"[remac-ft] no base policy at {base}: pretraining it first")
         run_pretrain(cfg)
+    if str(cfg.remac.preset) == "auto":  # choose among candidate finetunes (remac_ft.auto)
+        from remac_ft.auto.run import run_auto
+
+        return {"run_dir": str(run_dir), "select": run_auto(cfg)}
     if str(cfg.remac.method) == "a2c2":  # the correction head: no finetune of the policy
         from remac_ft.a2c2.train import METHOD_OF, run_a2c2
 
