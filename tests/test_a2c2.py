@@ -122,3 +122,21 @@ def test_fit_trains_the_head_beside_the_run_and_eval_runs_a2c2(tc_demos, tmp_pat
     save_file(sd, str(f))
     with pytest.raises(CheckpointError, match="retrain the head"):
         load_run(tmp_path)
+
+
+def test_realtime_runner_corrects_every_tick_from_that_ticks_observation():
+    from remac_ft.execution.realtime import RealtimeRunner
+    from remac_ft.execution.toy import TickRobot
+
+    head = random_head(1)
+    robot = TickRobot()  # state = actions sent so far = the tick
+    strat = make_strategy("a2c2", clock_runner(), heads={"base": HeadRunner(head, identity_stats(1, 2))})
+    log = RealtimeRunner(robot, strat, horizon=4, injected_latency=0.03).run(30)
+    assert log.starved == 0 and len(robot.sent) == 30
+    for t, (a, cid) in enumerate(zip(robot.sent, log.chunk_ids)):
+        q = log.queries[cid]["tick"]  # ClockPolicy: entry j of the chunk queried at tick q is 100 q + j
+        j = t - q
+        base = torch.full((1, 2), 100.0 * q + j)
+        with torch.no_grad():
+            want = head.correct(torch.tensor([[float(t)]]), base, torch.tensor([j])).numpy()[0]
+        np.testing.assert_allclose(a, want, rtol=1e-5, atol=1e-4)

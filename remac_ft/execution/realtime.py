@@ -16,6 +16,10 @@ itself must come from the old chunk.
 a network hop (e.g. 0.075, 0.150). If a chunk runs out before the next arrives, the last
 action is held and the tick is counted as ``starved``; ticks started late are ``overruns``.
 
+A2C2 methods (a strategy with ``correct``) correct every tick's action in the control loop,
+from an observation read that tick (one small MLP: a fraction of a millisecond, beside the
+tick's 20 ms), not in the policy thread: the correction's point is the latest observation.
+
 The robot side is an interface (``get_observation()``, ``send_action(a)``); ``SimRobot``
 puts an ``AlohaEnv`` behind it (the sim steps once per tick, so it waits on the clock),
 and a real robot loop plugs in the same way.
@@ -149,6 +153,7 @@ class RealtimeRunner:
             log.queries.append({"tick": 0, "used": 0, "delay": 0, "estimate": 0, "latency_s": latency})
             cur, cur_offset, cur_id = actions, 0, 0
             in_flight, ready, next_query, last = False, None, h, actions[0]
+            correct = getattr(self.strategy, "correct", None)
             clock = TickClock(dt)
             clock.start()
             for t in range(int(steps)):
@@ -177,6 +182,9 @@ class RealtimeRunner:
                 j = t - cur_offset
                 if j < p:
                     last = cur[j]
+                    if correct is not None:  # A2C2: in the control loop, from this tick's observation
+                        o = {k: np.asarray(v)[None] for k, v in self.robot.get_observation().items()}
+                        last = correct(o, np.asarray(last)[None], np.array([j]))[0]
                 else:
                     log.starved += 1
                 self.robot.send_action(last)
