@@ -241,7 +241,12 @@ main keys:
   remac.train.max_steps, remac.train.batch_size, remac.train.optim.lr
   sampling.num_steps, sampling.init=prefix|noise
   remac.method=remac|ttrtc  (ttrtc: training-time RTC -> RUN/ttrtc, evaluated as `ttrtc`)
+  remac.method=a2c2         (A2C2's correction head on the a2c2.on=base|remac|ttrtc policy's chunks
+                             -> RUN/a2c2/<on>, evaluated as `a2c2`, `remac+a2c2`, `ttrtc+a2c2`)
+  remac.method=vlash        (VLASH's offset finetune, ALOHA -> RUN/vlash, evaluated as `vlash`)
   remac.preset=paper|best   (fills the keys you leave unset; paper = the paper's method)
+  remac.preset=auto         (train every candidate of auto.finetunes, with and without the A2C2
+                             head, choose on validation seeds -> RUN/select.json)
   remac.prefix_time=chunk|clean  (clean: held prefix rows carry tau = 1; flow, diffusion)
 
 {COMMON_KEYS}
@@ -251,6 +256,8 @@ examples:
   remac-ft fit recipe=flow_transfer_cube smoke=true
   remac-ft fit recipe=flow_transfer_cube remac.curriculum=false run_dir=runs/flow_no_curriculum
   remac-ft fit recipe=flow_transfer_cube remac.method=ttrtc
+  remac-ft fit recipe=flow_transfer_cube_dyn remac.method=a2c2 a2c2.on=remac
+  remac-ft fit recipe=flow_transfer_cube_dyn remac.preset=auto
 """,
     "merge": """\
 usage: remac-ft merge ckpt=RUN [out=DIR]

@@ -140,3 +140,11 @@ def test_realtime_runner_corrects_every_tick_from_that_ticks_observation():
         with torch.no_grad():
             want = head.correct(torch.tensor([[float(t)]]), base, torch.tensor([j])).numpy()[0]
         np.testing.assert_allclose(a, want, rtol=1e-5, atol=1e-4)
+
+
+def test_serve_refuses_a2c2_and_says_where_the_head_runs(tmp_path, capsys):
+    from remac_ft.cli import main
+
+    assert main(["serve", f"ckpt={tmp_path}", "method=remac+a2c2"]) == 2
+    err = capsys.readouterr().err
+    assert "beside the control loop" in err and "method=remac" in err

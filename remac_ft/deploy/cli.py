@@ -136,8 +136,14 @@ def cmd_serve(args: list[str]) -> int:
     import torch
 
     from remac_ft.deploy.server import LOOPBACK, PolicyServer, load_served
-    from remac_ft.execution.strategies import STRATEGIES, MissingPolicy, NotApplicable
+    from remac_ft.execution.strategies import A2C2_METHODS, STRATEGIES, MissingPolicy, NotApplicable
 
+    if cfg["method"] in A2C2_METHODS:
+        raise ConfigError(
+            f"method={cfg['method']} is not served: A2C2's head corrects every tick's action from that tick's "
+            f"observation, so it runs beside the control loop (as in the real-time runner), not behind a network "
+            f"round trip per tick; running it in `remac-ft robot` is not built yet. Serve its chunks with "
+            f"method={A2C2_METHODS[cfg['method']]}")
     if cfg["method"] not in STRATEGIES:
         raise ConfigError(f"method={cfg['method']!r} is unknown; valid: {', '.join(STRATEGIES)}")
     torch.set_num_threads(max(1, cfg["threads"]))

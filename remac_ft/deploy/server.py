@@ -271,7 +271,9 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     kw = {"num_steps": num_steps if num_steps is not None else sampling.get("num_steps"),
           "init": sampling.get("init", "prefix"),
           "rtc_beta": float(rtc_beta if rtc_beta is not None else (recipe.get("eval") or {}).get("rtc_beta", 5.0))}
-    strategy = make_strategy(method, base, remac, ttrtc=ttrtc, **kw)
+    vl = getattr(run, "vlash", None)  # a VLASH finetune (queried from the committed state: server side)
+    vlash = PolicyRunner(*vl, device=device) if vl is not None else None
+    strategy = make_strategy(method, base, remac, ttrtc=ttrtc, vlash=vlash, **kw)
     if strategy.schedule != "async" or strategy.ensemble:
         raise ValueError(f"method {method!r} cannot be served: the robot client executes the latest chunk "
                          "asynchronously (serve naive, rtc, remac, remac+rtc, bid, ...)")
@@ -280,5 +282,6 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     return ServedPolicy(strategy, state_layout(task["name"], task["obs"]), float(DT),
                         weights_fingerprint(strategy.runner.policy.state_dict()),
                         tuple(sm.cameras), tuple(sm.image_size) if sm.cameras else (),
-                        {id(remac): run.q_max, id(ttrtc): getattr(run, "ttrtc_q_max", None)}.get(
+                        {id(remac): run.q_max, id(ttrtc): getattr(run, "ttrtc_q_max", None),
+                         id(vlash): getattr(run, "vlash_q_max", None)}.get(
                             id(strategy.runner)) or 0)
