@@ -61,23 +61,26 @@ class A2C2Module(L.LightningModule):
         self.total_steps = int(total_steps)
         self.num_steps = num_steps
         self.seed = int(seed)
+        # one cache per split: a batch's "index" counts the examples of its own split
         self.cache: dict[int, torch.Tensor] = {}
+        self.val_cache: dict[int, torch.Tensor] = {}
 
     @torch.no_grad()
-    def policy_chunks(self, batch: dict) -> torch.Tensor:
+    def policy_chunks(self, batch: dict, cache: dict | None = None) -> torch.Tensor:
         """The frozen policy's chunk for every example, from the chunk's start observation."""
+        cache = self.cache if cache is None else cache
         idx = [int(i) for i in batch["index"]]
-        todo = [n for n, i in enumerate(idx) if i not in self.cache]
+        todo = [n for n, i in enumerate(idx) if i not in cache]
         if todo:
             obs = {k: v[todo] for k, v in batch_obs(batch).items()}
             g = torch.Generator(device=batch["state"].device).manual_seed(self.seed * 1_000_003 + idx[todo[0]])
             out = self._policy[0].predict_chunk(obs, None, 0, method="none", num_steps=self.num_steps, generator=g)
             for row, n in enumerate(todo):
-                self.cache[idx[n]] = out[row].detach().cpu()
-        return torch.stack([self.cache[i] for i in idx]).to(batch["state"].device)
+                cache[idx[n]] = out[row].detach().cpu()
+        return torch.stack([cache[i] for i in idx]).to(batch["state"].device)
 
-    def loss(self, batch: dict) -> torch.Tensor:
-        chunks = self.policy_chunks(batch)
+    def loss(self, batch: dict, cache: dict | None = None) -> torch.Tensor:
+        chunks = self.policy_chunks(batch, cache)
         k = draw_index(batch["is_pad"])
         state, base_a, target = a2c2_targets(batch, chunks, k)
         return torch.nn.functional.mse_loss(self.head(state, base_a, k), target)
@@ -88,7 +91,7 @@ class A2C2Module(L.LightningModule):
         return loss
 
     def validation_step(self, batch, batch_idx):
-        self.log("val/loss", self.loss(batch), prog_bar=True)
+        self.log("val/loss", self.loss(batch, self.val_cache), prog_bar=True)
 
     def configure_optimizers(self):
         return build_optimizer(self.head.parameters(), self.train_cfg.optim, self.total_steps)
