@@ -182,13 +182,14 @@ def test_shipped_policies_under_every_method(kind):
     ran = []
     for name in STRATEGIES:
         try:
-            strat = make_strategy(name, r, r, ttrtc=r, bid_samples=3)
+            strat = make_strategy(name, r, r, ttrtc=r, vlash=r, bid_samples=3)
         except NotApplicable:
-            assert kind == "act" and name in ("bid", "rtc", "remac+rtc", "remac+bid")
+            # vlash: a 1-D state holds no joint position for the committed action to replace
+            assert name == "vlash" or (kind == "act" and name in ("bid", "rtc", "remac+rtc", "remac+bid"))
             continue
         run_episodes(ClockEnv(), strat, [0, 1, 2], horizon=3, delay=2, episode_len=10, delay_model="noisy")
         ran.append(name)
-    assert len(ran) == (6 if kind == "act" else len(STRATEGIES))
+    assert len(ran) == (6 if kind == "act" else len(STRATEGIES) - 1)
     # prefix-preserved sampling returns the held rows (< d) equal to the prefix
     strat = make_strategy("remac", remac=r)
     strat.reset(0)

@@ -81,3 +81,11 @@ def test_fit_vlash_writes_the_adapter_and_eval_runs_it(tc_demos, tmp_path):
     assert [c["method"] for c in res["results"]["cells"]] == ["naive", "vlash"]
     run = load_run(tmp_path)
     assert run.vlash is not None and run.remac is None and run.vlash_q_max == 3
+
+
+def test_vlash_is_not_applicable_without_a_joint_position_in_the_state():
+    from remac_ft.execution.strategies import NotApplicable
+
+    pol = ClockPolicy(P, state_dim=1, action_dim=D)
+    with pytest.raises(NotApplicable, match="joint position"):
+        make_strategy("vlash", vlash=PolicyRunner(pol, identity_stats(1, D)))

@@ -206,6 +206,14 @@ class VlashStrategy(Strategy):
     for steps t_k + d onwards, so it is shifted right by the estimated delay d (rows < d keep
     the prefix; they are never executed from this chunk)."""
 
+    def __init__(self, name, runner, method="none", **kw):
+        super().__init__(name, runner, method, **kw)
+        sm = runner.policy.shape_meta
+        try:
+            proprio_dims(sm.state_dim, sm.action_dim)
+        except ValueError as ex:
+            raise NotApplicable(f"{name} is not applicable to this policy: {ex}") from None
+
     def propose(self, obs, prefix, delays, horizon):
         if prefix is None:
             return self._sample(obs, None, delays, horizon)
