@@ -148,3 +148,15 @@ def test_serve_refuses_a2c2_and_says_where_the_head_runs(tmp_path, capsys):
     assert main(["serve", f"ckpt={tmp_path}", "method=remac+a2c2"]) == 2
     err = capsys.readouterr().err
     assert "beside the control loop" in err and "method=remac" in err
+
+
+def test_policy_chunks_travel_with_the_checkpoint():
+    b = 4
+    batch = {"state": torch.randn(b, 1), "index": torch.arange(10, 10 + b)}
+    mod = A2C2Module(A2C2Head(1, 2, P, (8,)), ClockPolicy(P, noise=1.0), None, 10)
+    first = mod.policy_chunks(batch)
+    ckpt = {}
+    mod.on_save_checkpoint(ckpt)
+    again = A2C2Module(A2C2Head(1, 2, P, (8,)), ClockPolicy(P, noise=1.0), None, 10, seed=5)
+    again.on_load_checkpoint(ckpt)
+    assert torch.equal(again.policy_chunks(batch), first)  # not redrawn (another seed would differ)

@@ -96,6 +96,20 @@ class A2C2Module(L.LightningModule):
     def configure_optimizers(self):
         return build_optimizer(self.head.parameters(), self.train_cfg.optim, self.total_steps)
 
+    # the policy's chunks drawn so far travel with the checkpoint: a resume does not redraw them
+    def on_save_checkpoint(self, checkpoint):
+        for key, cache in (("a2c2_cache", self.cache), ("a2c2_val_cache", self.val_cache)):
+            if cache:
+                idx = sorted(cache)
+                checkpoint[key] = {"index": torch.tensor(idx), "chunks": torch.stack([cache[i] for i in idx])}
+
+    def on_load_checkpoint(self, checkpoint):
+        for key, cache in (("a2c2_cache", self.cache), ("a2c2_val_cache", self.val_cache)):
+            saved = checkpoint.get(key)
+            if saved is not None:
+                cache.clear()
+                cache.update({int(i): c for i, c in zip(saved["index"], saved["chunks"])})
+
 
 def _policy_for(run_dir: Path, on: str):
     """(policy, stats) of role ``on`` in the run, as evaluation loads it (merged finetunes)."""
