@@ -95,7 +95,6 @@ def test_training_target_is_demo_minus_the_policy_chunk_at_the_latest_observatio
 
 def test_fit_trains_the_head_beside_the_run_and_eval_runs_a2c2(tc_demos, tmp_path):
     from remac_ft.config.loader import load_config
-    from remac_ft.execution.evaluate import run_eval
     from remac_ft.remac.fit import run_fit
     from remac_ft.runs import load_run
 

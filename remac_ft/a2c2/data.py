@@ -22,11 +22,3 @@ class A2C2Dataset(ChunkDataset):
         idx = torch.arange(t, t + self.P).clamp(max=len(states) - 1)
         item["states_along"] = states[idx]
         return item
-
-
-def wrap_datamodule(dm) -> None:
-    """Give a ``ChunkDataModule``'s splits the observations along each chunk (in place)."""
-    for name in ("train_set", "val_set"):
-        ds = getattr(dm, name)
-        if ds is not None:
-            ds.__class__ = A2C2Dataset

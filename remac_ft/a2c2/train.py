@@ -22,11 +22,11 @@ import lightning as L
 import torch
 from omegaconf import OmegaConf
 
-from remac_ft.a2c2.data import wrap_datamodule
+from remac_ft.a2c2.data import A2C2Dataset
 from remac_ft.a2c2.head import A2C2Head
 from remac_ft.a2c2.store import head_dir, save_head
 from remac_ft.checkpoint import CONFIG_FILE, CheckpointError, weights_fingerprint
-from remac_ft.data.dataset import batch_obs
+from remac_ft.data.dataset import batch_obs, extend_splits
 from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
 from remac_ft.training.optim import build_optimizer
 
@@ -138,7 +138,7 @@ def run_a2c2(cfg) -> Path:
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     tc = cfg.a2c2.train
     dm = make_datamodule(cfg, tc, stats=stats, chunk_size=policy.chunk_size)
-    wrap_datamodule(dm)
+    extend_splits(dm, A2C2Dataset)
     per_epoch = max(1, len(dm.train_set) // int(tc.batch_size))
     steps = int(tc.max_steps) if int(tc.max_steps) > 0 else int(cfg.a2c2.epochs) * per_epoch
     tc = OmegaConf.merge(tc, {"max_steps": steps, "val_every": min(int(tc.val_every), steps)})

@@ -142,6 +142,16 @@ class ChunkDataset(Dataset):
         return item
 
 
+def extend_splits(dm, cls: type, **attrs) -> None:
+    """Serve a DataModule's splits as ``cls`` (a ChunkDataset subclass that adds keys to each
+    item: A2C2's observations along the chunk, VLASH's longer action window), in place."""
+    for ds in (dm.train_set, dm.val_set):
+        if ds is not None:
+            ds.__class__ = cls
+            for k, v in attrs.items():
+                setattr(ds, k, v)
+
+
 def batch_obs(batch: dict) -> dict:
     obs = {"state": batch["state"]}
     if "images" in batch:

@@ -13,7 +13,7 @@ import torch
 from omegaconf import OmegaConf
 
 from remac_ft.checkpoint import load_policy, weights_fingerprint
-from remac_ft.data.dataset import ChunkDataset
+from remac_ft.data.dataset import ChunkDataset, extend_splits
 from remac_ft.remac.export import VLASH_DIR, save_remac
 from remac_ft.remac.lora import adapted_policy, trainable_fraction, wrap_lora
 from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
@@ -87,10 +87,7 @@ def run_vlash(cfg, base_dir: Path | None = None) -> Path:
     policy.train()
     tc = cfg.remac.train
     dm = make_datamodule(cfg, tc, stats=stats, chunk_size=policy.chunk_size)
-    for ds in (dm.train_set, dm.val_set):
-        if ds is not None:
-            ds.__class__ = VlashDataset
-            ds.o_max = int(cfg.remac.q_max)
+    extend_splits(dm, VlashDataset, o_max=int(cfg.remac.q_max))
     module = VlashModule(policy, cfg.remac, stats, int(tc.max_steps))
     n_train, n_total = trainable_fraction(module.peft)
     print(f"[remac-ft] VLASH finetune of {base_dir}: offsets 0..{cfg.remac.q_max}, {n_train} trainable of "
