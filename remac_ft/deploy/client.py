@@ -1,16 +1,13 @@
 """The robot side of ``remac-ft serve``: a fixed-rate control loop fed by a remote policy.
 
-It is ``execution.realtime``'s protocol over the network: one action per tick from the
-current chunk, a query every h ticks once the previous chunk has arrived, each query
-carrying the observation, the prefix (the current chunk's remaining actions, which the
-robot executes while the new chunk is computed) and the delay estimate (``WindowMax`` of
-the measured delays); the reply is spliced in at the first tick at or after its arrival,
-at entry (that tick - query tick) = the measured delay. The robot is the same two-method
-``Robot`` interface, so ``SimRobot`` or a hardware driver plugs in unchanged.
-
-Why its own loop rather than ``RealtimeRunner``: a networked policy fails in ways an
-in-process one does not, and the loop must keep ticking through them. The clock
-(``execution.clock.TickClock``) and the prefix (``realtime.held_prefix``) are shared.
+It is ``execution.realtime``'s protocol over the network, on the same loop
+(``realtime.run_ticks``) and the same queue rules (``execution.schedule.ChunkQueue``: the
+prefix padded with the last real action, the delay estimate of
+``execution.estimate.DelayEstimator`` under the consumption bound, the splice at
+min(measured delay, actions executed), the adaptive schedule); this client is only the
+link: gRPC calls, and what a networked policy does that an in-process one does not. The
+robot is the same two-method ``Robot`` interface, so ``SimRobot`` or a hardware driver
+plugs in unchanged.
 
 * A failed or unanswered call (server killed, stalled, network down) never stops the
   loop: the robot executes the current chunk to its end and then *holds the last action*
@@ -20,8 +17,7 @@ in-process one does not, and the loop must keep ticking through them. The clock
   next chunk was used, the ticks held, the seconds to recover.
 * A query unanswered after ``retry_after_s`` is re-sent with a fresh observation while the
   old call stays open (up to ``max_outstanding``); a reply for an observation older than
-  the chunk being executed, or whose entries are all in the past, is a *late chunk*:
-  discarded, never executed (``late``).
+  the chunk being executed is a *late chunk*: discarded, never executed (``late``).
 * ``injected_latency`` (seconds, or a callable query number -> seconds) delays each
   reply's availability, emulating a slower model or a longer network hop.
 """
@@ -41,9 +37,9 @@ from remac_ft.deploy import policy_pb2 as pb
 from remac_ft.deploy import policy_pb2_grpc as pb_grpc
 from remac_ft.deploy.server import TOKEN_KEY
 from remac_ft.deploy.wire import DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode
-from remac_ft.execution.clock import TickClock
-from remac_ft.execution.delays import WindowMax
-from remac_ft.execution.realtime import RealtimeLog, Robot, held_prefix
+from remac_ft.execution.estimate import DelayEstimator
+from remac_ft.execution.realtime import RealtimeLog, Robot, first_record, run_ticks
+from remac_ft.execution.schedule import ChunkQueue
 
 
 class Refused(ValueError):
@@ -56,7 +52,6 @@ class ServerUnavailable(RuntimeError):
 
 @dataclass
 class DeployLog(RealtimeLog):
-    late: int = 0                 # replies discarded: older than the executing chunk, or all in the past
     superseded: int = 0           # the server skipped a query because a newer one was waiting
     retries: int = 0              # queries re-sent after retry_after_s without an answer
     errors: list = field(default_factory=list)   # (tick, message) of failed calls
@@ -68,11 +63,13 @@ class DeployLog(RealtimeLog):
         comp = [q["compute_s"] for q in self.queries]
         return {"chunks": len(self.queries), "measured_delays": self.measured_delays,
                 "mean_delay": float(np.mean(self.measured_delays)) if self.measured_delays else None,
+                "queries": len(self.queries) - 1, "underestimates": self.underestimates,
                 "starved": self.starved, "overruns": self.overruns, "late": self.late,
                 "superseded": self.superseded, "retries": self.retries, "errors": len(self.errors),
                 "faults": self.faults,
                 "latency_ms_p50": 1e3 * float(np.median(lat)) if lat else None,
-                "compute_ms_p50": 1e3 * float(np.median(comp)) if comp else None}
+                "compute_ms_p50": 1e3 * float(np.median(comp)) if comp else None,
+                "estimator": self.estimator, "trace": self.trace()}
 
 
 def robot_spec(task: str, obs_mode: str = "state", cameras=(), image_size=(), *, chunk_size: int = 0,
@@ -96,7 +93,8 @@ def _status(ex: BaseException) -> tuple[grpc.StatusCode | None, str]:
 
 class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
-                 horizon: int | None = None, window: int = 5,
+                 horizon: int | None = None, window: int = 20, quantile: float = 0.95, cold_start: int = 1,
+                 adaptive: bool = True,
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
                  connect_timeout_s: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
@@ -104,7 +102,9 @@ class RobotClient:
         self.address, self.spec = address, spec
         self.dt = float(spec.control_period_s)
         self.metadata = ((TOKEN_KEY, token),) if token else ()
-        self.window_size = int(window)
+        self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start)}
+        DelayEstimator(**self.estimator_kw)  # bad settings fail here, before any connection
+        self.adaptive = bool(adaptive)
         self.injected = injected_latency
         self.retry_after, self.deadline = float(retry_after_s), float(deadline_s)
         self.backoff0, self.backoff_max = float(backoff[0]), float(backoff[1])
@@ -232,143 +232,130 @@ class RobotClient:
     # ------------------------------------------------------------------------------ the loop
     def run(self, robot: Robot, steps: int, seed: int = 0, stop: threading.Event | None = None) -> DeployLog:
         """Drive ``robot`` for ``steps`` ticks; ``seed`` seeds the server's sampling noise for
-        this episode (a fresh session)."""
+        this episode (a fresh session). The loop is ``execution.realtime.run_ticks``; this
+        client is its link (``poll``, ``can_send``, ``send``, ``spliced``)."""
         if self.hello is None or int(seed) != self.seed:
             self.bye()
             self.connect(seed)
-        p, h, dt = self.chunk_size, self.horizon, self.dt
         log = self.log = DeployLog()
-        window = WindowMax(self.window_size)
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
-        window.observe(math.ceil(latency / dt))
-        log.queries.append({"tick": 0, "used": 0, "delay": 0, "estimate": 0, "latency_s": latency,
-                            "compute_s": compute})
-        cur, cur_offset, cur_id, last = chunk, 0, 0, chunk[0]
-        calls: list[dict] = []        # open calls, oldest first
-        ready: list[tuple] = []       # (available_at, tick, chunk, est, latency, compute)
-        next_query, retry_at, wait = h, 0.0, self.backoff0
-        outage: dict | None = None
-        handshake = None
-        n_sent, last_sent = 1, 0.0
-        clock = TickClock(dt)
-        start = clock.start()
-        for t in range(int(steps)):
-            if stop is not None and stop.is_set():
-                break
-            tick_time, overrun = clock.wait(t)
-            log.overruns += overrun
-            now = time.perf_counter()
-
-            # collect finished calls
-            for c in [c for c in calls if c["future"].done()]:
-                calls.remove(c)
-                try:
-                    reply = c["future"].result()
-                except grpc.RpcError as ex:
-                    code, msg = _status(ex)
-                    log.errors.append((t, msg))
-                    if code in (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.INVALID_ARGUMENT,
-                                grpc.StatusCode.PERMISSION_DENIED):
-                        raise Refused(f"the server refused a query: {msg}") from None
-                    if outage is None:
-                        outage = {"start_tick": t, "start_s": now - start, "start_wall": time.time(), "error": msg}
-                    if code == grpc.StatusCode.FAILED_PRECONDITION:
-                        self.hello = None  # unknown session: the server restarted; handshake at once
-                    else:
-                        retry_at, wait = now + wait, min(2 * wait, self.backoff_max)
-                    continue
-                if reply.superseded:
-                    log.superseded += 1
-                    continue
-                try:
-                    arr = decode(reply.chunk, "chunk", shape=(p, self.spec.action_dim))
-                except WireError as ex:
-                    log.errors.append((t, f"bad reply: {ex}"))
-                    continue
-                avail = (c["done"] or now) + self._injected(c["n"])
-                ready.append((avail, int(reply.tick), arr, int(reply.delay), avail - c["sent"], reply.compute_s))
-
-            # a handshake in flight after a restart
-            if handshake is not None and handshake.done():
-                try:
-                    self._accept(handshake.result())
-                except grpc.RpcError as ex:
-                    code, msg = _status(ex)
-                    log.errors.append((t, f"handshake: {msg}"))
-                    if code not in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
-                        raise Refused(f"the restarted server refused the robot: {msg}") from None
-                    retry_at, wait = now + wait, min(2 * wait, self.backoff_max)
-                handshake = None
-            if self.hello is None and handshake is None and now >= retry_at:
-                handshake = self.stub.Handshake.future(self._hello_request(), timeout=self.deadline,
-                                                       metadata=self.metadata, wait_for_ready=True)
-
-            # splice in the newest chunk that has arrived by this tick; discard late ones
-            arrived = sorted([r for r in ready if r[0] <= tick_time], key=lambda r: r[1])
-            ready = [r for r in ready if r[0] > tick_time]
-            for _, q_tick, arr, est, lat, comp in arrived:
-                if q_tick <= cur_offset or t - q_tick >= p:
-                    log.late += 1
-                    continue
-                d = t - q_tick
-                window.observe(d)
-                cur, cur_offset, cur_id = arr, q_tick, cur_id + 1
-                log.queries.append({"tick": q_tick, "used": t, "delay": d, "estimate": est, "latency_s": lat,
-                                    "compute_s": comp})
-                if outage is not None:
-                    outage.update(end_tick=t, end_wall=time.time(), recover_s=(now - start) - outage["start_s"])
-                    log.faults.append(outage)
-                    outage = None
-                wait = self.backoff0
-            # everything older than the executing chunk is moot
-            for c in [c for c in calls if c["tick"] <= cur_offset]:
+        estimator = DelayEstimator(**self.estimator_kw)
+        self.cq = ChunkQueue(self.chunk_size, self.horizon, estimator, adaptive=self.adaptive)
+        self.cq.start(chunk, prior=math.ceil(latency / self.dt))
+        log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive,
+                         "h": self.horizon}
+        log.queries.append(first_record(latency, compute_s=compute))
+        self._calls: list[dict] = []   # open calls, oldest first
+        self._ready: list[tuple] = []  # answered, not yet usable: (available_at, tick, chunk, latency, compute)
+        self._retry_at, self._wait = 0.0, self.backoff0
+        self._outage: dict | None = None
+        self._handshake = None
+        self._n_sent, self._last_sent = 1, 0.0
+        self._start = time.perf_counter()
+        try:
+            run_ticks(robot, steps, self.cq, self, self.dt, log, stop)
+        finally:
+            for c in self._calls:
                 c["future"].cancel()
-                calls.remove(c)
-
-            # query: on schedule once the last one is answered, or again when it is overdue
-            pending = len(calls) + len(ready)  # sent, not yet usable (in the server or "in the network")
-            overdue = pending and now - last_sent > self.retry_after
-            if (self.hello is not None and now >= retry_at and t >= next_query
-                    and (not pending or (overdue and pending < self.max_outstanding))):
-                if pending:
-                    log.retries += 1
-                    if outage is None:
-                        outage = {"start_tick": t, "start_s": now - start, "start_wall": time.time(),
-                                  "error": "no reply (server stalled?)"}
-                s = t - cur_offset
-                prefix, plen = held_prefix(cur, s)
-                est = min(window.estimate(), max(plen, 0)) if prefix is not None else 0
-                hz = min(max(s, 1), p)
-                req = self._request(t, robot.get_observation(), prefix, max(plen, 0), est, hz)
-                log.sent.append({"tick": t, "delay": est, "prefix_len": max(plen, 0), "horizon": hz,
-                                 "prefix": prefix})
-                calls.append(self._send(req, n_sent))
-                last_sent = calls[-1]["sent"]
-                n_sent += 1
-                if not pending:
-                    next_query = t + h
-
-            j = t - cur_offset
-            if j < p:
-                last = cur[j]
-            else:
-                log.starved += 1
-            robot.send_action(last)
-            log.actions.append(np.array(last))
-            log.chunk_ids.append(cur_id)
-        for c in calls:
-            c["future"].cancel()
-        if handshake is not None:
-            handshake.cancel()
-        if outage is not None:
-            outage.update(end_tick=None, end_wall=None, recover_s=None)
-            log.faults.append(outage)
+            if self._handshake is not None:
+                self._handshake.cancel()
+        if self._outage is not None:
+            self._outage.update(end_tick=None, end_wall=None, recover_s=None)
+            log.faults.append(self._outage)
+        held = np.asarray(log.starved_ticks, dtype=np.int64)
         for f in log.faults:
-            end = f["end_tick"] if f["end_tick"] is not None else int(steps)
-            f["ticks_held"] = sum(1 for k in range(f["start_tick"], end) if k - _offset_at(log, k) >= p)
+            end = f["end_tick"] if f["end_tick"] is not None else len(log.actions)
+            f["ticks_held"] = int(((held >= f["start_tick"]) & (held < end)).sum())
         return log
 
+    # ------------------------------------------------------------------------------ the link
+    def _fail(self, now: float, msg: str) -> None:
+        if self._outage is None:
+            self._outage = {"start_tick": self._t, "start_s": now - self._start, "start_wall": time.time(),
+                            "error": msg}
 
-def _offset_at(log: DeployLog, k: int) -> int:
-    """The query tick of the chunk executed at tick k."""
-    return log.queries[log.chunk_ids[k]]["tick"] if k < len(log.chunk_ids) else 0
+    def poll(self, t: int, tick_time: float) -> list:
+        """Collect finished calls and handshakes; the replies usable by ``tick_time``."""
+        log, p = self.log, self.cq.p  # (self.hello is None while the server is restarting)
+        now = self._now = time.perf_counter()
+        self._t = t
+        for c in [c for c in self._calls if c["future"].done()]:
+            self._calls.remove(c)
+            try:
+                reply = c["future"].result()
+            except grpc.RpcError as ex:
+                code, msg = _status(ex)
+                log.errors.append((t, msg))
+                self.cq.drop(c["tick"])
+                if code in (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.INVALID_ARGUMENT,
+                            grpc.StatusCode.PERMISSION_DENIED):
+                    raise Refused(f"the server refused a query: {msg}") from None
+                self._fail(now, msg)
+                if code == grpc.StatusCode.FAILED_PRECONDITION:
+                    self.hello = None  # unknown session: the server restarted; handshake at once
+                else:
+                    self._retry_at, self._wait = now + self._wait, min(2 * self._wait, self.backoff_max)
+                continue
+            except grpc.FutureCancelledError:
+                self.cq.drop(c["tick"])
+                continue
+            if reply.superseded:
+                log.superseded += 1
+                self.cq.drop(c["tick"])
+                continue
+            try:
+                arr = decode(reply.chunk, "chunk", shape=(p, self.spec.action_dim))
+            except WireError as ex:
+                log.errors.append((t, f"bad reply: {ex}"))
+                self.cq.drop(c["tick"])
+                continue
+            avail = (c["done"] or now) + self._injected(c["n"])
+            self._ready.append((avail, int(reply.tick), arr, avail - c["sent"], reply.compute_s))
+
+        # a handshake in flight after a restart
+        if self._handshake is not None and self._handshake.done():
+            try:
+                self._accept(self._handshake.result())
+            except grpc.RpcError as ex:
+                code, msg = _status(ex)
+                log.errors.append((t, f"handshake: {msg}"))
+                if code not in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+                    raise Refused(f"the restarted server refused the robot: {msg}") from None
+                self._retry_at, self._wait = now + self._wait, min(2 * self._wait, self.backoff_max)
+            self._handshake = None
+        if self.hello is None and self._handshake is None and now >= self._retry_at:
+            self._handshake = self.stub.Handshake.future(self._hello_request(), timeout=self.deadline,
+                                                         metadata=self.metadata, wait_for_ready=True)
+        usable = [r for r in self._ready if r[0] <= tick_time]
+        self._ready = [r for r in self._ready if r[0] > tick_time]
+        return [(tick, arr, {"latency_s": lat, "compute_s": comp}) for _, tick, arr, lat, comp in usable]
+
+    def can_send(self, t: int, cq: ChunkQueue) -> bool:
+        """On schedule once the last query is answered, or again when it is overdue."""
+        now, pending = self._now, cq.pending  # sent, not yet usable (in the server or "in the network")
+        overdue = pending and now - self._last_sent > self.retry_after
+        ok = (self.hello is not None and now >= self._retry_at
+              and (not pending or (overdue and pending < self.max_outstanding)))
+        if ok and pending:
+            self.log.retries += 1
+            self._fail(now, "no reply (server stalled?)")
+        return ok
+
+    def send(self, q, obs: dict) -> None:
+        req = self._request(q.tick, obs, q.prefix, q.prefix_len, q.estimate, q.horizon)
+        self.log.sent.append({"tick": q.tick, "delay": q.estimate, "prefix_len": q.prefix_len, "horizon": q.horizon,
+                              "prefix": q.prefix})
+        self._calls.append(self._send(req, self._n_sent))
+        self._last_sent = self._calls[-1]["sent"]
+        self._n_sent += 1
+
+    def spliced(self, t: int, record: dict) -> None:
+        if self._outage is not None:
+            self._outage.update(end_tick=t, end_wall=time.time(),
+                                recover_s=(self._now - self._start) - self._outage["start_s"])
+            self.log.faults.append(self._outage)
+            self._outage = None
+        self._wait = self.backoff0
+        for c in [c for c in self._calls if c["tick"] <= self.cq.cur_tick]:  # older than the executing chunk
+            c["future"].cancel()
+            self._calls.remove(c)

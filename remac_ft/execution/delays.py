@@ -15,17 +15,20 @@ the maximum over a recent window. The models here:
   delays of earlier queries, and the nominal d while nothing has been measured yet.
 
 The estimate never exceeds P - h: that is the longest prefix a query can carry.
+
+``replay`` (a recorded trace of real delays, beyond d <= min(h, P - h)) is not one of these
+per-query models: it runs on ``execution.schedule.ChunkQueue``, the state machine of the
+real-time loops (``execution.executor.run_episodes(trace=...)``).
 """
 
 from __future__ import annotations
-
-from collections import deque
 
 import numpy as np
 
 # one definition of the valid (d, h) pairs and the model names, shared with config checks
 from remac_ft.config.loader import DELAY_MODELS, ConfigError, valid_horizons  # noqa: F401
 from remac_ft.config.loader import check_async_pair as check_pair
+from remac_ft.execution.estimate import WindowMax  # noqa: F401  (RTC's rule, one definition)
 
 SPIKE_PROB = 0.1
 
@@ -39,29 +42,14 @@ def pair_error(delay: int, horizon: int, chunk_size: int) -> str | None:
     return None
 
 
-class WindowMax:
-    """Delay estimate = max of the last ``window`` measured delays (RTC's real-robot rule)."""
-
-    def __init__(self, window: int = 5, initial: int = 0):
-        if window < 1:
-            raise ValueError(f"window must be >= 1, got {window}")
-        self.history: deque[int] = deque(maxlen=int(window))
-        self.initial = int(initial)
-
-    def estimate(self) -> int:
-        return max(self.history) if self.history else self.initial
-
-    def observe(self, measured: int) -> None:
-        self.history.append(int(measured))
-
-
 class DelayModel:
     """One episode's sequence of (true delay, estimate), one pair per query after the first."""
 
     def __init__(self, kind: str, delay: int, chunk_size: int, horizon: int,
                  rng: np.random.Generator, window: int = 5):
-        if kind not in DELAY_MODELS:
-            raise ValueError(f"unknown delay_model {kind!r}; valid: {', '.join(DELAY_MODELS)}")
+        if kind not in DELAY_MODELS or kind == "replay":
+            raise ValueError(f"unknown per-query delay_model {kind!r}; valid: "
+                             f"{', '.join(m for m in DELAY_MODELS if m != 'replay')} (replay runs from a trace)")
         check_pair(delay, horizon, chunk_size)
         self.kind = kind
         self.d = int(delay)

@@ -1,20 +1,22 @@
 """Real-time execution: the policy on wall-clock time beside a fixed-rate control loop.
 
 The simulated executor counts delays in steps; here they come from measured latency.
-The control loop ticks every ``dt`` seconds (the task's 0.02 s) and sends one action per
-tick; the policy runs in a background thread. Every h ticks (when no query is in flight)
-the loop sends the current observation, the prefix (the current chunk's remaining
-actions) and the delay estimate; the chunk is used from the first tick whose scheduled
-time is at or after its completion, at entry (that tick - query tick). That count of
-ticks served by the old chunk is the measured delay d; the estimate given to the next
-query is the max of the last ``window`` measured delays (RTC's rule; the first chunk's
-latency seeds the window). Note d here is the number of ticks the old chunk covered,
-i.e. ceil(latency / dt) on a loop that is on schedule: the action for the query tick
-itself must come from the old chunk.
+``run_ticks`` is THE wall-clock loop, used by the in-process ``RealtimeRunner`` (policy in
+a background thread) and by the networked ``deploy.client.RobotClient`` (policy over
+gRPC): it ticks every ``dt`` seconds (``execution.clock.TickClock``), splices in the
+replies its link says are usable by the tick's scheduled time, sends a query when
+``execution.schedule.ChunkQueue`` says one is due and the link may send, and commands one
+action. The queue holds every rule (prefix, delay estimate, splice entry, adaptive
+schedule, starvation); a link is only a transport: ``poll(t, tick_time)`` -> usable replies
+``(query tick, chunk, info)``, ``can_send(t, queue)``, ``send(query, obs)``,
+``spliced(t, record)``.
 
-``injected_latency`` (seconds) is added to every inference, to emulate a slower model or
-a network hop (e.g. 0.075, 0.150). If a chunk runs out before the next arrives, the last
-action is held and the tick is counted as ``starved``; ticks started late are ``overruns``.
+A chunk counts as arrived for tick t when it is done by tick t's *scheduled* time; the
+measured delay d is the number of ticks from the query to that tick (the action of the
+query tick itself comes from the old chunk, so d = ceil(latency / dt) on a loop that keeps
+its schedule). ``injected_latency`` (seconds) is added to every inference, to emulate a
+slower model or a network hop (e.g. 0.075, 0.150). Ticks started more than a period late
+are ``overruns``; ticks on which the chunk had run out (last action held) are ``starved``.
 
 The robot side is an interface (``get_observation()``, ``send_action(a)``); ``SimRobot``
 puts an ``AlohaEnv`` behind it (the sim steps once per tick, so it waits on the clock),
@@ -34,7 +36,8 @@ import numpy as np
 
 from remac_ft.envs.aloha import AlohaEnv, state_vector
 from remac_ft.execution.clock import TickClock
-from remac_ft.execution.delays import WindowMax
+from remac_ft.execution.estimate import DelayEstimator
+from remac_ft.execution.schedule import ChunkQueue, Query
 from remac_ft.execution.strategies import Strategy
 
 
@@ -71,30 +74,110 @@ class SimRobot:
 class RealtimeLog:
     actions: list = field(default_factory=list)
     chunk_ids: list = field(default_factory=list)
-    # per chunk: query tick, tick it was first used, measured delay (ticks), estimate given, latency (s)
+    # per chunk used: query tick, tick first used, measured delay d (ticks), splice entry,
+    # estimate sent, the estimator's value before the consumption bound, prefix length,
+    # underestimate (d > that value), latency (s) -- the delay trace `eval delay_model=replay` reads
     queries: list = field(default_factory=list)
     overruns: int = 0
     starved: int = 0
+    starved_ticks: list = field(default_factory=list)
+    late: int = 0  # replies discarded: for a query older than the executing chunk
+    underestimates: int = 0
+    estimator: dict = field(default_factory=dict)  # the estimator's settings and prior (for replay)
 
     @property
     def measured_delays(self) -> list[int]:
         return [q["delay"] for q in self.queries[1:]]
 
+    def trace(self) -> list[dict]:
+        """The per-query records without arrays (JSON-ready)."""
+        return [{k: v for k, v in q.items() if not isinstance(v, np.ndarray)} for q in self.queries]
 
-def held_prefix(chunk: np.ndarray, s: int) -> tuple[np.ndarray | None, int]:
-    """The prefix a query sent s entries into the executing ``chunk`` carries: its P - s
-    remaining actions, zero-padded to (P, A), and that length (``None`` and <= 0 when the
-    chunk has run out)."""
-    plen = len(chunk) - s
-    if plen <= 0:
-        return None, plen
-    prefix = np.zeros_like(chunk)
-    prefix[:plen] = chunk[s:]
-    return prefix, plen
+
+def first_record(latency_s: float, **extra) -> dict:
+    """The log record of the episode's first chunk (no delay: it is computed before the clock)."""
+    return {"tick": 0, "used": 0, "delay": 0, "entry": 0, "estimate": 0, "estimate_raw": 0, "prefix_len": 0,
+            "underestimate": False, "latency_s": float(latency_s), **extra}
+
+
+class Link(Protocol):
+    def poll(self, t: int, tick_time: float) -> list[tuple[int, np.ndarray, dict]]:
+        """Replies usable at tick t (done by ``tick_time``): (query tick, chunk, info for the log)."""
+
+    def can_send(self, t: int, queue: ChunkQueue) -> bool:
+        """Whether a due query may go out now."""
+
+    def send(self, query: Query, obs: dict) -> None:
+        ...
+
+    def spliced(self, t: int, record: dict) -> None:
+        ...
+
+
+def run_ticks(robot: Robot, steps: int, queue: ChunkQueue, link: Link, dt: float, log: RealtimeLog,
+              stop: threading.Event | None = None) -> RealtimeLog:
+    """The wall-clock loop: ``queue.start(...)`` must have been given the first chunk."""
+    clock = TickClock(dt)
+    clock.start()
+    try:
+        for t in range(int(steps)):
+            if stop is not None and stop.is_set():
+                break
+            tick_time, overrun = clock.wait(t)
+            log.overruns += overrun
+            for q_tick, chunk, info in sorted(link.poll(t, tick_time), key=lambda r: r[0]):
+                rec = queue.arrive(t, q_tick, chunk)
+                if rec is None:
+                    log.late += 1
+                    continue
+                rec.update(info)
+                log.queries.append(rec)
+                link.spliced(t, rec)
+            if queue.scheduled(t) and link.can_send(t, queue):
+                link.send(queue.query(t), robot.get_observation())
+            action, cid, _ = queue.action(t)
+            robot.send_action(action)
+            log.actions.append(np.array(action))
+            log.chunk_ids.append(cid)
+    finally:
+        log.starved, log.starved_ticks = queue.starved, queue.starved_ticks
+        log.underestimates = queue.underestimates
+    return log
+
+
+class _ThreadLink:
+    """The policy in a background thread of this process."""
+
+    def __init__(self, requests: queue.Queue, results: queue.Queue):
+        self.requests, self.results = requests, results
+        self.waiting: list[tuple] = []
+
+    def poll(self, t, tick_time):
+        while True:
+            try:
+                item = self.results.get_nowait()
+            except queue.Empty:
+                break
+            if isinstance(item, BaseException):
+                raise RuntimeError(f"policy inference failed: {item!r}") from item
+            self.waiting.append(item)
+        ready = [w for w in self.waiting if w[3] <= tick_time]
+        self.waiting = [w for w in self.waiting if w[3] > tick_time]
+        return [(tick, chunk, {"latency_s": latency}) for tick, chunk, latency, _ in ready]
+
+    def can_send(self, t, q):
+        return not q.pending
+
+    def send(self, query, obs):
+        self.requests.put((query.tick, obs, query.prefix, query.estimate, query.horizon))
+
+    def spliced(self, t, record):
+        pass
 
 
 class RealtimeRunner:
-    def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 5,
+    def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 20,
+                 quantile: float = 0.95, cold_start: int = 1, adaptive: bool = True,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
@@ -103,8 +186,8 @@ class RealtimeRunner:
             raise ValueError(f"horizon must be in [1, P={strategy.chunk_size}], got {horizon}")
         self.robot, self.strategy, self.h = robot, strategy, int(horizon)
         self.dt, self.injected, self.timeout = float(dt), float(injected_latency), float(timeout_s)
-        self.window_size, self.seed = int(window), int(seed)
-        self.window = WindowMax(self.window_size)
+        self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start)}
+        self.adaptive, self.seed = bool(adaptive), int(seed)
 
     def _infer(self, requests: queue.Queue, results: queue.Queue) -> None:
         while True:
@@ -123,65 +206,29 @@ class RealtimeRunner:
                 results.put(ex)
                 continue
             done = time.perf_counter()
-            results.put((tick, chunk, est, done - t0, done))
-
-    def _get(self, results: queue.Queue):
-        try:
-            item = results.get(timeout=self.timeout)
-        except queue.Empty:
-            raise RuntimeError(f"the policy gave no chunk within {self.timeout} s") from None
-        if isinstance(item, BaseException):
-            raise RuntimeError(f"policy inference failed: {item!r}") from item
-        return item
+            results.put((tick, chunk, done - t0, done))
 
     def run(self, steps: int) -> RealtimeLog:
-        p, h, dt = self.strategy.chunk_size, self.h, self.dt
         log = RealtimeLog()
-        self.window = WindowMax(self.window_size)
         requests, results = queue.Queue(), queue.Queue()
         worker = threading.Thread(target=self._infer, args=(requests, results), daemon=True, name="policy")
         worker.start()
         self.strategy.reset(self.seed)
         try:
-            requests.put((0, self.robot.get_observation(), None, 0, h))
-            _, actions, _, latency, _ = self._get(results)
-            self.window.observe(math.ceil(latency / dt))
-            log.queries.append({"tick": 0, "used": 0, "delay": 0, "estimate": 0, "latency_s": latency})
-            cur, cur_offset, cur_id = actions, 0, 0
-            in_flight, ready, next_query, last = False, None, h, actions[0]
-            clock = TickClock(dt)
-            clock.start()
-            for t in range(int(steps)):
-                tick_time, overrun = clock.wait(t)
-                log.overruns += overrun
-                if in_flight and ready is None:
-                    try:
-                        ready = results.get_nowait()
-                    except queue.Empty:
-                        pass
-                    if isinstance(ready, BaseException):
-                        raise RuntimeError(f"policy inference failed: {ready!r}") from ready
-                if ready is not None and ready[4] <= tick_time:
-                    q_tick, chunk, est, latency, _ = ready
-                    d = t - q_tick
-                    self.window.observe(d)
-                    cur, cur_offset, cur_id = chunk, q_tick, cur_id + 1
-                    log.queries.append({"tick": q_tick, "used": t, "delay": d, "estimate": est, "latency_s": latency})
-                    in_flight, ready = False, None
-                if not in_flight and t >= next_query:
-                    s = t - cur_offset
-                    prefix, plen = held_prefix(cur, s)
-                    est = min(self.window.estimate(), max(plen, 0))
-                    requests.put((t, self.robot.get_observation(), prefix, est, min(max(s, 1), p)))
-                    in_flight, next_query = True, t + h
-                j = t - cur_offset
-                if j < p:
-                    last = cur[j]
-                else:
-                    log.starved += 1
-                self.robot.send_action(last)
-                log.actions.append(np.array(last))
-                log.chunk_ids.append(cur_id)
+            requests.put((0, self.robot.get_observation(), None, 0, self.h))
+            try:
+                item = results.get(timeout=self.timeout)
+            except queue.Empty:
+                raise RuntimeError(f"the policy gave no chunk within {self.timeout} s") from None
+            if isinstance(item, BaseException):
+                raise RuntimeError(f"policy inference failed: {item!r}") from item
+            _, actions, latency, _ = item
+            estimator = DelayEstimator(**self.estimator_kw)
+            cq = ChunkQueue(self.strategy.chunk_size, self.h, estimator, adaptive=self.adaptive)
+            cq.start(actions, prior=math.ceil(latency / self.dt))
+            log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive, "h": self.h}
+            log.queries.append(first_record(latency))
+            run_ticks(self.robot, steps, cq, _ThreadLink(requests, results), self.dt, log)
         finally:
             requests.put(None)
             worker.join(timeout=self.timeout)

@@ -1,0 +1,149 @@
+"""The robot's chunk queue, tick by tick: what to execute, when to query, where to splice.
+
+One state machine, with no clock and no transport in it, so that the wall-clock loop (the
+in-process ``RealtimeRunner`` and the networked ``RobotClient``, both through
+``execution.realtime.run_ticks``) and the simulator replaying a recorded delay trace
+(``execution.executor.run_episodes(trace=...)``) follow the same rules:
+
+* **Execute.** Tick t executes entry t - offset of the current chunk (offset = the tick its
+  entry 0 is for). Past its last entry the chunk has run out: the last action is held and
+  the tick is counted ``starved`` (the fallback, never the plan).
+* **Query.** A query carries the prefix (the chunk's remaining entries, padded to P rows
+  with the last real action: what the robot will actually command while it waits), its
+  real length, and the delay estimate under the consumption bound
+  (``DelayEstimator.bounded``): never more than the remaining entries.
+* **Splice.** A reply for the query at tick q used first at tick t has the measured delay
+  d = t - q (what the estimator learns). It is spliced at entry min(d, prefix_len): the
+  actions the robot actually executed from the prefix since the observation. While the
+  robot did not starve that is d (time-aligned, RTC's protocol); when it ran out it held,
+  and the new chunk continues from the entry after the last one it executed. A reply for
+  a query older than the executing chunk is *late* (discarded).
+* **Schedule (never run out).** After a splice the next query is due at
+  offset + h_eff, h_eff = clip(P - d_hat, 1, h), d_hat the estimate after the splice: its
+  reply is due by tick offset + P, when the chunk runs out. Under a fixed delay d <= P - h
+  this is the protocol's every-h schedule. With one query in flight at a time the next
+  query cannot go out before the reply to the last one, so a trace stays starvation-free
+  while consecutive delays satisfy d_k + d_{k+1} <= P (every trace with d <= P / 2) and the
+  estimate does not under-estimate; beyond, the robot starves and the ticks are counted.
+  ``adaptive=False`` keeps the fixed every-h schedule (the old behaviour).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from remac_ft.execution.estimate import DelayEstimator
+
+
+@dataclass
+class Query:
+    tick: int
+    prefix: np.ndarray | None  # (P, A) raw units; None once the chunk has run out
+    prefix_len: int  # real rows of the prefix (the chunk's remaining entries), >= 0
+    estimate: int  # the delay the policy is told (consumption-bounded)
+    estimate_raw: int  # the estimator's value before the bound
+    horizon: int  # the strategy's horizon argument: it holds at most P - horizon prefix rows
+    retry: bool = False  # sent while an earlier query was still unanswered
+
+
+def held_prefix(chunk: np.ndarray, s: int) -> tuple[np.ndarray | None, int]:
+    """The prefix of a query sent s entries into the executing ``chunk``: its P - s remaining
+    actions, padded to (P, A) with the last real action (the action the robot holds if the
+    chunk runs out), and that real length (``None`` and <= 0 when the chunk has run out)."""
+    plen = len(chunk) - s
+    if plen <= 0:
+        return None, plen
+    prefix = np.empty_like(chunk)
+    prefix[:plen] = chunk[s:]
+    prefix[plen:] = chunk[-1]
+    return prefix, plen
+
+
+class ChunkQueue:
+    def __init__(self, chunk_size: int, horizon: int, estimator: DelayEstimator | None = None, *,
+                 adaptive: bool = True):
+        if not 1 <= int(horizon) <= int(chunk_size):
+            raise ValueError(f"horizon must be in [1, P={chunk_size}], got {horizon}")
+        self.p, self.h = int(chunk_size), int(horizon)
+        self.estimator = estimator if estimator is not None else DelayEstimator()
+        self.adaptive = bool(adaptive)
+        self.in_flight: dict[int, Query] = {}
+        self.cur: np.ndarray | None = None
+        self.cur_tick = self.offset = self.cur_id = 0
+        self.next_query = 0
+        self.last: np.ndarray | None = None
+        self.starved = self.underestimates = 0
+        self.starved_ticks: list[int] = []
+
+    # ------------------------------------------------------------------ state
+    def start(self, chunk: np.ndarray, prior: int | None = None) -> None:
+        """The episode's first chunk, for tick 0 (computed before the clock runs); ``prior``
+        is the estimate used before any delay was measured (the first chunk's latency in ticks)."""
+        if prior is not None:
+            self.estimator.prior = int(prior)
+        self.cur, self.cur_tick, self.offset, self.cur_id = np.asarray(chunk), 0, 0, 0
+        self.last = self.cur[0]
+        self.next_query = self.effective_horizon()
+
+    def effective_horizon(self) -> int:
+        if not self.adaptive:
+            return self.h
+        return int(np.clip(self.p - self.estimator.estimate(), 1, self.h))
+
+    @property
+    def pending(self) -> int:
+        return len(self.in_flight)
+
+    def scheduled(self, t: int) -> bool:
+        """Whether a query is due at tick t on the schedule (the transport decides whether
+        one may go out while another is unanswered)."""
+        return t >= self.next_query
+
+    # ------------------------------------------------------------------ the three events
+    def query(self, t: int) -> Query:
+        s = t - self.offset
+        prefix, plen = held_prefix(self.cur, s)
+        raw = self.estimator.estimate()
+        if prefix is None:
+            q = Query(t, None, 0, 0, raw, self.p, bool(self.in_flight))
+        else:
+            horizon = min(max(s, 1), self.p)
+            est = min(self.estimator.bounded(plen), self.p - horizon)
+            q = Query(t, prefix, plen, est, raw, horizon, bool(self.in_flight))
+        self.in_flight[t] = q
+        return q
+
+    def drop(self, q_tick: int) -> None:
+        """A query that will not be answered (failed, superseded)."""
+        self.in_flight.pop(int(q_tick), None)
+
+    def arrive(self, t: int, q_tick: int, chunk: np.ndarray) -> dict | None:
+        """Splice the reply to the query at ``q_tick`` in at tick t; returns its record, or
+        None for a late reply (discarded)."""
+        q = self.in_flight.pop(int(q_tick), None)
+        if q is None or q_tick <= self.cur_tick:
+            return None
+        d = int(t - q_tick)
+        entry = min(d, q.prefix_len)
+        self.cur, self.cur_tick, self.offset, self.cur_id = np.asarray(chunk), int(q_tick), t - entry, self.cur_id + 1
+        for k in [k for k in self.in_flight if k < q_tick]:  # older questions are moot now
+            del self.in_flight[k]
+        self.estimator.observe(d)
+        under = d > q.estimate_raw
+        self.underestimates += under
+        self.next_query = self.offset + self.effective_horizon()
+        return {"tick": int(q_tick), "used": int(t), "delay": d, "entry": int(entry), "estimate": q.estimate,
+                "estimate_raw": q.estimate_raw, "prefix_len": q.prefix_len, "underestimate": bool(under)}
+
+    def action(self, t: int) -> tuple[np.ndarray, int, bool]:
+        """(the action for tick t, the chunk it comes from, starved)."""
+        j = t - self.offset
+        starved = j >= self.p
+        if starved:
+            self.starved += 1
+            self.starved_ticks.append(int(t))
+        else:
+            self.last = self.cur[j]
+        return self.last, self.cur_id, starved
