@@ -94,7 +94,7 @@ def _status(ex: BaseException) -> tuple[grpc.StatusCode | None, str]:
 class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 20, quantile: float = 0.95, cold_start: int = 1,
-                 adaptive: bool = True,
+                 adaptive: bool = True, margin: int = 1,
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
                  connect_timeout_s: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
@@ -104,7 +104,7 @@ class RobotClient:
         self.metadata = ((TOKEN_KEY, token),) if token else ()
         self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start)}
         DelayEstimator(**self.estimator_kw)  # bad settings fail here, before any connection
-        self.adaptive = bool(adaptive)
+        self.adaptive, self.margin = bool(adaptive), int(margin)
         self.injected = injected_latency
         self.retry_after, self.deadline = float(retry_after_s), float(deadline_s)
         self.backoff0, self.backoff_max = float(backoff[0]), float(backoff[1])
@@ -240,9 +240,9 @@ class RobotClient:
         log = self.log = DeployLog()
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
         estimator = DelayEstimator(**self.estimator_kw)
-        self.cq = ChunkQueue(self.chunk_size, self.horizon, estimator, adaptive=self.adaptive)
+        self.cq = ChunkQueue(self.chunk_size, self.horizon, estimator, adaptive=self.adaptive, margin=self.margin)
         self.cq.start(chunk, prior=math.ceil(latency / self.dt))
-        log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive,
+        log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive, "margin": self.margin,
                          "h": self.horizon}
         log.queries.append(first_record(latency, compute_s=compute))
         self._calls: list[dict] = []   # open calls, oldest first

@@ -11,6 +11,9 @@ drifts above what the window saw. ``DelayEstimator`` is:
 * with the first ``cold_start`` measurements kept out of the window (they only stand in as
   the estimate until a real one exists), and the ``prior`` (the first chunk's latency in
   ticks, say) used before anything was measured at all;
+* ``upper()`` is the conservative value the *schedule* uses (the max of the last ``window``
+  measurements, cold start included: querying early costs a policy call, querying late
+  starves the robot);
 * ``bounded(remaining)`` applies the consumption bound: a query is never told a delay
   longer than the actions the robot can actually execute from its prefix before the reply
   (the chunk's remaining entries), since rows past them are never executed from the prefix.
@@ -40,6 +43,7 @@ class DelayEstimator:
         self.window, self.quantile, self.cold_start = int(window), float(quantile), int(cold_start)
         self.prior = int(prior)
         self.history: deque[int] = deque(maxlen=self.window)
+        self.recent: deque[int] = deque(maxlen=self.window)  # cold start included (for upper())
         self.seen = 0  # measurements so far, cold start included
         self.latest: int | None = None
 
@@ -57,8 +61,13 @@ class DelayEstimator:
             raise ValueError(f"a measured delay cannot be negative, got {measured}")
         self.seen += 1
         self.latest = measured
+        self.recent.append(measured)
         if self.seen > self.cold_start:
             self.history.append(measured)
+
+    def upper(self) -> int:
+        """A conservative delay for scheduling: max(estimate, the last ``window`` measurements)."""
+        return max(self.estimate(), max(self.recent) if self.recent else self.prior)
 
     def bounded(self, remaining: int) -> int:
         """The estimate under the consumption bound: at most ``remaining`` actions."""

@@ -20,6 +20,14 @@ Perturbations (off by default): Gaussian noise on every executed action (the met
 the commanded action), and an object displacement applied just before the step it was
 drawn for (o_{s+1} is the first observation that shows it).
 
+``trace`` (``delay_model="replay"``): the true delay of every query comes from a recorded
+trace (``execution.traces``), with no d <= min(h, P - h) limit, and each episode runs on
+``execution.schedule.ChunkQueue``, the rules of the real-time loops: estimate from
+``DelayEstimator`` (the trace's settings), adaptive schedule, one query in flight, a chunk
+that runs out holds the last action (counted ``starved``) and the reply is spliced at the
+arrival tick at entry min(d, actions executed). On a constant trace with d <= min(h, P - h)
+it is the fixed protocol above, step for step.
+
 All episodes of a batch step together; at every step the episodes that are due for a
 query (all of them under a fixed delay; a subset under ``sync`` with a jittering delay)
 are answered by ONE ``strategy.propose`` call. Randomness is per episode, seeded by the
@@ -35,7 +43,10 @@ import numpy as np
 
 from remac_ft.envs.aloha import SUCCESS_REWARD
 from remac_ft.execution.delays import DelayModel, check_pair
+from remac_ft.execution.estimate import DelayEstimator
+from remac_ft.execution.schedule import ChunkQueue
 from remac_ft.execution.strategies import Strategy
+from remac_ft.execution.traces import Trace, TraceEpisode
 
 # independent random streams of one episode
 _DELAY, _NOISE, _DISPLACE = 0, 1, 2
@@ -60,17 +71,27 @@ class EpisodeLog:
     queries: list = field(default_factory=list)  # (t, true delay, estimate) per query
     displacement: dict | None = None
     success: bool = False
+    starved: int = 0  # replay: ticks on which the chunk had run out (last action held)
+    underestimates: int = 0  # replay: queries whose true delay exceeded the estimator's value
 
 
 class _Track:
     """Per-episode executor state."""
 
-    def __init__(self, seed: int, delays: DelayModel):
+    def __init__(self, seed: int, delays: DelayModel | None, replay: TraceEpisode | None = None):
         self.chunks: list[Chunk] = []
         self.next_query = 0
         self.last: np.ndarray | None = None
         self.delays = delays
         self.log = EpisodeLog(seed)
+        self.replay = replay  # replay: the episode's recorded delays, and its queue
+        self.cq: ChunkQueue | None = None
+        self.arrivals: list[tuple[int, int, np.ndarray]] = []  # (tick usable, query tick, chunk)
+
+    def splice(self, t: int) -> None:
+        for item in sorted((a for a in self.arrivals if a[0] <= t), key=lambda a: (a[0], a[1])):
+            self.cq.arrive(t, item[1], item[2])
+        self.arrivals = [a for a in self.arrivals if a[0] > t]
 
     def prefix(self, t: int, chunk_size: int) -> np.ndarray:
         prev = self.chunks[-1]
@@ -112,16 +133,29 @@ def run_episodes(
     displace_max: float = 0.05,
     stop_on_success: bool = False,
     policy_seed: int | None = None,
+    trace: Trace | None = None,
 ) -> list[EpisodeLog]:
     """Run ``len(seeds)`` episodes in lockstep on ``env`` (a ``VectorAlohaEnv`` or anything
-    with its reset/step/displace) and return one ``EpisodeLog`` each."""
+    with its reset/step/displace) and return one ``EpisodeLog`` each. ``trace`` (with
+    ``delay_model="replay"``): the delays of a recorded trace (``delay`` is then unused)."""
     p, h = strategy.chunk_size, int(horizon)
-    check_pair(delay, h, p)
     n = len(seeds)
-    tracks = [
-        _Track(s, DelayModel(delay_model, delay, p, h, np.random.default_rng([s, _DELAY]), window))
-        for s in seeds
-    ]
+    replay = delay_model == "replay"
+    if replay:
+        if trace is None:
+            raise ValueError("delay_model=replay needs a trace (eval.trace=FILE: a `remac-ft robot out=` file)")
+        if strategy.schedule != "async" or strategy.ensemble:
+            raise ValueError(f"delay_model=replay runs latest-chunk async strategies (the real-time loop's); "
+                             f"{strategy.name!r} is not one")
+        if not 1 <= h <= p:
+            raise ValueError(f"horizon must be in [1, P={p}], got {h}")
+        tracks = [_Track(s, None, trace.for_episode(s, i)) for i, s in enumerate(seeds)]
+    else:
+        check_pair(delay, h, p)
+        tracks = [
+            _Track(s, DelayModel(delay_model, delay, p, h, np.random.default_rng([s, _DELAY]), window))
+            for s in seeds
+        ]
     noise_rngs = [np.random.default_rng([s, _NOISE]) for s in seeds]
     for tr, s in zip(tracks, seeds):
         rng = np.random.default_rng([s, _DISPLACE])
@@ -136,13 +170,17 @@ def run_episodes(
     obs = env.reset(list(seeds))
     active = np.ones(n, dtype=bool)
     for t in range(int(episode_len)):
-        due = [i for i in range(n) if active[i] and tracks[i].next_query == t]
-        if due:
-            _query(strategy, tracks, due, obs, t, h, p)
-        actions = np.zeros((n, tracks[0].chunks[-1].actions.shape[-1]))
+        if replay:
+            _replay_queries(strategy, tracks, active, obs, t, h, p, trace.estimator)
+        else:
+            due = [i for i in range(n) if active[i] and tracks[i].next_query == t]
+            if due:
+                _query(strategy, tracks, due, obs, t, h, p)
+        dim = (tracks[0].cq.cur if replay else tracks[0].chunks[-1].actions).shape[-1]
+        actions = np.zeros((n, dim))
         for i in np.flatnonzero(active):
             tr = tracks[i]
-            a, cid = _action(tr, t, strategy, h, p)
+            a, cid = tr.cq.action(t)[:2] if replay else _action(tr, t, strategy, h, p)
             tr.last = a
             tr.log.actions.append(np.array(a, dtype=np.float32))
             tr.log.chunk_ids.append(cid)
@@ -164,7 +202,46 @@ def run_episodes(
             active &= ~np.asarray(ended, dtype=bool)
         if not active.any():
             break
+    for tr in tracks:
+        if tr.cq is not None:
+            tr.log.starved, tr.log.underestimates = tr.cq.starved, tr.cq.underestimates
     return [tr.log for tr in tracks]
+
+
+def _replay_queries(strategy: Strategy, tracks: list[_Track], active, obs: dict, t: int, h: int, p: int,
+                    settings: dict) -> None:
+    """One tick of the replayed real-time loop: splice what arrives, send the due queries
+    (one policy call per distinct prefix length), splice zero-delay replies."""
+    live = [i for i in np.flatnonzero(active)]
+    if t == 0:  # the first chunk of every episode, no prefix, before the clock
+        chunks = np.asarray(strategy.propose(_rows(obs, live), None, np.zeros(len(live), dtype=np.int64), h))
+        kw = {k: settings[k] for k in ("window", "quantile", "cold_start") if k in settings}
+        for row, i in enumerate(live):
+            tr = tracks[i]
+            tr.cq = ChunkQueue(p, h, DelayEstimator(**kw), adaptive=bool(settings.get("adaptive", True)),
+                               margin=int(settings.get("margin", 1)))
+            tr.cq.start(chunks[row], prior=tr.replay.prior)
+            tr.log.queries.append((0, 0, 0))
+    for i in live:
+        tracks[i].splice(t)
+    due = [i for i in live if tracks[i].cq.scheduled(t) and not tracks[i].cq.pending]
+    queries = {i: tracks[i].cq.query(t) for i in due}
+    for key in sorted({(queries[i].prefix is None, queries[i].horizon) for i in due}):
+        sel = [i for i in due if (queries[i].prefix is None, queries[i].horizon) == key]
+        prefix = None if key[0] else np.stack([queries[i].prefix for i in sel])
+        est = np.array([queries[i].estimate for i in sel], dtype=np.int64)
+        chunks = np.asarray(strategy.propose(_rows(obs, sel), prefix, est, key[1]))
+        for row, i in enumerate(sel):
+            tr = tracks[i]
+            d = tr.replay.delay(len(tr.log.queries) - 1)
+            tr.arrivals.append((t + d, t, chunks[row]))
+            tr.log.queries.append((t, int(d), int(queries[i].estimate)))
+    for i in due:
+        tracks[i].splice(t)
+
+
+def _rows(obs: dict, idx) -> dict:
+    return {k: np.asarray(v)[idx] for k, v in obs.items()}
 
 
 def _query(strategy: Strategy, tracks: list[_Track], due: list[int], obs: dict, t: int, h: int, p: int) -> None:

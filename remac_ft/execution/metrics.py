@@ -72,6 +72,9 @@ def episode_metrics(log) -> dict:
         "delays_true": queries[1:, 1].tolist(),
         "delays_est": queries[1:, 2].tolist(),
         "displacement": log.displacement,
+        # delay_model=replay: ticks the chunk had run out, queries whose delay beat the estimator
+        "starved": int(getattr(log, "starved", 0)),
+        "underestimates": int(getattr(log, "underestimates", 0)),
     }
 
 
@@ -98,6 +101,9 @@ def aggregate(episodes: list[dict]) -> dict:
         "jerk": _mean(e["jerk"] for e in episodes),
         "mean_true_delay": _mean(true),
         "mean_est_delay": _mean(est),
+        "starved": int(sum(e.get("starved", 0) for e in episodes)),
+        "underestimates": int(sum(e.get("underestimates", 0) for e in episodes)),
+        "queries": len(true),
     }
 
 

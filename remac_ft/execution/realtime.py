@@ -177,7 +177,7 @@ class _ThreadLink:
 
 class RealtimeRunner:
     def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 20,
-                 quantile: float = 0.95, cold_start: int = 1, adaptive: bool = True,
+                 quantile: float = 0.95, cold_start: int = 1, adaptive: bool = True, margin: int = 1,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
@@ -187,7 +187,7 @@ class RealtimeRunner:
         self.robot, self.strategy, self.h = robot, strategy, int(horizon)
         self.dt, self.injected, self.timeout = float(dt), float(injected_latency), float(timeout_s)
         self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start)}
-        self.adaptive, self.seed = bool(adaptive), int(seed)
+        self.adaptive, self.margin, self.seed = bool(adaptive), int(margin), int(seed)
 
     def _infer(self, requests: queue.Queue, results: queue.Queue) -> None:
         while True:
@@ -224,9 +224,9 @@ class RealtimeRunner:
                 raise RuntimeError(f"policy inference failed: {item!r}") from item
             _, actions, latency, _ = item
             estimator = DelayEstimator(**self.estimator_kw)
-            cq = ChunkQueue(self.strategy.chunk_size, self.h, estimator, adaptive=self.adaptive)
+            cq = ChunkQueue(self.strategy.chunk_size, self.h, estimator, adaptive=self.adaptive, margin=self.margin)
             cq.start(actions, prior=math.ceil(latency / self.dt))
-            log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive, "h": self.h}
+            log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive, "margin": self.margin, "h": self.h}
             log.queries.append(first_record(latency))
             run_ticks(self.robot, steps, cq, _ThreadLink(requests, results), self.dt, log)
         finally:

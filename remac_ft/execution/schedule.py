@@ -19,13 +19,20 @@ in-process ``RealtimeRunner`` and the networked ``RobotClient``, both through
   and the new chunk continues from the entry after the last one it executed. A reply for
   a query older than the executing chunk is *late* (discarded).
 * **Schedule (never run out).** After a splice the next query is due at
-  offset + h_eff, h_eff = clip(P - d_hat, 1, h), d_hat the estimate after the splice: its
-  reply is due by tick offset + P, when the chunk runs out. Under a fixed delay d <= P - h
-  this is the protocol's every-h schedule. With one query in flight at a time the next
-  query cannot go out before the reply to the last one, so a trace stays starvation-free
-  while consecutive delays satisfy d_k + d_{k+1} <= P (every trace with d <= P / 2) and the
-  estimate does not under-estimate; beyond, the robot starves and the ticks are counted.
-  ``adaptive=False`` keeps the fixed every-h schedule (the old behaviour).
+  offset + h_eff, h_eff = clip(P - d_up - margin, 1, h), d_up = ``DelayEstimator.upper()``
+  after the splice (the max of the recent delays), margin = 1 tick by default (a delay one
+  tick above the recent max is the commonest surprise): its reply is then due before tick
+  offset + P, when the chunk runs out. Under a fixed delay d <= P - h - margin this is the
+  protocol's every-h schedule (margin=0: for every d <= P - h).
+  With one query in flight (the prefix of a second one would need the rows of the chunk
+  still being computed) the next query cannot go out before the reply to the last one,
+  at entry d_k, so its reply is used by entry max(d_k, h_eff) + d_{k+1}. Hence: with
+  h <= P / 2, no trace whose delays stay <= P / 2 ever starves, whatever the estimates;
+  with a longer h, the shortening keeps it so while the recent max + margin bounds the next
+  delay.
+  Delays beyond P / 2 (consecutive d_k + d_{k+1} > P) cannot be kept fed by one query in
+  flight: the robot holds and the ticks are counted. ``adaptive=False`` keeps the fixed
+  every-h schedule (the old behaviour).
 """
 
 from __future__ import annotations
@@ -63,12 +70,14 @@ def held_prefix(chunk: np.ndarray, s: int) -> tuple[np.ndarray | None, int]:
 
 class ChunkQueue:
     def __init__(self, chunk_size: int, horizon: int, estimator: DelayEstimator | None = None, *,
-                 adaptive: bool = True):
+                 adaptive: bool = True, margin: int = 1):
         if not 1 <= int(horizon) <= int(chunk_size):
             raise ValueError(f"horizon must be in [1, P={chunk_size}], got {horizon}")
         self.p, self.h = int(chunk_size), int(horizon)
         self.estimator = estimator if estimator is not None else DelayEstimator()
-        self.adaptive = bool(adaptive)
+        self.adaptive, self.margin = bool(adaptive), int(margin)
+        if self.margin < 0:
+            raise ValueError(f"margin must be >= 0 ticks, got {margin}")
         self.in_flight: dict[int, Query] = {}
         self.cur: np.ndarray | None = None
         self.cur_tick = self.offset = self.cur_id = 0
@@ -90,7 +99,7 @@ class ChunkQueue:
     def effective_horizon(self) -> int:
         if not self.adaptive:
             return self.h
-        return int(np.clip(self.p - self.estimator.estimate(), 1, self.h))
+        return int(np.clip(self.p - self.estimator.upper() - self.margin, 1, self.h))
 
     @property
     def pending(self) -> int:

@@ -1,0 +1,193 @@
+"""The delay estimate, the chunk queue's schedule, and the simulator replaying recorded delays.
+
+Synthetic traces only (no wall clock): the estimator forgets a cold-start spike, takes a
+quantile, respects the consumption bound; the replayed executor equals the fixed model on
+a constant trace; the adaptive schedule never starves while the delays allow it, and the
+fallback (hold, then splice at the arrival tick) is what happens and is counted otherwise.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from remac_ft.execution.estimate import DelayEstimator, WindowMax
+from remac_ft.execution.executor import run_episodes
+from remac_ft.execution.schedule import ChunkQueue, held_prefix
+from remac_ft.execution.strategies import make_strategy
+from remac_ft.execution.toy import ClockEnv, ClockPolicy, identity_stats
+from remac_ft.execution.traces import TraceError, load_trace
+from remac_ft.policies.runner import PolicyRunner
+
+
+# ------------------------------------------------------------------------------ the estimator
+
+def test_cold_start_spike_is_forgotten():
+    est = DelayEstimator(window=5, quantile=0.95, cold_start=1, prior=9)
+    assert est.estimate() == 9  # nothing measured: the prior
+    est.observe(12)  # the first query: a cold start (JIT, first gRPC call)
+    assert est.estimate() == 12  # stands in until a real measurement exists
+    for _ in range(3):
+        est.observe(3)
+    assert est.estimate() == 3  # never in the window
+    # RTC's running window max keeps the spike for `window` queries
+    wm = WindowMax(5)
+    for d in (12, 3, 3, 3):
+        wm.observe(d)
+    assert wm.estimate() == 12
+
+
+def test_quantile_of_the_window():
+    est = DelayEstimator(window=20, quantile=0.95, cold_start=0)
+    for d in [2] * 18 + [5, 9]:
+        est.observe(d)
+    assert est.estimate() == 9  # p95 of 20 values, "higher": the largest
+    est = DelayEstimator(window=40, quantile=0.9, cold_start=0)
+    for d in list(range(1, 41)):
+        est.observe(d)
+    assert est.estimate() == 37  # ceil(0.9 * 39) = 36 -> the 37th smallest
+    est = DelayEstimator(window=4, quantile=0.5, cold_start=0)
+    for d in (10, 10, 10, 10, 1, 1, 1, 2):
+        est.observe(d)
+    assert est.estimate() == 1  # the window moved past the 10s: median of 1, 1, 1, 2 ("higher")
+
+
+def test_consumption_bound_and_padded_prefix():
+    est = DelayEstimator(cold_start=0)
+    est.observe(7)
+    assert est.bounded(10) == 7 and est.bounded(3) == 3 and est.bounded(-2) == 0
+    chunk = np.arange(8, dtype=np.float32)[:, None] * np.ones((1, 2), dtype=np.float32)
+    prefix, plen = held_prefix(chunk, 5)
+    assert plen == 3
+    np.testing.assert_array_equal(prefix[:3, 0], [5, 6, 7])
+    np.testing.assert_array_equal(prefix[3:, 0], 7)  # the last real action, not zeros
+    assert held_prefix(chunk, 8) == (None, 0)
+    # a query is never told more than the chunk's remaining entries
+    q = ChunkQueue(8, 4, DelayEstimator(cold_start=0, prior=7), adaptive=False)
+    q.start(chunk)
+    query = q.query(6)
+    assert query.estimate_raw == 7 and query.estimate == 2 and query.prefix_len == 2
+
+
+@pytest.mark.parametrize("bad", [{"window": 0}, {"quantile": 0.0}, {"quantile": 1.5}, {"cold_start": -1}])
+def test_bad_estimator_settings_are_refused(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        DelayEstimator(**bad)
+
+
+# ------------------------------------------------------------------------------ replay
+
+P = 8
+
+
+def _strategy(name, pol):
+    r = PolicyRunner(pol, identity_stats(1, pol.action_dim))
+    return make_strategy(name, r, r)
+
+
+def _trace_file(tmp_path, episodes, **settings):
+    """A file as `remac-ft robot out=` writes it: per episode its seed, estimator and trace."""
+    eps = []
+    for seed, delays, prior in episodes:
+        rec = [{"tick": 0, "used": 0, "delay": 0}] + [{"tick": 0, "used": 0, "delay": d} for d in delays]
+        eps.append({"seed": seed, "trace": rec,
+                    "estimator": {"window": 20, "quantile": 0.95, "cold_start": 1, "adaptive": True,
+                                  "prior": prior, **settings}})
+    path = tmp_path / "trace.json"
+    path.write_text(json.dumps({"episodes": eps}))
+    return load_trace(path)
+
+
+@pytest.mark.parametrize("method", ["naive", "remac", "rtc"])
+@pytest.mark.parametrize("d,h,margin", [(0, 4, 1), (2, 4, 1), (3, 4, 1), (2, 5, 1), (4, 4, 0), (3, 5, 0)])
+def test_replay_of_a_constant_trace_is_the_fixed_model(tmp_path, method, d, h, margin):
+    seeds = [11, 12]
+    trace = _trace_file(tmp_path, [(s, [d] * 5, d) for s in seeds], margin=margin)
+    out = {}
+    for model in ("fixed", "replay"):
+        env, pol = ClockEnv(), ClockPolicy(P)
+        logs = run_episodes(env, _strategy(method, pol), seeds, horizon=h, delay=d, episode_len=40,
+                            delay_model=model, trace=trace if model == "replay" else None)
+        out[model] = (env.actions, [log.queries for log in logs], [log.chunk_ids for log in logs],
+                      [(c["delay"], None if c["prefix"] is None else c["prefix"].numpy()) for c in pol.calls])
+    np.testing.assert_array_equal(out["fixed"][0], out["replay"][0])
+    assert out["fixed"][1] == out["replay"][1] and out["fixed"][2] == out["replay"][2]
+    for (df, pf), (dr, pr) in zip(out["fixed"][3], out["replay"][3]):
+        assert df == dr and (pf is None) == (pr is None)
+        if pf is not None:
+            np.testing.assert_array_equal(pf, pr)
+
+
+def _replay(tmp_path, delays, h, adaptive=True, steps=120, method="remac", margin=1):
+    trace = _trace_file(tmp_path, [(1, delays, delays[0])], adaptive=adaptive, margin=margin)
+    env, pol = ClockEnv(), ClockPolicy(P)
+    log = run_episodes(env, _strategy(method, pol), [1], horizon=h, delay=0, episode_len=steps,
+                       delay_model="replay", trace=trace)[0]
+    return log, env.actions[:, 0, 0]
+
+
+def test_schedule_never_starves_on_delays_up_to_half_the_chunk(tmp_path):
+    # h <= P / 2: every query goes out by entry P / 2, so no delay <= P / 2 can starve the
+    # robot, estimate right or wrong (the estimator under-estimates some of these jitters)
+    rng = np.random.default_rng(0)
+    under = 0
+    for _ in range(5):
+        delays = [int(v) for v in rng.integers(0, P // 2 + 1, size=30)]
+        log, _ = _replay(tmp_path, delays, h=P // 2)
+        assert log.starved == 0, delays
+        assert [q[1] for q in log.queries[1:]] == [delays[k % 30] for k in range(len(log.queries) - 1)]
+        under += log.underestimates
+    assert under > 0  # the property does not rest on the estimate being right
+
+
+def test_adaptive_schedule_shortens_h_when_d_plus_h_exceeds_p(tmp_path):
+    # h = 6, P = 8: the every-h schedule runs out whenever d > 2; the adaptive one queries at
+    # P - (recent max) and never does, on a constant trace and on one whose delay drifts up
+    for delays in ([4] * 20, [2] * 5 + [3] * 5 + [4] * 10, [3, 4, 2, 4, 3] * 4):
+        log, _ = _replay(tmp_path, delays, h=6)
+        fixed, _ = _replay(tmp_path, delays, h=6, adaptive=False)
+        assert log.starved == 0 and fixed.starved > 0, (delays, log.starved, fixed.starved)
+        gaps = np.diff([q[0] for q in log.queries[1:]])
+        assert gaps.min() < 6  # it did shorten h
+
+
+def test_a_delay_beyond_the_chunk_holds_then_splices_at_the_arrival_tick(tmp_path):
+    # d = 6 with P = 8: the one-in-flight loop cannot keep up (6 + 6 > 8); it holds the last
+    # action and continues the new chunk at the entry after the last one it executed
+    log, acts = _replay(tmp_path, [6], h=4, steps=60, method="naive")
+    assert log.starved > 0
+    ids = np.asarray(log.chunk_ids)
+    held = {t for t in range(1, 60) if acts[t] == acts[t - 1]}
+    assert len(held) == log.starved  # every held tick is a counted starved tick, and nothing else repeats
+    splices = 0
+    for t in range(1, 60):
+        if ids[t] != ids[t - 1]:
+            # ClockPolicy: entry j of the chunk queried at tick q is 100 q + j; the splice entry is
+            # the number of actions the robot executed (did not hold) since the observation
+            q = int(acts[t] // 100)
+            executed = sum(1 for k in range(q, t) if k not in held)
+            assert acts[t] - 100 * q == executed, (t, q)
+            splices += 1
+    assert splices >= 4
+
+
+def test_replay_refuses_what_it_cannot_run(tmp_path):
+    trace = _trace_file(tmp_path, [(1, [2], 2)])
+    for name in ("sync", "te"):
+        with pytest.raises(ValueError, match="latest-chunk"):
+            run_episodes(ClockEnv(), _strategy(name, ClockPolicy(P)), [1], horizon=4, delay=0, episode_len=5,
+                         delay_model="replay", trace=trace)
+    with pytest.raises(ValueError, match="needs a trace"):
+        run_episodes(ClockEnv(), _strategy("naive", ClockPolicy(P)), [1], horizon=4, delay=0, episode_len=5,
+                     delay_model="replay")
+
+
+def test_bad_trace_files_name_the_problem(tmp_path):
+    with pytest.raises(TraceError, match="no such file"):
+        load_trace(tmp_path / "missing.json")
+    (tmp_path / "a.json").write_text("{not json")
+    with pytest.raises(TraceError, match="not JSON"):
+        load_trace(tmp_path / "a.json")
+    (tmp_path / "b.json").write_text(json.dumps({"episodes": [{"seed": 1, "measured_delays": [2]}]}))
+    with pytest.raises(TraceError, match="per-query 'trace'"):
+        load_trace(tmp_path / "b.json")
