@@ -279,7 +279,8 @@ main keys:
   methods=naive,te,remac        (eval.methods: {', '.join(EVAL_METHODS)})
   delays=0,2,4                  (eval.delays)
   horizons=all|12               (eval.horizons; all = every valid h, invalid pairs listed)
-  delay_model=fixed|noisy|spiky|window_max
+  delay_model=fixed|noisy|spiky|window_max|replay
+  trace=FILE                    (eval.trace) replay: the delays a `remac-ft robot out=FILE` run measured
   episodes=N                    (eval.episodes)   seed=N (eval.seed)
   eval.num_envs, workers=N (eval.workers), eval.action_noise_std, eval.displace_prob
   out=DIR                       results directory

@@ -191,3 +191,34 @@ def test_bad_trace_files_name_the_problem(tmp_path):
     (tmp_path / "b.json").write_text(json.dumps({"episodes": [{"seed": 1, "measured_delays": [2]}]}))
     with pytest.raises(TraceError, match="per-query 'trace'"):
         load_trace(tmp_path / "b.json")
+
+
+def test_eval_replays_a_trace_beyond_the_fixed_limit(tmp_path):
+    # `remac-ft eval delay_model=replay trace=FILE` on the real ALOHA env, with delays the
+    # fixed model refuses (d = 6 > P - h = 4): the cell runs, its starved ticks are counted
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from remac_ft.config.schema import RecipeConfig
+    from remac_ft.execution.evaluate import run_eval
+    from remac_ft.seeds import eval_seeds
+
+    seeds = eval_seeds(0, 2)
+    _trace_file(tmp_path, [(seeds[0], [2, 6, 6], 2), (seeds[1], [3, 3], 3)])  # median 3
+    pol = ClockPolicy(8, state_dim=35, action_dim=14, clock=0.0)
+    run = SimpleNamespace(base=(pol, identity_stats(35, 14)), remac=None, q_max=None, data_seeds=[],
+                          task={"name": "transfer_cube", "obs": "state", "cameras": ["top"], "image_size": [120, 160]})
+    cfg = OmegaConf.structured(RecipeConfig)
+    cfg.out, cfg.ckpt = str(tmp_path / "ev"), "toy"
+    cfg.task.episode_len = 30
+    e = cfg.eval
+    e.methods, e.horizons, e.delay_model, e.trace = ["naive"], [4], "replay", str(tmp_path / "trace.json")
+    e.episodes, e.num_envs, e.workers = 2, 2, 0
+    res = run_eval(cfg, run=run)
+    (cell,) = res["cells"]
+    assert cell["delay"] == 3 and cell["horizon"] == 4 and res["config"]["trace"] == e.trace
+    assert cell["starved"] > 0 and cell["queries"] > 0
+    eps = [json.loads(line) for line in (tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()]
+    assert eps[0]["delays_true"][:3] == [2, 6, 6] and set(eps[1]["delays_true"]) == {3}
+    assert eps[1]["starved"] == 0 and eps[0]["starved"] > 0

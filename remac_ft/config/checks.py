@@ -159,6 +159,9 @@ def validate(cfg: DictConfig) -> None:
 
     e = cfg.eval
     _one_of("eval.delay_model", e.delay_model, DELAY_MODELS)
+    if e.delay_model == "replay" and not getattr(e, "trace", None):
+        raise ConfigError("eval.delay_model=replay needs trace=FILE: the results file of "
+                          "`remac-ft robot ... out=FILE.json` whose measured delays are replayed")
     for m in e.methods:
         _one_of("eval.methods", m, EVAL_METHODS)
     _positive("eval.episodes", e.episodes)
@@ -193,7 +196,8 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(
                 f"remac.q_max < policy.chunk_size must hold; got q_max={r.q_max}, chunk_size={P}"
             )
-        check_eval_pairs(list(e.delays), e.horizons, P)
+        if e.delay_model != "replay":  # replay: the delays are the trace's, beyond d <= min(h, P - h)
+            check_eval_pairs(list(e.delays), e.horizons, P)
 
 
 def _check_prefix_conditioning(policy_type: str) -> None:

@@ -53,6 +53,7 @@ seed=N          data.seed                    data generate (elsewhere: the train
 seed=N          eval.seed                    eval
 workers=N       data.workers                 data generate
 workers=N       eval.workers                 eval
+trace=FILE      eval.trace                   eval
 noise=X         data.noise                   data generate
 strategies=A,B  data.strategies              data generate
 path=DIR        data.dir                     data info, data export
@@ -125,7 +126,7 @@ COMMON_ALIASES = {
 COMMAND_ALIASES = {
     "data generate": {"episodes": "data.episodes", "seed": "data.seed", "workers": "data.workers",
                       "noise": "data.noise", "strategies": "data.strategies"},
-    "eval": {"episodes": "eval.episodes", "seed": "eval.seed", "workers": "eval.workers"},
+    "eval": {"episodes": "eval.episodes", "seed": "eval.seed", "workers": "eval.workers", "trace": "eval.trace"},
     "data info": {"path": "data.dir", "format": "data.format"},
     "data export": {"path": "data.dir", "format": "data.format", "fps": "data.fps"},
 }

@@ -134,7 +134,8 @@ class EvalConfig:
     methods: List[str] = field(default_factory=lambda: ["sync", "naive"])
     delays: List[int] = field(default_factory=lambda: [0])
     horizons: Any = "all"  # "all" or a list of h
-    delay_model: str = "fixed"  # fixed | noisy | spiky | window_max
+    delay_model: str = "fixed"  # fixed | noisy | spiky | window_max | replay
+    trace: Optional[str] = None  # replay: a `remac-ft robot out=` file whose measured delays are replayed
     window: int = 5  # window_max: how many measured delays the estimate looks back on
     num_envs: int = 16  # episodes stepped in lockstep
     workers: int = 2  # env worker processes

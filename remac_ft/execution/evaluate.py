@@ -32,6 +32,7 @@ from remac_ft.execution.executor import run_episodes
 from remac_ft.execution.metrics import aggregate, episode_metrics, mean_over_horizons
 from remac_ft.execution.report import atomic_write, markdown, plot, write_json
 from remac_ft.execution.strategies import MissingPolicy, NotApplicable, make_strategy, strategy_policy
+from remac_ft.execution.traces import load_trace
 from remac_ft.policies.runner import PolicyRunner
 from remac_ft.seeds import eval_seeds
 
@@ -161,7 +162,23 @@ def run_eval(cfg, run=None) -> dict:
             f"refusing to evaluate on training placements (choose another eval.seed)"
         )
 
-    todo, skipped = plan_cells(delays, horizons, chunk_size)
+    trace = None
+    if delay_model == "replay":
+        # the delays are the trace's (beyond d <= min(h, P - h)); the cell's d is their median
+        trace = load_trace(_get(e, "trace", None) or "")
+        hs = _as_list(horizons, int) if horizons != "all" else [int(trace.estimator.get("h") or chunk_size // 2)]
+        bad = [h for h in hs if not 1 <= h <= chunk_size]
+        if bad:
+            raise ValueError(f"eval.horizons {bad} are not in [1, P={chunk_size}]")
+        todo, skipped, delays = [(trace.median_delay, h) for h in hs], [], [trace.median_delay]
+        if trace.estimator.get("h") not in (None, *hs):
+            msgs.append(f"the trace {trace.path} was recorded at h={trace.estimator['h']}; replaying at h={hs}")
+        missing = [s for s in seeds if s not in {ep.seed for ep in trace.episodes}]
+        if missing:
+            msgs.append(f"{len(missing)} evaluation seeds are not in the trace {trace.path} (e.g. {missing[0]}); "
+                        f"they replay its episodes by position")
+    else:
+        todo, skipped = plan_cells(delays, horizons, chunk_size)
     q_max = getattr(run, "q_max", None)
     trained_q_max = {"remac": q_max, "ttrtc": getattr(run, "ttrtc_q_max", None)}
     skw = {"num_steps": _get(cfg.sampling, "num_steps", None), "init": _get(cfg.sampling, "init", "prefix"),
@@ -189,6 +206,7 @@ def run_eval(cfg, run=None) -> dict:
         "episodes": episodes, "seed": int(e.seed), "delay_model": delay_model, "window": int(e.window),
         "action_noise_std": float(e.action_noise_std), "displace_prob": float(e.displace_prob),
         "displace_max": float(e.displace_max), "stop_on_success": bool(_get(e, "stop_on_success", False)),
+        "trace": None if trace is None else trace.path,
         "num_envs": int(e.num_envs), "workers": int(e.workers), "torch_threads": threads, **skw,
     }
     out_dir = _out_dir(cfg, ckpt)
@@ -196,7 +214,7 @@ def run_eval(cfg, run=None) -> dict:
     n_envs = max(1, min(int(e.num_envs), episodes))
     run_kw = {"episode_len": task["episode_len"], "delay_model": delay_model, "window": ecfg["window"],
               "action_noise_std": ecfg["action_noise_std"], "displace_prob": ecfg["displace_prob"],
-              "displace_max": ecfg["displace_max"], "stop_on_success": ecfg["stop_on_success"]}
+              "displace_max": ecfg["displace_max"], "stop_on_success": ecfg["stop_on_success"], "trace": trace}
     if strategies and todo:
         prev_threads, env, bar = torch.get_num_threads(), None, None
         try:
