@@ -6,6 +6,7 @@ The subprocess test serves a tiny random flow checkpoint with the real CLI, kill
 mid-episode and starts it again.
 """
 
+import json
 import os
 import signal
 import socket
@@ -112,11 +113,20 @@ def test_prefix_and_delay_arrive_exactly_as_sent(server):
         pre = call["prefix"][0].numpy()
         np.testing.assert_array_equal(pre[: s["prefix_len"]], s["prefix"][: s["prefix_len"]])
         np.testing.assert_array_equal(pre[s["prefix_len"]:], 0)
-    # the estimate is the window max of the delays measured before each query
-    for k, s in enumerate(log.sent[1:], start=1):
-        earlier = [q["delay"] for q in log.queries if 0 < q["used"] <= s["tick"]][-5:]
-        if earlier and s["prefix_len"] >= max(earlier):
-            assert s["delay"] == max(earlier)
+    # the estimate is DelayEstimator's on the delays measured before each query (the first
+    # chunk's latency as the prior), under the consumption bound (the prefix's real rows)
+    from remac_ft.execution.estimate import DelayEstimator
+
+    assert log.estimator["prior"] >= 3
+    for s in log.sent:
+        est = DelayEstimator(prior=log.estimator["prior"])
+        for q in log.queries[1:]:
+            if q["used"] <= s["tick"]:
+                est.observe(q["delay"])
+        assert s["delay"] == min(est.estimate(), s["prefix_len"], P - s["horizon"])
+        # rows past the real ones carry the last real action, not zeros
+        np.testing.assert_array_equal(s["prefix"][s["prefix_len"]:], np.broadcast_to(
+            s["prefix"][s["prefix_len"] - 1], s["prefix"][s["prefix_len"]:].shape))
 
 
 def test_handshake_refuses_a_mismatched_robot(server):
@@ -385,3 +395,44 @@ def test_cli_server_stops_on_ctrl_c_even_when_started_with_sigint_ignored(tmp_pa
         if p.poll() is None:
             p.kill()
             p.wait(10)
+
+
+@pytest.mark.slow
+def test_cli_robot_stops_on_ctrl_c_even_when_started_with_sigint_ignored(tmp_path):
+    """`remac-ft robot` started with SIGINT ignored (a background job of a script): Ctrl-C
+    still ends it after the current tick, with the finished episodes (and their delay
+    traces, replayable) written and exit code 130."""
+    from remac_ft.execution.traces import load_trace
+
+    port = _free_port()
+    server = _serve(_tiny_flow_run(tmp_path), port)
+    out = tmp_path / "robot.json"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    robot = None
+    try:
+        assert "listening on" in server.stdout.readline()
+        robot = subprocess.Popen([sys.executable, "-m", "remac_ft.cli", "robot", f"server=127.0.0.1:{port}",
+                                  "episodes=50", "episode_len=40", "h=4", f"out={out}"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
+                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+        lines = []
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            line = robot.stdout.readline()
+            lines.append(line)
+            if not line or line.startswith("episode 1/50"):
+                break
+        assert lines[-1].startswith("episode 1/50"), "".join(lines)
+        robot.send_signal(signal.SIGINT)
+        text, _ = robot.communicate(timeout=30)
+        assert robot.returncode == 130, "".join(lines) + text
+        res = json.loads(out.read_text())
+        assert res["interrupted"] and 1 <= len(res["episodes"]) < 50
+        assert res["rows"][0]["episodes"] == len(res["episodes"])
+        trace = load_trace(out)
+        assert len(trace.episodes) == len(res["episodes"]) and all(e.delays for e in trace.episodes)
+    finally:
+        for p in (robot, server):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(10)

@@ -25,7 +25,8 @@ SERVE_KEYS = {
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
     "episodes": (int, 1), "seed": (int, 0), "h": (int, None), "injected_latency": (float, 0.0),
-    "window": (int, 5), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
+    "window": (int, 20), "quantile": (float, 0.95), "cold_start": (int, 1), "adaptive": (bool, True),
+    "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
 }
@@ -60,11 +61,15 @@ usage: remac-ft robot server=HOST:PORT task=transfer_cube episodes=N [injected_l
 
 Drive the ALOHA simulator on wall-clock time (one action per 0.02 s tick) from a policy
 served by `remac-ft serve`: the client queues the chunk's actions, queries every h ticks
-with the observation, the prefix and the delay estimate (max of the last `window`
-measured delays), splices each reply in at the tick it arrives for, holds the last
-action when the server is gone and reconnects when it is back. Prints per episode the
-success, the measured delays, starved ticks (last action held), late chunks (discarded)
-and outages; writes everything to out= (JSON).
+(sooner when the recent delays would let the chunk run out) with the observation, the
+prefix and the delay estimate (the `quantile` of the last `window` measured delays, the
+first `cold_start` queries left out, never more than the chunk's remaining actions),
+splices each reply in at the tick it arrives for, holds the last action when the chunk
+runs out or the server is gone and reconnects when it is back. Prints per episode the
+success, the measured delays, underestimates, starved ticks (last action held), late
+chunks (discarded) and outages; writes everything to out= (JSON), with every query's
+delay trace (`remac-ft eval delay_model=replay trace=FILE` replays it). Ctrl-C stops
+after the current tick and writes what was done (exit 130); a second Ctrl-C aborts.
 
 keys:
   server=127.0.0.1:50051  the policy server
@@ -73,7 +78,10 @@ keys:
   seed=0                  evaluation seed block (remac_ft/seeds.py)
   h=N                     query every h ticks (default P/2)
   injected_latency=0.0    seconds added to every reply (0.075, 0.150: the paper's injections)
-  window=5                delay estimate = max of the last `window` measured delays
+  window=20 quantile=0.95 delay estimate = that quantile of the last `window` measured delays
+  cold_start=1            first measured delays kept out of the estimate (warm-up spikes)
+  adaptive=true margin=1  query early enough that the reply is due before the chunk runs out
+                          (h shortened to P - recent max delay - margin); false: every h ticks
   token=SECRET            the server's token (or $REMAC_FT_TOKEN)
   fingerprint=HEX         refuse a server whose policy fingerprint differs
   episode_len=400         ticks per episode
@@ -106,6 +114,11 @@ def parse(args: list[str], keys: dict, command: str) -> dict:
         kind = keys[k][0]
         if v.lower() in ("null", "none", "") and keys[k][1] is None:
             out[k] = None
+            continue
+        if kind is bool:
+            if v.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ConfigError(f"{k}={v!r} is not a boolean (true or false)")
+            out[k] = v.lower() in ("true", "1", "yes")
             continue
         try:
             out[k] = kind(v)
@@ -172,9 +185,10 @@ def cmd_serve(args: list[str]) -> int:
     return 0
 
 
-def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
+def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threading.Event | None = None) -> dict:
     """Run ``cfg["episodes"]`` simulated episodes through a server; returns the results dict
-    (also written to ``cfg["out"]``)."""
+    (also written to ``cfg["out"]``). ``stop`` set (Ctrl-C): the running episode ends at its
+    next tick, is left out of the results (it is incomplete), and the file is written."""
     from remac_ft.deploy.client import Refused, RobotClient, ServerUnavailable, robot_spec
     from remac_ft.envs.aloha import AlohaEnv
     from remac_ft.execution.metrics import wilson_interval
@@ -189,9 +203,14 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
     cams = [c for c in cfg["cameras"].split(",") if c]
     spec = robot_spec(cfg["task"], cfg["obs"], cams, size, fingerprint=cfg["fingerprint"])
     out = Path(cfg["out"] or f"runs/robot/robot_{time.strftime('%Y%m%d_%H%M%S')}.json")
-    client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"], window=cfg["window"],
-                         injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
-                         deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"])
+    try:
+        client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"],
+                             window=cfg["window"], quantile=cfg["quantile"], cold_start=cfg["cold_start"],
+                             adaptive=cfg["adaptive"], margin=cfg["margin"],
+                             injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
+                             deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"])
+    except ValueError as ex:  # the estimator's settings
+        raise ConfigError(f"{ex} (see `remac-ft robot --help`)") from None
     seeds = eval_seeds(cfg["seed"], cfg["episodes"])
     env = AlohaEnv(cfg["task"], cfg["obs"], cameras=cams or ("top",), image_size=tuple(size))
     episodes, interrupted = [], False
@@ -208,7 +227,10 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
                (client.horizon if hello else None), "injected_latency_s": cfg["injected_latency"],
                "success": k / n if n else None, "ci_low": lo, "ci_high": hi, "episodes": n,
                "seeds": {"first": seeds[0], "count": n} if n else None,
+               "injected_ms": 1e3 * cfg["injected_latency"],
                "starved": sum(e["starved"] for e in episodes), "late": sum(e["late"] for e in episodes),
+               "underestimates": sum(e["underestimates"] for e in episodes),
+               "queries": sum(e["queries"] for e in episodes),
                "overruns": sum(e["overruns"] for e in episodes)}
         return {"command": "remac-ft robot " + " ".join(argv or []), "server": cfg["server"],
                 "fingerprint": client.fingerprint, "rows": [row], "episodes": episodes,
@@ -217,12 +239,16 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
     try:
         for i, seed in enumerate(seeds):
             robot = SimRobot(env, seed)
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
             try:
-                dlog = client.run(robot, cfg["episode_len"], seed=seed)
+                dlog = client.run(robot, cfg["episode_len"], seed=seed, stop=stop)
             except Refused as ex:
                 raise DeployError(str(ex)) from None
             except ServerUnavailable as ex:
                 raise DeployError(str(ex)) from None
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
             s = dlog.summary()
             ep = {"seed": seed, "success": bool(robot.success), "return": float(sum(robot.rewards)), **s}
             episodes.append(ep)
@@ -230,7 +256,8 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
             log(f"episode {i + 1}/{len(seeds)} seed {seed}: success={int(ep['success'])} "
                 f"delays mean {s['mean_delay'] if s['mean_delay'] is None else round(s['mean_delay'], 2)} "
                 f"[{min(md) if md else '-'}..{max(md) if md else '-'}] latency p50 {s['latency_ms_p50']:.1f} ms "
-                f"(server compute {s['compute_ms_p50']:.1f} ms) starved {s['starved']} late {s['late']} "
+                f"(server compute {s['compute_ms_p50']:.1f} ms) underestimates {s['underestimates']}/{s['queries']} "
+                f"starved {s['starved']} late {s['late']} "
                 f"overruns {s['overruns']} outages {len(s['faults'])}")
     except KeyboardInterrupt:
         interrupted = True
@@ -258,6 +285,19 @@ def cmd_robot(args: list[str]) -> int:
         raise ConfigError(f"obs={cfg['obs']!r} is unknown; valid: state, state_noqvel, pixels")
     if cfg["injected_latency"] < 0:
         raise ConfigError("injected_latency= must be >= 0 (seconds)")
+    if cfg["margin"] < 0:
+        raise ConfigError("margin= must be >= 0 (ticks)")
     _need_grpc()
-    res = run_robot(cfg, args)
+    stop = threading.Event()
+
+    def _stop(signum, frame):  # Ctrl-C / SIGTERM: finish the tick, write the results; again: abort
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    # installed explicitly: a robot started in the background by a script inherits SIGINT
+    # ignored, and Ctrl-C (kill -INT) would otherwise do nothing (as for `remac-ft serve`)
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    res = run_robot(cfg, args, stop=stop)
     return 130 if res["interrupted"] else 0
