@@ -151,6 +151,13 @@ def validate(cfg: DictConfig) -> None:
         )
     if not 0.0 <= r.sigma_value <= 1.0:
         raise ConfigError(f"remac.sigma_value must be in [0, 1], got {r.sigma_value}")
+    if r.delay_dist != "uniform":
+        from remac_ft.remac.delay_dist import check_delay_dist  # deferred: config is imported first
+
+        try:
+            check_delay_dist(str(r.delay_dist))
+        except ValueError as ex:
+            raise ConfigError(f"remac.delay_dist must be 'uniform' or a delay trace file: {ex}") from None
     if r.q_min < 0 or r.q_min > r.q_max:
         raise ConfigError(f"remac.q_min <= remac.q_max must hold with q_min >= 0; got q_min={r.q_min}, q_max={r.q_max}")
 

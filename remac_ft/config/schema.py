@@ -99,6 +99,9 @@ class RemacConfig:
     q_min: int = 0
     q_max: int = 4
     anneal_delays: bool = True  # false: d ~ U{q_min..q_max} from the start (not the paper's)
+    # "uniform" (the above), or a `remac-ft robot out=` file: d drawn from the delays it measured,
+    # clipped into [q, q_max] (remac_ft/remac/delay_dist.py)
+    delay_dist: str = "uniform"
     # sigma schedule of the self-conditioned curriculum
     sigma_schedule: str = "piecewise_linear"  # piecewise_linear | linear | cosine | constant
     sigma_warmup: float = 0.2  # piecewise_linear: sigma = 1 until this fraction of training

@@ -28,7 +28,8 @@ from remac_ft.data.dataset import batch_obs
 from remac_ft.policies.base import ChunkPolicy, delay_mask
 from remac_ft.remac.losses import delta_loss, masked_loss
 from remac_ft.remac.lora import adapted_policy, missing_gradients, wrap_lora
-from remac_ft.remac.schedules import delay_interval, sample_delays, sigma_at
+from remac_ft.remac.delay_dist import UNIFORM, sample_training_delays
+from remac_ft.remac.schedules import delay_interval, sigma_at
 from remac_ft.remac.ttrtc import METHOD as TTRTC, ttrtc_loss
 from remac_ft.training.optim import build_optimizer
 
@@ -102,6 +103,12 @@ class RemacModule(L.LightningModule):
         with self.frozen_base() as base:
             return base.predict_chunk(obs, None, 0, method="none", num_steps=self.num_steps)
 
+    def _delays(self, batch: int, progress: float, anneal: bool, device) -> torch.Tensor:
+        """d per sample: U{q..q_max}, or the measured delays of remac.delay_dist=FILE (remac/delay_dist.py)."""
+        cfg = self.cfg
+        return sample_training_delays(getattr(cfg, "delay_dist", UNIFORM) or UNIFORM, batch, progress,
+                                      int(cfg.q_min), int(cfg.q_max), anneal=anneal, device=device)
+
     def compute_losses(self, batch: dict, use_cache: bool = True) -> tuple[torch.Tensor, dict]:
         """The loss of one batch. ``use_cache=False`` for batches that are not from the
         training set: the A~ cache is indexed by *training* example, and a validation
@@ -109,7 +116,8 @@ class RemacModule(L.LightningModule):
         it would pair observations with another example's A~)."""
         cfg = self.cfg
         if self.method == TTRTC:
-            return ttrtc_loss(self.policy, batch, int(cfg.q_min), int(cfg.q_max), float(cfg.lambda_m))
+            return ttrtc_loss(self.policy, batch, int(cfg.q_min), int(cfg.q_max), float(cfg.lambda_m),
+                              delays=self._delays(len(batch["actions"]), 0.0, False, batch["actions"].device))
         obs, actions, is_pad = batch_obs(batch), batch["actions"], batch["is_pad"]
         B, P, _ = actions.shape
         dev = actions.device
@@ -118,7 +126,7 @@ class RemacModule(L.LightningModule):
 
         if cfg.prefix_mask:
             anneal = bool(cfg.anneal_delays)
-            d = sample_delays(B, progress, int(cfg.q_min), int(cfg.q_max), device=dev, anneal=anneal)
+            d = self._delays(B, progress, anneal, dev)
             logs["q"] = float(delay_interval(progress, int(cfg.q_min), int(cfg.q_max), anneal)[0])
         else:
             d = torch.zeros(B, dtype=torch.long, device=dev)
