@@ -41,15 +41,18 @@ def test_quantile_of_the_window():
     est = DelayEstimator(window=20, quantile=0.95, cold_start=0)
     for d in [2] * 18 + [5, 9]:
         est.observe(d)
-    assert est.estimate() == 9  # p95 of 20 values, "higher": the largest
+    assert est.estimate() == 5  # p95 of 20 values: the 19th smallest; the one spike (9) is not it
+    assert est.upper() == 9  # the schedule still plans for it
+    est.observe(9)
+    assert est.estimate() == 9  # two large ones in the last 20: now it is
     est = DelayEstimator(window=40, quantile=0.9, cold_start=0)
     for d in list(range(1, 41)):
         est.observe(d)
-    assert est.estimate() == 37  # ceil(0.9 * 39) = 36 -> the 37th smallest
+    assert est.estimate() == 36  # 0.9 * 40 = 36: the 36th smallest
     est = DelayEstimator(window=4, quantile=0.5, cold_start=0)
     for d in (10, 10, 10, 10, 1, 1, 1, 2):
         est.observe(d)
-    assert est.estimate() == 1  # the window moved past the 10s: median of 1, 1, 1, 2 ("higher")
+    assert est.estimate() == 1  # the window moved past the 10s: median of 1, 1, 1, 2
 
 
 def test_consumption_bound_and_padded_prefix():

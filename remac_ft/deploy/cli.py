@@ -29,6 +29,7 @@ ROBOT_KEYS = {
     "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
+    "action_noise_std": (float, 0.0),
 }
 
 SERVE_HELP = """\
@@ -73,7 +74,7 @@ after the current tick and writes what was done (exit 130); a second Ctrl-C abor
 
 keys:
   server=127.0.0.1:50051  the policy server
-  task=transfer_cube      transfer_cube | insertion;  obs=state|state_noqvel|pixels
+  task=transfer_cube      transfer_cube | insertion | transfer_cube_moving;  obs=state|state_noqvel|pixels
   episodes=1              episodes, on the evaluation seeds of seed= (never a training placement)
   seed=0                  evaluation seed block (remac_ft/seeds.py)
   h=N                     query every h ticks (default P/2)
@@ -89,6 +90,7 @@ keys:
   connect_timeout=30      seconds to wait for the server at the start of an episode
   out=FILE.json           results file (default runs/robot/robot_<time>.json)
   cameras=top image_size=120x160   pixel policies only
+  action_noise_std=0.0    Gaussian noise on executed actions (the eval's stream for the same seed)
 
 examples:
   remac-ft robot server=127.0.0.1:50051 task=transfer_cube episodes=20
@@ -238,7 +240,7 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
 
     try:
         for i, seed in enumerate(seeds):
-            robot = SimRobot(env, seed)
+            robot = SimRobot(env, seed, cfg["action_noise_std"])
             if stop is not None and stop.is_set():
                 raise KeyboardInterrupt
             try:
@@ -279,8 +281,12 @@ def cmd_robot(args: list[str]) -> int:
     cfg = parse(args, ROBOT_KEYS, "robot")
     if cfg["episodes"] < 1 or cfg["episode_len"] < 1:
         raise ConfigError("episodes= and episode_len= must be >= 1")
-    if cfg["task"] not in ("transfer_cube", "insertion"):
-        raise ConfigError(f"task={cfg['task']!r} is unknown; valid: transfer_cube, insertion")
+    from remac_ft.envs.aloha import TASKS
+
+    if cfg["task"] not in TASKS:
+        raise ConfigError(f"task={cfg['task']!r} is unknown; valid: {', '.join(TASKS)}")
+    if cfg["action_noise_std"] < 0:
+        raise ConfigError("action_noise_std= must be >= 0")
     if cfg["obs"] not in ("state", "state_noqvel", "pixels"):
         raise ConfigError(f"obs={cfg['obs']!r} is unknown; valid: state, state_noqvel, pixels")
     if cfg["injected_latency"] < 0:

@@ -6,8 +6,10 @@ last few measured delays, never forgets a slow first query (a cold start: JIT, c
 the first gRPC call) while it is in the window, and under-estimates as soon as the delay
 drifts above what the window saw. ``DelayEstimator`` is:
 
-* a high quantile (default p95, ``method="higher"``: a delay that was measured, never an
-  interpolated one) of the last ``window`` measured delays,
+* a high quantile (default p95) of the last ``window`` measured delays, the empirical one
+  (``method="inverted_cdf"``: the smallest measured delay that at least that fraction of
+  the window does not exceed; a measured value, never an interpolated one; with 20 delays,
+  p95 is the second largest, so one spike in 20 does not set the estimate),
 * with the first ``cold_start`` measurements kept out of the window (they only stand in as
   the estimate until a real one exists), and the ``prior`` (the first chunk's latency in
   ticks, say) used before anything was measured at all;
@@ -52,7 +54,7 @@ class DelayEstimator:
 
     def estimate(self) -> int:
         if self.history:
-            return int(np.quantile(np.fromiter(self.history, dtype=np.int64), self.quantile, method="higher"))
+            return int(np.quantile(np.fromiter(self.history, dtype=np.int64), self.quantile, method="inverted_cdf"))
         return self.prior if self.latest is None else self.latest
 
     def observe(self, measured: int) -> None:

@@ -50,6 +50,7 @@ from remac_ft.execution.traces import Trace, TraceEpisode
 
 # independent random streams of one episode
 _DELAY, _NOISE, _DISPLACE = 0, 1, 2
+NOISE_STREAM = _NOISE  # the real-time SimRobot draws its action noise from the same stream
 
 
 @dataclass

@@ -50,13 +50,19 @@ class Robot(Protocol):
 
 
 class SimRobot:
-    """An ``AlohaEnv`` episode behind the ``Robot`` interface."""
+    """An ``AlohaEnv`` episode behind the ``Robot`` interface. ``action_noise_std``: Gaussian
+    noise on every executed action, drawn from the stream the simulated executor uses for
+    the same seed (so a replay of this episode meets the same noise, tick for tick)."""
 
-    def __init__(self, env: AlohaEnv, seed: int):
+    def __init__(self, env: AlohaEnv, seed: int, action_noise_std: float = 0.0):
+        from remac_ft.execution.executor import NOISE_STREAM
+
         self.env = env
         self.obs, _ = env.reset(seed)
         self.rewards: list[float] = []
         self.success = False
+        self.noise_std = float(action_noise_std)
+        self.noise = np.random.default_rng([int(seed), NOISE_STREAM])
 
     def get_observation(self) -> dict:
         out = {"state": state_vector(self.obs, self.env.obs_mode)}
@@ -65,6 +71,8 @@ class SimRobot:
         return out
 
     def send_action(self, action) -> None:
+        if self.noise_std > 0:
+            action = action + self.noise.normal(0.0, self.noise_std, size=np.shape(action))
         self.obs, reward, success, _, _ = self.env.step(action)
         self.rewards.append(reward)
         self.success |= success

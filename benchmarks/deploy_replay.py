@@ -1,0 +1,230 @@
+"""Real-time execution under real delay: `serve` + `robot` per (variant, method, injected
+latency), beside the simulator replaying each cell's recorded delay traces on the same
+placements (issue 29's measurement), in one command:
+
+    python benchmarks/deploy_replay.py --out benchmarks/results/deploy_replay.json
+    python benchmarks/deploy_replay.py --variant dyn=runs/flow_transfer_cube_dyn:4 \
+        --methods naive,rtc --latencies 0,0.075 --episodes 2 --episode-len 60    # a smoke run
+
+Per variant (``NAME=RUN:H``; default the delay-sensitive flow variant at P = 8, h = 4 and the
+shipped flow transfer cube at P = 16, h = 8), per method (a method the run has no policy
+for, or that this checkout does not know yet, is listed as skipped): one `remac-ft serve`
+process (torch 1 thread), then for each injected latency one `remac-ft robot` process
+running ``--episodes`` episodes on `eval_seeds(0, N)` with the run's task, observations and
+execution noise (the same noise stream the simulator draws for the same seed), its file
+holding every query's delay trace. Then for each of those files `remac-ft eval
+delay_model=replay trace=FILE` on the same seeds at the same h. Every step skips what is
+already in ``--work``. The load average is recorded per cell; the measurement needs a quiet
+machine (``--max-load``, default 1.5: a cell is refused on a busier one unless
+``--allow-load``). The report prints, per cell, both successes with their 95 % intervals,
+whether they overlap, the median measured delay, starved ticks and underestimates, then the
+issue's acceptance checks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from deploy_realtime import _cli, _env, _port, start_server, stop  # noqa: E402  (one server launcher)
+
+DEFAULT_VARIANTS = ["dyn=runs/flow_transfer_cube_dyn:4", "tc=runs/flow_transfer_cube:8"]
+
+
+def ms(lat: float) -> int:
+    return int(round(lat * 1000))
+
+
+def parse_variant(text: str) -> tuple[str, str, int]:
+    try:
+        name, rest = text.split("=", 1)
+        ckpt, h = rest.rsplit(":", 1)
+        return name, ckpt, int(h)
+    except ValueError:
+        raise SystemExit(f"--variant {text!r}: expected NAME=RUN_DIR:H, e.g. dyn=runs/flow_transfer_cube_dyn:4") from None
+
+
+def run_task(ckpt: str) -> dict:
+    """The run's task (name, obs, episode length) and the execution noise its recipe evaluates with."""
+    import yaml
+
+    recipe = Path(ckpt) / "recipe.yaml"
+    cfg = yaml.safe_load(recipe.read_text()) if recipe.exists() else {}
+    task = dict(cfg.get("task") or {})
+    return {"name": task.get("name", "transfer_cube"), "obs": task.get("obs", "state"),
+            "episode_len": int(task.get("episode_len", 400)),
+            "action_noise_std": float((cfg.get("eval") or {}).get("action_noise_std", 0.0))}
+
+
+def has_policy(ckpt: str, method: str) -> str | None:
+    """None when the run can serve ``method``, else why not."""
+    from remac_ft.execution.strategies import STRATEGIES, strategy_policy
+
+    if method not in STRATEGIES:
+        return f"method {method!r} is not in this checkout yet"
+    role = strategy_policy(method)
+    if not (Path(ckpt) / role / "config.json").exists():
+        return f"{ckpt} has no {role} policy"
+    return None
+
+
+def _load_ok(args) -> float:
+    load = os.getloadavg()[0]
+    if load > args.max_load and not args.allow_load:
+        raise SystemExit(f"load average {load:.2f} > --max-load {args.max_load}: this measurement needs a quiet "
+                         f"machine (nothing else running); pass --allow-load to measure anyway (it is recorded)")
+    return load
+
+
+def real(args, name: str, ckpt: str, h: int, task: dict, method: str) -> None:
+    work = Path(args.work) / name
+    work.mkdir(parents=True, exist_ok=True)
+    todo = [lat for lat in args.lat if not (work / f"real_{method}_{ms(lat)}ms.json").exists()]
+    if not todo:
+        return
+    port = _port()
+    proc, _ = start_server(ckpt, method, port, work / f"serve_{method}.log")
+    try:
+        for lat in todo:
+            out = work / f"real_{method}_{ms(lat)}ms.json"
+            cmd = _cli() + ["robot", f"server=127.0.0.1:{port}", f"task={task['name']}", f"obs={task['obs']}",
+                            f"episodes={args.episodes}", f"episode_len={args.episode_len or task['episode_len']}",
+                            f"h={h}", f"injected_latency={lat}", f"action_noise_std={task['action_noise_std']}",
+                            "seed=0", f"out={out.with_suffix('.tmp.json')}"]
+            load0 = _load_ok(args)
+            print(f"[{name}] real {method} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
+            t0 = time.time()
+            with open(work / f"robot_{method}_{ms(lat)}ms.log", "w") as lf:
+                rc = subprocess.call(cmd, stdout=lf, stderr=subprocess.STDOUT, env=_env())
+            if rc != 0:
+                raise RuntimeError(f"remac-ft robot exited {rc}; see {lf.name}")
+            res = json.loads(out.with_suffix(".tmp.json").read_text())
+            res["wall_s"], res["load_average"] = time.time() - t0, [load0, os.getloadavg()[0]]
+            out.with_suffix(".tmp.json").unlink()
+            out.write_text(json.dumps(res, indent=1))
+    finally:
+        stop(proc)
+
+
+def replay(args, name: str, ckpt: str, h: int, task: dict, method: str) -> None:
+    work = Path(args.work) / name
+    for lat in args.lat:
+        trace = work / f"real_{method}_{ms(lat)}ms.json"
+        out = work / f"replay_{method}_{ms(lat)}ms"
+        if not trace.exists() or (out / "results.json").exists():
+            continue
+        cmd = _cli() + ["eval", f"ckpt={ckpt}", f"methods={method}", "delay_model=replay", f"trace={trace}",
+                        f"horizons={h}", f"episodes={args.episodes}", "seed=0", f"out={out}",
+                        f"eval.action_noise_std={task['action_noise_std']}",
+                        f"task.episode_len={args.episode_len or task['episode_len']}", "workers=0",
+                        f"eval.num_envs={min(args.episodes, 10)}"]
+        print(f"[{name}] replay {method} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
+        with open(work / f"replay_{method}_{ms(lat)}ms.log", "w") as lf:
+            rc = subprocess.call(cmd, stdout=lf, stderr=subprocess.STDOUT, env=_env())
+        if rc != 0:
+            raise RuntimeError(f"remac-ft eval exited {rc}; see {lf.name}")
+
+
+def rows_of(args, name: str, h: int) -> list[dict]:
+    work, rows = Path(args.work) / name, []
+    for f in sorted(work.glob("real_*ms.json")):
+        res = json.loads(f.read_text())
+        r, eps = dict(res["rows"][0]), res["episodes"]
+        med = lambda key: float(sorted(e[key] for e in eps)[len(eps) // 2]) if eps else None  # noqa: E731
+        r.update(variant=f"{name}: serve+robot", latency_ms_p50=med("latency_ms_p50"),
+                 compute_ms_p50=med("compute_ms_p50"), wall_s=res.get("wall_s"),
+                 load_average=res.get("load_average"), source=str(f))
+        rows.append(r)
+        rep = work / f.name.replace("real_", "replay_").replace(".json", "") / "results.json"
+        if rep.exists():
+            sim = json.loads(rep.read_text())
+            (c,) = sim["cells"]
+            lo, hi = c["success_ci"]
+            rows.append({"task": sim["task"]["name"], "variant": f"{name}: simulator replaying the traces",
+                         "policy": r["policy"], "method": c["method"], "d": c["delay"], "h": c["horizon"],
+                         "injected_ms": r["injected_ms"], "success": c["success_rate"], "ci_low": lo, "ci_high": hi,
+                         "episodes": c["episodes"], "seeds": sim["seeds"], "starved": c["starved"],
+                         "underestimates": c["underestimates"], "queries": c["queries"], "source": str(rep)})
+    return rows
+
+
+def report(args, variants) -> dict:
+    rows, checks = [], []
+    print(f"{'variant':<8} {'method':<7} {'inj':>5} {'d med':>5} {'starved':>7} {'under':>9}  "
+          f"{'serve+robot':<20} {'replayed traces':<20}")
+    for name, _, h in variants:
+        vrows = rows_of(args, name, h)
+        rows += vrows
+        real_rows = [r for r in vrows if r["variant"].endswith("serve+robot")]
+        for r in real_rows:
+            s = next((x for x in vrows if x["variant"].endswith("replaying the traces")
+                      and x["method"] == r["method"] and x["injected_ms"] == r["injected_ms"]), None)
+            overlap = s is not None and s["ci_low"] <= r["success"] <= s["ci_high"]
+            sim_txt = "-" if s is None else f"{s['success']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
+            print(f"{name:<8} {r['method']:<7} {r['injected_ms']:>3.0f}ms {r['d']!s:>5} {r['starved']:>7} "
+                  f"{r['underestimates']:>4}/{r['queries']:<4}  {r['success']:.2f} [{r['ci_low']:.2f}, "
+                  f"{r['ci_high']:.2f}]   {sim_txt}{'' if s is None else ('  inside' if overlap else '  OUTSIDE')}")
+            if s is not None:
+                checks.append((f"{name} {r['method']} {r['injected_ms']:.0f} ms: real success inside the replay's "
+                               "95 % interval", bool(overlap)))
+            if r["injected_ms"] <= 40:
+                checks.append((f"{name} {r['method']} {r['injected_ms']:.0f} ms: zero starved ticks", r["starved"] == 0))
+            if r["queries"]:
+                checks.append((f"{name} {r['method']} {r['injected_ms']:.0f} ms: underestimates < 5 % "
+                               f"({r['underestimates']}/{r['queries']})", r["underestimates"] < 0.05 * r["queries"]))
+        at75 = {r["method"]: r["success"] for r in real_rows if r["injected_ms"] == 75}
+        if name == "dyn" and "naive" in at75 and len(at75) > 1:
+            best = max(v for m, v in at75.items() if m != "naive")
+            checks.append((f"dyn 75 ms: best method {best:.2f} >= naive {at75['naive']:.2f} + 0.20",
+                           best >= at75["naive"] + 0.20))
+    for text, ok in checks:
+        print(f"  [{'ok' if ok else 'NO'}] {text}")
+    return {"rows": rows, "checks": [{"check": t, "ok": ok} for t, ok in checks]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variant", action="append", help="NAME=RUN_DIR:H (repeatable)")
+    ap.add_argument("--methods", default="naive,rtc,ttrtc,remac,official,a2c2")
+    ap.add_argument("--latencies", default="0,0.04,0.075,0.15")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--episode-len", type=int, default=None, help="ticks per episode (default: the run's)")
+    ap.add_argument("--work", default="runs/deploy_replay")
+    ap.add_argument("--out", default=None, help="results file (rows in the project's row schema)")
+    ap.add_argument("--max-load", type=float, default=1.5)
+    ap.add_argument("--allow-load", action="store_true")
+    ap.add_argument("--report-only", action="store_true")
+    args = ap.parse_args()
+    args.lat = [float(v) for v in args.latencies.split(",") if v.strip()]
+    variants = [parse_variant(v) for v in (args.variant or DEFAULT_VARIANTS)]
+    skipped = []
+    if not args.report_only:
+        for name, ckpt, h in variants:
+            task = run_task(ckpt)
+            for m in args.methods.split(","):
+                why = has_policy(ckpt, m)
+                if why:
+                    skipped.append({"variant": name, "method": m, "reason": why})
+                    print(f"[{name}] {m}: skipped ({why})", flush=True)
+                    continue
+                real(args, name, ckpt, h, task, m)
+                replay(args, name, ckpt, h, task, m)
+    res = report(args, variants)
+    if args.out:
+        res = {"command": "python benchmarks/deploy_replay.py " + " ".join(sys.argv[1:]),
+               "load_average_at_report": os.getloadavg()[0], "skipped": skipped, **res}
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(args.out + ".tmp")
+        tmp.write_text(json.dumps(res, indent=1))
+        tmp.replace(args.out)
+        print(f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
