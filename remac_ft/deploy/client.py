@@ -24,7 +24,6 @@ plugs in unchanged.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -38,7 +37,7 @@ from remac_ft.deploy import policy_pb2_grpc as pb_grpc
 from remac_ft.deploy.server import TOKEN_KEY
 from remac_ft.deploy.wire import DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode
 from remac_ft.execution.estimate import DelayEstimator
-from remac_ft.execution.realtime import RealtimeLog, Robot, first_record, run_ticks
+from remac_ft.execution.realtime import RealtimeLog, Robot, run_ticks, start_queue
 from remac_ft.execution.schedule import ChunkQueue
 
 
@@ -239,12 +238,8 @@ class RobotClient:
             self.connect(seed)
         log = self.log = DeployLog()
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
-        estimator = DelayEstimator(**self.estimator_kw)
-        self.cq = ChunkQueue(self.chunk_size, self.horizon, estimator, adaptive=self.adaptive, margin=self.margin)
-        self.cq.start(chunk, prior=math.ceil(latency / self.dt))
-        log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive, "margin": self.margin,
-                         "h": self.horizon}
-        log.queries.append(first_record(latency, compute_s=compute))
+        self.cq = start_queue(log, chunk, latency, self.dt, self.horizon, self.estimator_kw, self.adaptive,
+                              self.margin, compute_s=compute)
         self._calls: list[dict] = []   # open calls, oldest first
         self._ready: list[tuple] = []  # answered, not yet usable: (available_at, tick, chunk, latency, compute)
         self._retry_at, self._wait = 0.0, self.backoff0

@@ -108,6 +108,19 @@ def first_record(latency_s: float, **extra) -> dict:
             "underestimate": False, "latency_s": float(latency_s), **extra}
 
 
+def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt: float, horizon: int,
+                estimator_kw: dict, adaptive: bool, margin: int, **record) -> ChunkQueue:
+    """The episode's queue from its first chunk (computed before the clock; its latency in
+    ticks is the estimator's prior), with the first record and the settings in ``log``."""
+    estimator = DelayEstimator(**estimator_kw)
+    cq = ChunkQueue(len(first_chunk), horizon, estimator, adaptive=adaptive, margin=margin)
+    cq.start(first_chunk, prior=math.ceil(latency_s / dt))
+    log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": bool(adaptive),
+                     "margin": int(margin), "h": int(horizon)}
+    log.queries.append(first_record(latency_s, **record))
+    return cq
+
+
 class Link(Protocol):
     def poll(self, t: int, tick_time: float) -> list[tuple[int, np.ndarray, dict]]:
         """Replies usable at tick t (done by ``tick_time``): (query tick, chunk, info for the log)."""
@@ -231,11 +244,7 @@ class RealtimeRunner:
             if isinstance(item, BaseException):
                 raise RuntimeError(f"policy inference failed: {item!r}") from item
             _, actions, latency, _ = item
-            estimator = DelayEstimator(**self.estimator_kw)
-            cq = ChunkQueue(self.strategy.chunk_size, self.h, estimator, adaptive=self.adaptive, margin=self.margin)
-            cq.start(actions, prior=math.ceil(latency / self.dt))
-            log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": self.adaptive, "margin": self.margin, "h": self.h}
-            log.queries.append(first_record(latency))
+            cq = start_queue(log, actions, latency, self.dt, self.h, self.estimator_kw, self.adaptive, self.margin)
             run_ticks(self.robot, steps, cq, _ThreadLink(requests, results), self.dt, log)
         finally:
             requests.put(None)
