@@ -169,6 +169,13 @@ def validate(cfg: DictConfig) -> None:
     if e.delay_model == "replay" and not getattr(e, "trace", None):
         raise ConfigError("eval.delay_model=replay needs trace=FILE: the results file of "
                           "`remac-ft robot ... out=FILE.json` whose measured delays are replayed")
+    if e.delay_model == "replay":
+        from remac_ft.execution.traces import TraceError, load_trace  # a leaf module (numpy, json)
+
+        try:
+            load_trace(e.trace)
+        except TraceError as ex:
+            raise ConfigError(str(ex)) from None
     for m in e.methods:
         _one_of("eval.methods", m, EVAL_METHODS)
     _positive("eval.episodes", e.episodes)
