@@ -225,3 +225,30 @@ def test_eval_replays_a_trace_beyond_the_fixed_limit(tmp_path):
     eps = [json.loads(line) for line in (tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()]
     assert eps[0]["delays_true"][:3] == [2, 6, 6] and set(eps[1]["delays_true"]) == {3}
     assert eps[1]["starved"] == 0 and eps[0]["starved"] > 0
+
+
+def test_sim_robot_meets_the_executors_execution_noise():
+    # `remac-ft robot action_noise_std=X` and the replaying simulator draw the same noise,
+    # tick for tick, for the same seed (the two paths then differ only in their delays)
+    from remac_ft.execution.realtime import SimRobot
+
+    class Recorder:  # an AlohaEnv stand-in: records what it is stepped with
+        obs_mode = "state"
+
+        def reset(self, seed):
+            self.stepped = []
+            return {"qpos": np.zeros(14), "qvel": np.zeros(14), "env_state": np.zeros(7)}, {}
+
+        def step(self, a):
+            self.stepped.append(np.array(a))
+            return {}, 0.0, False, False, {}
+
+    seed, std = 2_000_000_007, 0.05
+    env, pol = ClockEnv(), ClockPolicy(P, clock=0.0)
+    run_episodes(env, _strategy("naive", pol), [seed], horizon=4, delay=2, episode_len=12, action_noise_std=std)
+    rec = Recorder()
+    robot = SimRobot(rec, seed, action_noise_std=std)
+    for _ in range(12):
+        robot.send_action(np.zeros(2))
+    np.testing.assert_allclose(np.stack(rec.stepped), env.actions[:, 0], atol=1e-12)
+    assert np.abs(env.actions).max() > 0  # there was noise to compare

@@ -73,3 +73,19 @@ def test_rejects_sync_and_te():
     for name in ("sync", "te"):
         with pytest.raises(ValueError, match="latest-chunk"):
             RealtimeRunner(TickRobot(), _strategy(name, pol), horizon=2)
+
+
+def test_adaptive_schedule_keeps_the_wall_clock_loop_fed():
+    # P = 8, h = 6, 70 ms per chunk (d >= 4 ticks): querying every 6 ticks runs the chunk out
+    # (6 + 4 > 8) every cycle; the adaptive schedule queries at P - recent max - 1 instead.
+    # (Only a comparison: the absolute counts depend on the machine's load.)
+    out = {}
+    for adaptive in (False, True):
+        pol = ClockPolicy(8)
+        log = RealtimeRunner(TickRobot(), _strategy("remac", pol), horizon=6, injected_latency=0.07,
+                             adaptive=adaptive).run(100)
+        out[adaptive] = log
+        assert log.starved == len(log.starved_ticks)
+    assert out[False].starved >= 10 and out[True].starved < out[False].starved / 2, (
+        out[False].starved, out[True].starved)
+    assert min(q["tick"] - p["tick"] for p, q in zip(out[True].queries[1:], out[True].queries[2:])) < 6
