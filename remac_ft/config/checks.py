@@ -30,7 +30,7 @@ TASKS = ("transfer_cube", "insertion", "transfer_cube_moving")
 OBS_MODES = tuple(STATE_LAYOUTS)
 # a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)
 CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
-SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant")
+SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant", "ramp_hold")  # = remac.schedules
 PREFIX_INPUTS = ("clean", "noisy")
 SELF_COND_ROWS = ("all", "prefix")
 SAMPLING_INITS = ("prefix", "noise")
@@ -151,6 +151,18 @@ def validate(cfg: DictConfig) -> None:
         )
     if not 0.0 <= r.sigma_value <= 1.0:
         raise ConfigError(f"remac.sigma_value must be in [0, 1], got {r.sigma_value}")
+    _one_of("remac.adapter_gate", r.adapter_gate, ("none", "mask"))
+    _one_of("remac.lora_init_b", r.lora_init_b, ("zero", "random"))
+    if r.mask_proj and r.adapter_gate != "mask":
+        raise ConfigError("remac.mask_proj=true feeds the delay mask into the gated adapter; it needs "
+                          "remac.adapter_gate=mask")
+    for key in ("keep_loss", "sigma_final", "sigma_hold", "lora_dropout"):
+        if not 0.0 <= float(r[key]) <= (1.0 if key != "keep_loss" else float("inf")):
+            raise ConfigError(f"remac.{key} must be >= 0{' and <= 1' if key != 'keep_loss' else ''}, got {r[key]}")
+    if not 0.0 <= float(r.ema) < 1.0:
+        raise ConfigError(f"remac.ema is an EMA decay in [0, 1) (0 = off; the released code: 0.999), got {r.ema}")
+    if int(r.schedule_epochs) < 0:
+        raise ConfigError(f"remac.schedule_epochs must be >= 0 (0 = per step), got {r.schedule_epochs}")
     if r.q_min < 0 or r.q_min > r.q_max:
         raise ConfigError(f"remac.q_min <= remac.q_max must hold with q_min >= 0; got q_min={r.q_min}, q_max={r.q_max}")
 

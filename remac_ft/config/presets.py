@@ -1,4 +1,4 @@
-"""Named finetune recipes: ``remac.preset=paper|best`` resolves to documented keys.
+"""Named finetune recipes: ``remac.preset=paper|best|official`` resolves to documented keys.
 
 ``best`` depends on the policy: the flow keys below were chosen on flow; diffusion's own
 validation chose other ones (``POLICY_PRESETS``).
@@ -50,6 +50,41 @@ PRESETS: dict[str, dict[str, object]] = {
         "remac.self_cond_rows": "prefix",
         "remac.prefix_time": "clean",
         "sampling.init": "noise",
+    },
+    # The authors' released Kinetix code (hatchetProject/REMAC, src_lora/; SPEC section 11),
+    # read and re-implemented: the delay-gated adapter with the mask input, random B, dropout
+    # 0.1 after A; every row of the training input noised (A_init over the whole chunk); the
+    # Charbonnier flow term + Delta + a 0.01 keep term; d annealed per epoch (32 epochs, floor);
+    # sigma = the released piecewise schedule of most levels (1 held, then linear to 0);
+    # constant lr, no warm-up, weight decay 1e-2, clip 10; EMA 0.999 evaluated; sampling from
+    # A^0 = A_p with the prefix clamped. Per-level schedules (uniform d, sigma 1 throughout)
+    # are the Kinetix recipes' comments (docs/results/official_remac.md).
+    "official": {
+        "remac.prefix_mask": True,
+        "remac.curriculum": True,
+        "remac.delta_loss": True,
+        "remac.anneal_delays": True,
+        "remac.self_cond_rows": "all",
+        "remac.prefix_time": "chunk",
+        "remac.prefix_input": "noisy",
+        "remac.adapter_gate": "mask",
+        "remac.mask_proj": True,
+        "remac.lora_init_b": "random",
+        "remac.lora_dropout": 0.1,
+        "remac.keep_loss": 0.01,
+        "remac.charbonnier": True,
+        "remac.ema": 0.999,
+        "remac.schedule_epochs": 32,
+        "remac.sigma_schedule": "ramp_hold",
+        "remac.sigma_value": 1.0,
+        "remac.sigma_warmup": 0.125,
+        "remac.sigma_hold": 0.15,
+        "remac.sigma_final": 0.0,
+        "remac.train.optim.schedule": "constant",
+        "remac.train.optim.warmup_steps": 0,
+        "remac.train.optim.weight_decay": 0.01,
+        "remac.train.optim.grad_clip": 10.0,
+        "sampling.init": "prefix",
     },
 }
 

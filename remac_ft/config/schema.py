@@ -118,6 +118,20 @@ class RemacConfig:
     # the held prefix at sampling), trained as modules_to_save (remac_ft/policies/act/prefix.py)
     prefix_conditioning: bool = False
     cache_self_cond: bool = True  # keep one base sample A~ per training example (the base is frozen)
+    # --- the authors' released code (SPEC section 11; remac.preset=official sets them all) ---
+    # "mask": the delay-gated adapter y = W x + m_i s B(drop(A(x + mask_proj(m_i)))) on the
+    # policy's per-row layers (remac_ft/remac/gate.py; lora_dropout then acts after A); "none"
+    adapter_gate: str = "none"
+    mask_proj: bool = False  # with adapter_gate=mask: the trained Linear(1, in_features) of m_i
+    lora_init_b: str = "zero"  # zero (peft's default: the adapter starts as the identity) | random
+    keep_loss: float = 0.0  # weight of mean((u_hat - u~)^2 (1 - m)): the prefix rows anchored to the base
+    charbonnier: bool = False  # the masked term as sqrt(r^2 + 1e-6) per element instead of r^2 / |r|
+    ema: float = 0.0  # EMA decay of the trained weights (0 = off); the EMA weights are saved and evaluated
+    # > 0: progress counted in E "epochs" (progress = floor(E p) / E; q = floor(...)), as the
+    # released code anneals d and sigma per epoch; 0 = per step
+    schedule_epochs: int = 0
+    sigma_final: float = 0.0  # ramp_hold: sigma at the end
+    sigma_hold: float = 0.0  # ramp_hold: fraction held at sigma_value after the ramp (sigma_warmup)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(max_steps=3000, val_every=500))
 
 

@@ -186,6 +186,15 @@ class ChunkPolicy(nn.Module):
         """peft ``target_modules``: a regex over module names or a list of name suffixes."""
         raise NotImplementedError
 
+    def gate_layout(self) -> dict[str, str]:
+        """Which modules work per action row, for the delay-gated adapter (``remac.adapter_gate=mask``):
+        module name -> "rows" (input (B, P, F), one token per row) or "tail" (input (B, N + P, F),
+        the P action rows last). Layers not named keep a plain, ungated adapter. The default refuses."""
+        raise NotImplementedError(
+            f"remac.adapter_gate=mask needs {self.policy_type or type(self).__name__}.gate_layout(): the "
+            f"modules whose tokens are the chunk's action rows (see remac_ft/remac/gate.py)"
+        )
+
     def reset(self) -> None:
         """Clear per-episode state (none by default)."""
 

@@ -290,6 +290,20 @@ class DenoiserPolicy(ChunkPolicy):
         r2 = (1 - tau) ** 2 / (tau ** 2 + (1 - tau) ** 2)
         return min(beta, (1 - tau) / (tau * r2))
 
+    def gate_layout(self) -> dict[str, str]:
+        """The action-row layers: the in-projection and the head see the P rows, every block
+        the [observation tokens; action rows] sequence; the observation encoder is not per row."""
+        out = {}
+        for name, mod in self.named_modules():
+            name = name.removesuffix(".base_layer")  # the same layer once peft wrapped it
+            if not isinstance(mod, nn.Linear) or "time_embed" in name or "adaLN_modulation" in name:
+                continue
+            if name in ("net.in_proj", "net.head"):
+                out[name] = "rows"
+            elif name.startswith("net.blocks."):
+                out[name] = "tail"
+        return out
+
     def default_lora_targets(self) -> list[str]:
         """Every nn.Linear except the time-embedding MLP and the adaLN modulations (paper, Kinetix)."""
         return [name for name, mod in self.named_modules()

@@ -25,7 +25,7 @@ from safetensors.torch import load_file, save_file
 from remac_ft.checkpoint import (
     CONFIG_FILE, FORMAT, RECIPE_FILE, STATS_FILE, CheckpointError, atomic_dir, load_policy, weights_fingerprint,
 )
-from remac_ft.remac.lora import load_adapter, merge, save_adapter
+from remac_ft.remac.lora import adapted_policy, load_adapter, merge, save_adapter
 
 REMAC_DIR = "remac"
 TTRTC_DIR = "ttrtc"
@@ -51,10 +51,12 @@ def uses_prefix_time(remac_cfg: dict) -> bool:
 
 
 def save_remac(path: Path, peft_model, stats: dict, base_dir: Path, base_fingerprint: str, remac_cfg: dict,
-               sampling_cfg: dict, metrics: dict, recipe: dict | None = None) -> Path:
+               sampling_cfg: dict, metrics: dict, recipe: dict | None = None, gate=None) -> Path:
     path = Path(path)
     with atomic_dir(path) as tmp:
         save_adapter(peft_model, tmp / ADAPTER_DIR)
+        if gate is not None:  # the delay-gated adapter's mask_proj layers (remac_ft/remac/gate.py)
+            gate.save(tmp / ADAPTER_DIR)
         save_file({k: v.contiguous().cpu().float() for k, v in stats.items()}, str(tmp / STATS_FILE))
         base_rel = os.path.relpath(Path(base_dir).resolve(), path.resolve())
         cfg = {"format": FORMAT, "kind": "remac", "base": base_rel, "base_fingerprint": base_fingerprint,
@@ -100,13 +102,26 @@ def load_remac(path: Path, base_dir: Path | None = None):
     if cfg["remac"].get("prefix_conditioning"):
         policy.enable_prefix_conditioning()  # likewise (ACT's prefix input)
     model = load_adapter(policy, path / ADAPTER_DIR)
+    if is_gated(cfg["remac"]):
+        from remac_ft.remac.gate import attach_gate
+
+        attach_gate(adapted_policy(model), bool(cfg["remac"].get("mask_proj")),
+                    float(cfg["remac"].get("lora_dropout", 0.0))).load(path / ADAPTER_DIR)
     model.eval()
     stats = load_file(str(path / STATS_FILE))
     return model, stats, cfg, base_dir
 
 
+def is_gated(remac_cfg: dict) -> bool:
+    """Whether the finetune is the released code's delay-gated adapter (``remac.adapter_gate=mask``)."""
+    return str(remac_cfg.get("adapter_gate", "none")) == "mask"
+
+
 def load_remac_merged(path: Path):
-    """The adapted policy merged into plain weights (for evaluation): (policy, stats, cfg)."""
+    """The adapted policy for evaluation: (policy, stats, cfg). Merged into plain weights,
+    except a delay-gated adapter, which is kept (merging would change the prefix rows)."""
     model, stats, cfg, _ = load_remac(path)
+    if is_gated(cfg["remac"]):
+        return adapted_policy(model).eval(), stats, cfg
     return merge(model).eval(), stats, cfg
 

@@ -15,6 +15,7 @@ from remac_ft.remac.export import finetune_dir, save_remac
 from remac_ft.remac.lora import trainable_fraction
 from remac_ft.remac.module import RemacModule
 from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
+from remac_ft.training.ema import EMA
 from remac_ft.training.pretrain import make_datamodule, run_pretrain
 
 
@@ -54,11 +55,15 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
     sub = finetune_dir(method)
     print(f"[remac-ft] {'REMAC' if method == 'remac' else method} finetune of {base_dir}: {n_train} trainable of {n_total} parameters "
           f"({100 * n_train / n_total:.2f}%), {train_cfg.max_steps} steps")
-    trainer, ckpt_dir = make_trainer(cfg, train_cfg, run_dir, sub, callbacks=[LoraRankCheck()],
+    ema = EMA(float(cfg.remac.ema)) if float(cfg.remac.ema) > 0 else None
+    callbacks = [LoraRankCheck()] + ([] if ema is None else [ema])
+    trainer, ckpt_dir = make_trainer(cfg, train_cfg, run_dir, sub, callbacks=callbacks,
                                      validates=dm.val_set is not None)
     with Stopwatch() as sw:
         trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir), weights_only=True)
     out = run_dir / sub
+    if ema is not None:  # the released code evaluates the EMA weights: they are what is saved
+        ema.copy_to(module)
     if trainer.is_global_zero:
         steps = int(trainer.global_step)
         metrics = {
@@ -74,7 +79,7 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
                               # the time the prefix rows carried (ttrtc implies "clean")
                               "prefix_time": getattr(policy.config, "prefix_time", "chunk")},
                    sampling_cfg=OmegaConf.to_container(cfg.sampling, resolve=True),
-                   metrics=metrics, recipe=resolved(cfg))
+                   metrics=metrics, recipe=resolved(cfg), gate=module.gate)
         print(f"[remac-ft] {method} adapter written to {out} ({metrics['wall_time_s']} s)")
     return out
 

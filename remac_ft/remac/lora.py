@@ -18,9 +18,15 @@ from remac_ft.checkpoint import CheckpointError
 from remac_ft.policies.base import ChunkPolicy
 
 
-def lora_config(targets, rank: int, alpha: float, dropout: float, modules_to_save=None) -> LoraConfig:
+def lora_config(targets, rank: int, alpha: float, dropout: float, modules_to_save=None,
+                init_b: str = "zero") -> LoraConfig:
+    """``init_b="random"``: peft's non-identity initialisation (A and B both random), as the
+    released REMAC code starts its adapter; "zero" (peft's default) starts at the base."""
+    if init_b not in ("zero", "random"):
+        raise ValueError(f"init_b must be zero or random, got {init_b!r}")
     return LoraConfig(r=int(rank), lora_alpha=float(alpha), lora_dropout=float(dropout),
-                      target_modules=targets, bias="none", modules_to_save=modules_to_save)
+                      target_modules=targets, bias="none", modules_to_save=modules_to_save,
+                      init_lora_weights=init_b == "zero")
 
 
 def check_targets(policy: nn.Module, targets) -> list[str]:
@@ -50,7 +56,8 @@ def check_targets(policy: nn.Module, targets) -> list[str]:
 
 
 def wrap_lora(policy: ChunkPolicy, rank: int = 4, alpha: float = 8.0, dropout: float = 0.0,
-              targets=None, mask_embedding: bool = False, prefix_conditioning: bool = False) -> PeftModel:
+              targets=None, mask_embedding: bool = False, prefix_conditioning: bool = False,
+              init_b: str = "zero") -> PeftModel:
     """LoRA on ``targets`` (default: the policy's ``default_lora_targets()``); all else frozen.
 
     ``mask_embedding`` adds the policy's zero-initialised mask embedding and trains it as a
@@ -69,7 +76,7 @@ def wrap_lora(policy: ChunkPolicy, rank: int = 4, alpha: float = 8.0, dropout: f
     if clash:
         raise ValueError(f"LoRA targets {clash[:3]} lie inside {save}, which is trained whole (modules_to_save); "
                          f"leave them out of remac.target_modules")
-    return get_peft_model(policy, lora_config(targets, rank, alpha, dropout, save or None))
+    return get_peft_model(policy, lora_config(targets, rank, alpha, dropout, save or None, init_b))
 
 
 def adapted_policy(model: PeftModel) -> ChunkPolicy:

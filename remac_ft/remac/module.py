@@ -26,9 +26,10 @@ import torch
 
 from remac_ft.data.dataset import batch_obs
 from remac_ft.policies.base import ChunkPolicy, delay_mask
-from remac_ft.remac.losses import delta_loss, masked_loss
+from remac_ft.remac.gate import attach_gate
+from remac_ft.remac.losses import delta_loss, keep_loss, masked_loss
 from remac_ft.remac.lora import adapted_policy, missing_gradients, wrap_lora
-from remac_ft.remac.schedules import delay_interval, sample_delays, sigma_at
+from remac_ft.remac.schedules import delay_interval, epoch_progress, sample_delays, sigma_at
 from remac_ft.remac.ttrtc import METHOD as TTRTC, ttrtc_loss
 from remac_ft.training.optim import build_optimizer
 
@@ -57,9 +58,15 @@ class RemacModule(L.LightningModule):
         if self.method == TTRTC or prefix_time == "clean":
             policy.enable_prefix_time()
         targets = list(remac_cfg.target_modules) if remac_cfg.target_modules else None
-        self.peft = wrap_lora(policy, remac_cfg.lora_rank, remac_cfg.lora_alpha, remac_cfg.lora_dropout, targets,
+        gated = str(getattr(remac_cfg, "adapter_gate", "none")) == "mask"
+        dropout = float(remac_cfg.lora_dropout)
+        self.peft = wrap_lora(policy, remac_cfg.lora_rank, remac_cfg.lora_alpha, 0.0 if gated else dropout, targets,
                               mask_embedding=bool(remac_cfg.mask_embedding),
-                              prefix_conditioning=bool(getattr(remac_cfg, "prefix_conditioning", False)))
+                              prefix_conditioning=bool(getattr(remac_cfg, "prefix_conditioning", False)),
+                              init_b=str(getattr(remac_cfg, "lora_init_b", "zero")))
+        # the released code's delay-gated adapter (remac_ft/remac/gate.py): its mask_proj
+        # layers are trained beside the LoRA weights and saved beside the adapter
+        self.gate = attach_gate(self.policy, bool(remac_cfg.mask_proj), dropout) if gated else None
         self.num_steps = int(num_steps)
         self.total_steps = int(total_steps or remac_cfg.train.max_steps)
         self.cache = None
@@ -85,6 +92,10 @@ class RemacModule(L.LightningModule):
 
     def progress(self) -> float:
         return min(1.0, self.global_step / max(1, self.total_steps))
+
+    def schedule_progress(self) -> float:
+        """The progress the d and sigma schedules read (per epoch with remac.schedule_epochs)."""
+        return epoch_progress(self.progress(), int(getattr(self.cfg, "schedule_epochs", 0)))
 
     # --- the pieces of one step ---------------------------------------------------------
     def base_samples(self, obs: dict, index: torch.Tensor | None) -> torch.Tensor:
@@ -113,13 +124,15 @@ class RemacModule(L.LightningModule):
         obs, actions, is_pad = batch_obs(batch), batch["actions"], batch["is_pad"]
         B, P, _ = actions.shape
         dev = actions.device
-        progress = self.progress()
+        progress = self.schedule_progress()
+        rounding = "floor" if int(getattr(cfg, "schedule_epochs", 0)) > 0 else "round"
         logs: dict[str, float | torch.Tensor] = {}
 
         if cfg.prefix_mask:
             anneal = bool(cfg.anneal_delays)
-            d = sample_delays(B, progress, int(cfg.q_min), int(cfg.q_max), device=dev, anneal=anneal)
-            logs["q"] = float(delay_interval(progress, int(cfg.q_min), int(cfg.q_max), anneal)[0])
+            d = sample_delays(B, progress, int(cfg.q_min), int(cfg.q_max), device=dev, anneal=anneal,
+                              rounding=rounding)
+            logs["q"] = float(delay_interval(progress, int(cfg.q_min), int(cfg.q_max), anneal, rounding)[0])
         else:
             d = torch.zeros(B, dtype=torch.long, device=dev)
         logs["d_mean"] = d.float().mean()
@@ -128,7 +141,8 @@ class RemacModule(L.LightningModule):
         clean = actions
         if cfg.curriculum:
             sigma = sigma_at(progress, str(cfg.sigma_schedule), float(cfg.sigma_warmup),
-                             float(cfg.sigma_end), float(cfg.sigma_value))
+                             float(cfg.sigma_end), float(cfg.sigma_value),
+                             float(getattr(cfg, "sigma_final", 0.0)), float(getattr(cfg, "sigma_hold", 0.0)))
             gamma = torch.rand(B, device=dev) < sigma
             self_idx = (~gamma).nonzero().flatten()
             if len(self_idx):
@@ -150,16 +164,23 @@ class RemacModule(L.LightningModule):
         terms = self.policy.training_terms(obs, actions, clean=clean, delay=prefix_d,
                                            prefix_input=str(cfg.prefix_input))
         mask = m_d * (~is_pad).float()
-        L_m = masked_loss(terms.pred, terms.target, mask, terms.norm)
+        L_m = masked_loss(terms.pred, terms.target, mask, terms.norm, robust=bool(getattr(cfg, "charbonnier", False)))
         loss = float(cfg.lambda_m) * L_m
         logs["L_m"] = L_m.detach()
-        if cfg.delta_loss:
+        w_keep = float(getattr(cfg, "keep_loss", 0.0))
+        if cfg.delta_loss or w_keep > 0:
+            # u~: the frozen base (adapter off) at the same input x (the noise is replayed)
             with self.frozen_base() as base:
                 base_terms = base.training_terms(obs, actions, clean=clean, delay=prefix_d,
                                                  prefix_input=str(cfg.prefix_input), noise=terms.noise)
+        if cfg.delta_loss:
             L_delta = delta_loss(terms.pred, terms.target, base_terms.pred, mask, terms.norm)
             loss = loss + float(cfg.lambda_delta) * L_delta
             logs["L_delta"] = L_delta.detach()
+        if w_keep > 0:
+            L_keep = keep_loss(terms.pred, base_terms.pred, (1.0 - m_d) * (~is_pad).float())
+            loss = loss + w_keep * L_keep
+            logs["L_keep"] = L_keep.detach()
         if terms.extra is not None:  # ACT's beta*KL (its encoder is frozen: no gradient to LoRA)
             extra = terms.extra.mean()
             loss = loss + float(cfg.lambda_m) * extra
@@ -191,7 +212,8 @@ class RemacModule(L.LightningModule):
             )
 
     def configure_optimizers(self):
-        return build_optimizer(self.peft.parameters(), self.cfg.train.optim, self.total_steps)
+        params = list(self.peft.parameters()) + ([] if self.gate is None else list(self.gate.parameters()))
+        return build_optimizer(params, self.cfg.train.optim, self.total_steps)
 
     def on_save_checkpoint(self, checkpoint):
         if self.cache is not None:  # A~ drawn so far: a resume must not redraw them (exact resume)

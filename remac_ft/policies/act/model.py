@@ -19,6 +19,8 @@ nothing in training; with it, rows < d of ``clean`` (REMAC's A_mix) are its inpu
 
 from __future__ import annotations
 
+import re
+
 import torch
 from torch import nn
 
@@ -142,6 +144,19 @@ class ACTPolicy(ChunkPolicy):
         if hold:
             a = torch.where(delay_mask(d, self.chunk_size, b, device=a.device)[..., None].bool(), a, prefix)
         return a
+
+    def gate_layout(self) -> dict[str, str]:
+        """The decoder's query stream (P rows) and the action head are per row; the decoder's
+        encoder and the cross-attention's keys and values (the memory) are not."""
+        out = {}
+        for name, mod in self.named_modules():
+            name = name.removesuffix(".base_layer")  # the same layer once peft wrapped it
+            if not isinstance(mod, nn.Linear):
+                continue
+            if name == "action_head" or (name.startswith("decoder.dec_blocks.")
+                                         and not re.search(r"cross_attn\.(k|v)_proj$", name)):
+                out[name] = "rows"
+        return out
 
     def default_lora_targets(self) -> list[str]:
         """The decoder's linear layers and the action head (paper appendix); the prefix input,
