@@ -33,7 +33,9 @@ def tiny(kind="flow"):
     if kind == "act":
         return ACTPolicy(ACTConfig(chunk_size=P, dim=16, num_heads=2, vae_layers=1, encoder_layers=1,
                                    decoder_layers=1), SM)
-    p = FlowPolicy(FlowConfig(chunk_size=P, dim=16, num_heads=2, num_layers=2, num_steps=3), SM)
+    backbone = "mixer" if kind == "mixer" else "transformer"
+    p = FlowPolicy(FlowConfig(chunk_size=P, dim=16, num_heads=2, num_layers=2, num_steps=3, backbone=backbone,
+                              mixer_channel_hidden=24, mixer_token_hidden=6), SM)
     with torch.no_grad():  # open the adaLN-Zero gates so every block changes the output
         for n, m in p.named_modules():
             if "adaLN_modulation" in n and isinstance(m, nn.Linear):
@@ -61,7 +63,7 @@ def _lora_layers(policy):
     return {n: m for n, m in policy.named_modules() if isinstance(m, LoraLayer)}
 
 
-@pytest.mark.parametrize("kind", ["flow", "act"])
+@pytest.mark.parametrize("kind", ["flow", "act", "mixer"])
 def test_gate_leaves_prefix_rows_the_base_output_in_every_gated_layer(kind):
     """Every gated layer's output on rows < d is exactly its base layer's output on the same
     input (the adapter is off there), and differs on rows >= d (it is on)."""
@@ -271,3 +273,34 @@ def test_merge_ungated_folds_mask_proj_into_the_bias():
         got = merged.predict_chunk(obs, None, 0, method="none", generator=g())
     assert torch.allclose(want, got, atol=1e-5)
     assert not _lora_layers(merged) and "row_gate" not in merged.__dict__
+
+
+def test_mixer_backbone_is_the_released_network_behind_the_same_contract():
+    """policy.backbone=mixer: token mixing across rows (ungated adapter), channel mixing per row
+    (gated), prefix-held sampling exact, per-token time and a training step through REMAC."""
+    p = tiny("mixer")
+    assert {n for n, v in p.gate_layout().items()} == {"net.in_proj", "net.head"} | {
+        f"net.blocks.{i}.channel_{io}" for i in range(2) for io in ("in", "out")}
+    assert "net.blocks.0.token_in" in p.default_lora_targets()  # adapted, not gated
+    obs, prefix = {"state": torch.randn(2, S)}, torch.randn(2, P, D)
+    a = p.predict_chunk(obs, prefix, 3, method="hold")
+    assert torch.equal(a[:, :3], prefix[:, :3])
+    # token mixing: a later row changes an earlier row's output (a per-row network could not)
+    x = torch.randn(1, P, D)
+    t = torch.full((1,), 0.5)
+    tok = p.net.obs_encoder({"state": torch.randn(1, S)})
+    y0 = p.net(x, tok, t)
+    x2 = x.clone()
+    x2[:, -1] += 1.0
+    assert not torch.allclose(p.net(x2, tok, t)[:, 0], y0[:, 0])
+    p.enable_prefix_time()
+    b = p.predict_chunk(obs, prefix, 3, method="hold")
+    assert not torch.allclose(a[:, 3:], b[:, 3:])  # the held rows now carry the clean time
+    module = RemacModule(tiny("mixer"), official(), num_steps=2, total_steps=10)
+    loss, _ = module.compute_losses(batch())
+    loss.backward()
+    assert all(p.grad is not None for p in module.gate.parameters())
+    with pytest.raises(ValueError, match="state observations only"):
+        FlowPolicy(FlowConfig(chunk_size=P, dim=16, backbone="mixer"), ShapeMeta(7, 3, cameras=("top",)))
+    with pytest.raises(ValueError, match="policy.backbone must be one of"):
+        FlowPolicy(FlowConfig(chunk_size=P, dim=16, backbone="mlp"), SM)

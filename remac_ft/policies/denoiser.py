@@ -30,6 +30,7 @@ from torch import nn
 from remac_ft.policies.base import ChunkPolicy, PolicyConfig, ShapeMeta, check_method, delay_mask
 from remac_ft.policies.encoders import ObsEncoder
 from remac_ft.policies.layers import AdaLNBlock, TimestepEmbedding, modulate, token_modulation
+from remac_ft.policies.mixer import MixerBackbone
 
 
 PREFIX_TIMES = ("chunk", "clean")
@@ -61,6 +62,11 @@ class DenoiserConfig(PolicyConfig):
     #: prefix held in sampling or put clean into the training input, carry the clean time,
     #: flow tau = 1 / diffusion k = 0; training-time RTC and REMAC's remac.prefix_time).
     prefix_time: str = "chunk"
+    #: the network: "transformer" (DenoiserBackbone, the default) or "mixer" (the MLP-Mixer of
+    #: RTC's and the REMAC authors' Kinetix code, remac_ft/policies/mixer.py; state only)
+    backbone: str = "transformer"
+    mixer_channel_hidden: int = 512  # mixer: the channel MLP's hidden width (released: 512)
+    mixer_token_hidden: int = 64  # mixer: the token MLP's hidden width (released: 64)
 
 
 @dataclass(frozen=True)
@@ -179,6 +185,9 @@ class DenoiserBackbone(nn.Module):
         return self.head(modulate(self.final_norm(h[:, -p:]), shift, scale))
 
 
+BACKBONES = {"transformer": DenoiserBackbone, "mixer": MixerBackbone}
+
+
 def zero_embedding(dim: int) -> nn.Embedding:
     emb = nn.Embedding(2, dim)
     nn.init.zeros_(emb.weight)
@@ -203,11 +212,13 @@ class DenoiserPolicy(ChunkPolicy):
         super().__init__(config, shape_meta)
         if config.prefix_time not in PREFIX_TIMES:
             raise ValueError(f"policy.prefix_time must be one of {', '.join(PREFIX_TIMES)}, got {config.prefix_time!r}")
-        self.net = DenoiserBackbone(config, shape_meta)
+        if config.backbone not in BACKBONES:
+            raise ValueError(f"policy.backbone must be one of {', '.join(BACKBONES)}, got {config.backbone!r}")
+        self.net = BACKBONES[config.backbone](config, shape_meta)
 
     @property
     def device(self) -> torch.device:
-        return self.net.pos_embed.device
+        return self.net.head.weight.device
 
     def enable_mask_embedding(self) -> None:
         """Add the (zero-initialised) mask embedding, e.g. to a base trained without it."""
@@ -293,11 +304,12 @@ class DenoiserPolicy(ChunkPolicy):
     def gate_layout(self) -> dict[str, str]:
         """The action-row layers: the in-projection and the head see the P rows, every block
         the [observation tokens; action rows] sequence; the observation encoder is not per row."""
+        names = [n.removesuffix(".base_layer") for n, m in self.named_modules()  # peft wraps the layer
+                 if isinstance(m, nn.Linear) and "time_embed" not in n and "adaLN_modulation" not in n]
+        if isinstance(self.net, MixerBackbone):
+            return MixerBackbone.gate_layout(names)
         out = {}
-        for name, mod in self.named_modules():
-            name = name.removesuffix(".base_layer")  # the same layer once peft wrapped it
-            if not isinstance(mod, nn.Linear) or "time_embed" in name or "adaLN_modulation" in name:
-                continue
+        for name in names:
             if name in ("net.in_proj", "net.head"):
                 out[name] = "rows"
             elif name.startswith("net.blocks."):
