@@ -36,7 +36,10 @@ ROOT = Path(__file__).resolve().parent.parent
 def served(method="remac", **kw):
     pol = ClockPolicy(P, state_dim=1, action_dim=D, **kw)
     runner = PolicyRunner(pol, identity_stats(1, D))
-    return ServedPolicy(make_strategy(method, runner, runner), LAYOUT, 0.02, weights_fingerprint(pol.state_dict())), pol
+    # the clock's actions are 100 t in normalized units by design: its value bounds are off
+    # (tests/test_serve_hardening.py checks them)
+    return ServedPolicy(make_strategy(method, runner, runner), LAYOUT, 0.02, weights_fingerprint(pol.state_dict()),
+                        max_input_z=None, max_action_z=None), pol
 
 
 def spec(**over):

@@ -12,8 +12,10 @@ Why its own loop rather than ``RealtimeRunner``: a networked policy fails in way
 in-process one does not, and the loop must keep ticking through them. The clock
 (``execution.clock.TickClock``) and the prefix (``realtime.held_prefix``) are shared.
 
-* A failed or unanswered call (server killed, stalled, network down) never stops the
-  loop: the robot executes the current chunk to its end and then *holds the last action*
+* A failed or unanswered call (server killed, stalled, network down; a chunk the server
+  refused to send because it was not finite or out of range; an observation refused as
+  out of range -- the last two marked ``x-remac-fault`` in the trailing metadata) never
+  stops the loop: the robot executes the current chunk to its end and then *holds the last action*
   (counted as ``starved``); the client retries with exponential backoff (``backoff``),
   re-handshakes when the server no longer knows the session (it restarted), and resumes
   with the next chunk that arrives. Each outage is logged: first failed tick, the tick the
@@ -24,6 +26,9 @@ in-process one does not, and the loop must keep ticking through them. The clock
   discarded, never executed (``late``).
 * ``injected_latency`` (seconds, or a callable query number -> seconds) delays each
   reply's availability, emulating a slower model or a longer network hop.
+* While a session is open a background thread sends ``Keepalive`` every
+  ``session_idle_s / 4`` (the server closes a session without traffic after
+  ``session_idle_s``), so a robot that is holding or paused keeps its slot.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ import numpy as np
 
 from remac_ft.deploy import policy_pb2 as pb
 from remac_ft.deploy import policy_pb2_grpc as pb_grpc
-from remac_ft.deploy.server import TOKEN_KEY
+from remac_ft.deploy.server import FAULT_KEY, TOKEN_KEY
 from remac_ft.deploy.wire import DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode
 from remac_ft.execution.clock import TickClock
 from remac_ft.execution.delays import WindowMax
@@ -94,6 +99,15 @@ def _status(ex: BaseException) -> tuple[grpc.StatusCode | None, str]:
     return None, repr(ex)
 
 
+def _fault(ex: BaseException) -> str | None:
+    """The server's ``x-remac-fault`` mark of a refusal that is an outage, not a refusal of
+    the robot: "chunk" (the chunk was not sent) or "observation" (out of range)."""
+    try:
+        return dict(ex.trailing_metadata() or ()).get(FAULT_KEY)
+    except Exception:  # not a call error, or no metadata
+        return None
+
+
 class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 5,
@@ -124,6 +138,8 @@ class RobotClient:
         self.log: DeployLog | None = None  # the running episode's log (readable while it runs)
         self.fingerprint: str | None = None
         self.seed = 0
+        self._closing = threading.Event()
+        self._pinger: threading.Thread | None = None
 
     # ------------------------------------------------------------------------------ session
     @property
@@ -144,6 +160,28 @@ class RobotClient:
         if self._horizon is not None and not 1 <= self._horizon <= reply.chunk_size:
             raise Refused(f"horizon={self._horizon} is not in [1, P={reply.chunk_size}] of the served policy")
         self.hello, self.fingerprint = reply, reply.fingerprint
+        if self._pinger is None and not self._closing.is_set():
+            self._pinger = threading.Thread(target=self._keepalive, name="remac-keepalive", daemon=True)
+            self._pinger.start()
+
+    def _keepalive(self) -> None:
+        """Keep the open session's slot while the loop holds, pauses or waits (the tick loop
+        learns of outages from its own calls; a failed ping is only skipped)."""
+        while True:
+            hello = self.hello
+            idle = float(hello.session_idle_s) if hello is not None else 0.0
+            if self._closing.wait(max(0.2, idle / 4) if idle > 0 else 1.0):
+                return
+            hello = self.hello
+            if hello is None or not hello.session_idle_s:  # none open, or a server without idle expiry
+                continue
+            try:
+                self.stub.Keepalive(pb.KeepaliveRequest(session_id=hello.session_id),
+                                    timeout=max(0.2, hello.session_idle_s / 4), metadata=self.metadata)
+            except grpc.RpcError:
+                continue
+            except ValueError:  # the channel was closed
+                return
 
     def connect(self, seed: int = 0, timeout_s: float | None = None) -> pb.HelloReply:
         """Handshake (waiting up to ``timeout_s`` for the server to be up)."""
@@ -169,6 +207,7 @@ class RobotClient:
                 pass
 
     def close(self) -> None:
+        self._closing.set()
         self.bye()
         self.channel.close()
 
@@ -215,7 +254,7 @@ class RobotClient:
                 log.errors.append((0, msg))
                 if code == grpc.StatusCode.FAILED_PRECONDITION:
                     self.hello = None  # the server restarted: new session
-                elif code not in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+                elif code not in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED) and not _fault(ex):
                     raise Refused(f"the server refused the first query: {msg}") from None
                 if time.perf_counter() + wait > give_up:
                     raise ServerUnavailable(f"no chunk from {self.address} within {self.connect_timeout:g} s "
@@ -267,8 +306,8 @@ class RobotClient:
                 except grpc.RpcError as ex:
                     code, msg = _status(ex)
                     log.errors.append((t, msg))
-                    if code in (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.INVALID_ARGUMENT,
-                                grpc.StatusCode.PERMISSION_DENIED):
+                    if code in (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED) or (
+                            code == grpc.StatusCode.INVALID_ARGUMENT and not _fault(ex)):
                         raise Refused(f"the server refused a query: {msg}") from None
                     if outage is None:
                         outage = {"start_tick": t, "start_s": now - start, "start_wall": time.time(), "error": msg}

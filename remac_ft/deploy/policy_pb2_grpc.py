@@ -49,6 +49,11 @@ class PolicyServiceStub:
                 request_serializer=remac__ft_dot_deploy_dot_policy__pb2.ByeRequest.SerializeToString,
                 response_deserializer=remac__ft_dot_deploy_dot_policy__pb2.ByeReply.FromString,
                 _registered_method=True)
+        self.Keepalive = channel.unary_unary(
+                '/remac_ft.deploy.v1.PolicyService/Keepalive',
+                request_serializer=remac__ft_dot_deploy_dot_policy__pb2.KeepaliveRequest.SerializeToString,
+                response_deserializer=remac__ft_dot_deploy_dot_policy__pb2.KeepaliveReply.FromString,
+                _registered_method=True)
 
 
 class PolicyServiceServicer:
@@ -72,6 +77,13 @@ class PolicyServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Keepalive(self, request, context):
+        """"this robot is alive" (no compute)
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PolicyServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -89,6 +101,11 @@ def add_PolicyServiceServicer_to_server(servicer, server):
                     servicer.Bye,
                     request_deserializer=remac__ft_dot_deploy_dot_policy__pb2.ByeRequest.FromString,
                     response_serializer=remac__ft_dot_deploy_dot_policy__pb2.ByeReply.SerializeToString,
+            ),
+            'Keepalive': grpc.unary_unary_rpc_method_handler(
+                    servicer.Keepalive,
+                    request_deserializer=remac__ft_dot_deploy_dot_policy__pb2.KeepaliveRequest.FromString,
+                    response_serializer=remac__ft_dot_deploy_dot_policy__pb2.KeepaliveReply.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -172,6 +189,33 @@ class PolicyService:
             '/remac_ft.deploy.v1.PolicyService/Bye',
             remac__ft_dot_deploy_dot_policy__pb2.ByeRequest.SerializeToString,
             remac__ft_dot_deploy_dot_policy__pb2.ByeReply.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Keepalive(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/remac_ft.deploy.v1.PolicyService/Keepalive',
+            remac__ft_dot_deploy_dot_policy__pb2.KeepaliveRequest.SerializeToString,
+            remac__ft_dot_deploy_dot_policy__pb2.KeepaliveReply.FromString,
             options,
             channel_credentials,
             insecure,

@@ -4,34 +4,42 @@ Why a server: on a real robot the policy often runs on another machine (SPEC sec
 The server answers chunk requests with the *same* strategy objects the evaluation harness
 uses (``execution.strategies``), so naive, RTC and REMAC behave as they were measured.
 
-* Handshake: the robot sends its ``RobotSpec``; a robot whose action size, state layout,
-  control period, chunk size, cameras or pinned fingerprint differ is refused with
-  FAILED_PRECONDITION naming every mismatch. Accepted robots get a session (their own
-  sampling-noise generator), up to ``max_sessions`` at once (more are refused with
-  RESOURCE_EXHAUSTED; idle sessions expire after ``session_ttl_s``).
-* Predict: the request is validated (``wire.decode``: dtype, shape, byte count, finite
-  values; 0 <= delay <= P - horizon) before the model sees it; a bad one gets
-  INVALID_ARGUMENT and the server goes on serving. Requests are served one at a time per
-  model (a lock); a request whose session already sent a newer observation is answered
-  ``superseded`` without computing -- the server predicts from the most recent
-  observation it has, as often as the robot asks. Every reply carries the compute time
-  and the prefix length and delay the policy was given.
-* ``token``: every call must carry it (metadata ``x-remac-token``); a wrong or missing one
-  is UNAUTHENTICATED. Comparison is constant-time.
+* Handshake: the robot sends its ``RobotSpec``; a spec with a field the proto leaves
+  undefined (a NaN or non-positive period, an empty layout, ...: ``wire.spec_errors``) is
+  INVALID_ARGUMENT; a robot whose action size, state layout, control period, chunk size,
+  cameras or pinned fingerprint differ is refused with FAILED_PRECONDITION naming every
+  mismatch. Accepted robots get a session (their own sampling-noise generator), up to
+  ``max_sessions`` at once (more are refused with RESOURCE_EXHAUSTED); a session without
+  traffic for ``session_idle_s`` is closed (``sessions.SessionTable``: checked on every
+  call; the client's Keepalive holds a live robot's slot).
+* Predict: the request is validated completely before it changes anything (``wire.decode``:
+  dtype, shape, byte count, finite values; no tensor the policy does not take; 0 <= delay
+  <= P - horizon; ``guard.Bounds``: no input absurdly far from the training statistics;
+  the tick's bound), a bad one gets INVALID_ARGUMENT and the server goes on serving.
+  Requests are served one at a time per model (a lock); a request whose session already
+  sent a newer observation is answered ``superseded`` without computing -- the server
+  predicts from the most recent observation it has, as often as the robot asks. A chunk
+  that is not finite or is outside the training range is never sent: INTERNAL (trailing
+  metadata ``x-remac-fault: chunk``), which the robot client treats as an outage; it is
+  logged once per session and counted. Every reply carries the compute time and the
+  prefix length and delay the policy was given.
+* ``token``: checked by ``auth.RequestGate`` before any handler runs or any body is parsed:
+  exactly one ``x-remac-token`` entry, equal to the token (constant time), else
+  UNAUTHENTICATED.
 * Messages over ``max_message_bytes`` are refused by gRPC itself (RESOURCE_EXHAUSTED).
+* Log lines never carry raw client text: it is escaped and cut to 200 characters
+  (``wire.printable``).
 
 Transport is plain HTTP/2 without TLS: bind loopback (the default) or a trusted network.
 """
 
 from __future__ import annotations
 
-import hmac
 import sys
 import threading
 import time
-import uuid
 from concurrent import futures
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import grpc
 import numpy as np
@@ -39,12 +47,17 @@ import torch
 
 from remac_ft.deploy import policy_pb2 as pb
 from remac_ft.deploy import policy_pb2_grpc as pb_grpc
+from remac_ft.deploy.auth import TOKEN_KEY, RequestGate
+from remac_ft.deploy.guard import DEFAULT_MAX_ACTION_Z, DEFAULT_MAX_INPUT_Z, Bounds, ValueRefused
+from remac_ft.deploy.sessions import DEFAULT_IDLE_S, DEFAULT_MAX_TICK_STEP, Busy, Session, SessionTable
 from remac_ft.deploy.wire import (
-    DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode, spec_mismatches,
+    DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode, printable, spec_errors, spec_mismatches,
 )
 from remac_ft.execution.strategies import Strategy
 
-TOKEN_KEY = "x-remac-token"
+__all__ = ["TOKEN_KEY", "FAULT_KEY", "LOOPBACK", "ServedPolicy", "PolicyServicer", "PolicyServer", "load_served"]
+
+FAULT_KEY = "x-remac-fault"  # trailing metadata: "chunk" (output refused), "observation" (input out of range)
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
@@ -59,96 +72,91 @@ class ServedPolicy:
     cameras: tuple = ()
     image_size: tuple = ()
     q_max: int = 0
+    # guard.Bounds, in the training statistics' standard deviations (None: that bound off)
+    max_input_z: float | None = DEFAULT_MAX_INPUT_Z
+    max_action_z: float | None = DEFAULT_MAX_ACTION_Z
 
-    def hello(self, session_id: str, max_bytes: int) -> pb.HelloReply:
+    def hello(self, session_id: str, max_bytes: int, horizon: int = 1) -> pb.HelloReply:
         pol = self.strategy.runner.policy
         p = self.strategy.chunk_size
         return pb.HelloReply(
             session_id=session_id, fingerprint=self.fingerprint, method=self.strategy.name,
             policy_type=pol.policy_type or type(pol).__name__, action_dim=pol.action_dim,
             state_dim=pol.shape_meta.state_dim, chunk_size=p, state_layout=self.state_layout,
-            control_period_s=self.control_period_s, max_message_bytes=max_bytes, max_delay=p - 1,
+            control_period_s=self.control_period_s, max_message_bytes=max_bytes, max_delay=p - int(horizon),
             q_max=int(self.q_max or 0), protocol=PROTOCOL)
 
 
-@dataclass
-class Session:
-    generator: torch.Generator
-    latest_tick: int = -1
-    last_seen: float = field(default_factory=time.monotonic)
-    served: int = 0
-
-
 class PolicyServicer(pb_grpc.PolicyServiceServicer):
-    def __init__(self, served: ServedPolicy, *, token: str | None = None, max_sessions: int = 4,
-                 session_ttl_s: float = 60.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
+    def __init__(self, served: ServedPolicy, *, max_sessions: int = 4, session_idle_s: float = DEFAULT_IDLE_S,
+                 max_tick_step: int = DEFAULT_MAX_TICK_STEP, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
                  log=None):
         self.served = served
-        self.token = token or None
-        self.max_sessions = int(max_sessions)
-        self.ttl = float(session_ttl_s)
         self.max_bytes = int(max_message_bytes)
-        self.sessions: dict[str, Session] = {}
+        self.bounds = Bounds(served.strategy.runner.norm.stats, served.max_input_z, served.max_action_z)
         self.model_lock = threading.Lock()
-        self.sessions_lock = threading.Lock()
-        self.log = log or (lambda msg: print(f"[remac-ft serve] {msg}", file=sys.stderr, flush=True))
+        out = log or (lambda msg: print(f"[remac-ft serve] {msg}", file=sys.stderr, flush=True))
+        # one line per message, whatever it quotes (client text is also cut to 200 characters where quoted)
+        self.log = lambda msg: out(printable(msg, 2000, backslash=False))
+        self.sessions = SessionTable(max_sessions, session_idle_s, max_tick_step, log=self.log)
         self.errors = 0
         self.requests = 0
+        self.refused_chunks = 0
         # what the policy was last given, per session (the tests compare it with what was sent)
         self.received: dict[str, list[dict]] = {}
         self.record = False
 
-    # --------------------------------------------------------------------------------- helpers
-    def _auth(self, context) -> None:
-        if self.token is None:
-            return
-        got = dict(context.invocation_metadata()).get(TOKEN_KEY, "")
-        if not hmac.compare_digest(str(got).encode(), self.token.encode()):
-            context.abort(grpc.StatusCode.UNAUTHENTICATED,
-                          "wrong or missing token: start the robot with the server's token=")
-
-    def _expire(self) -> None:
-        now = time.monotonic()
-        for sid in [s for s, v in self.sessions.items() if now - v.last_seen > self.ttl]:
-            del self.sessions[sid]
-            self.log(f"session {sid[:8]} expired (idle > {self.ttl:g} s)")
+    def _who(self, request_client: str, context) -> str:
+        return printable(request_client) if request_client else printable(context.peer())
 
     # --------------------------------------------------------------------------------- RPCs
     def Handshake(self, request: pb.HelloRequest, context) -> pb.HelloReply:
-        self._auth(context)
         if request.protocol != PROTOCOL:
             context.abort(grpc.StatusCode.FAILED_PRECONDITION,
                           f"protocol {request.protocol} is not supported (server speaks {PROTOCOL}); "
                           "use the same remac-ft version on both sides")
-        reply = self.served.hello("", self.max_bytes)
-        bad = spec_mismatches(reply, request.robot, self.served.cameras, self.served.image_size)
+        who = self._who(request.client, context)
+        robot = request.robot
+        bad = spec_errors(robot)
         if bad:
-            self.log(f"refused {request.client or context.peer()}: " + "; ".join(bad))
+            self.errors += 1
+            self.log(f"refused {who}: malformed spec: " + "; ".join(bad))
+            context.abort(grpc.StatusCode.INVALID_ARGUMENT, "malformed robot spec: " + "; ".join(bad))
+        p = self.served.strategy.chunk_size
+        horizon = int(robot.horizon) or 1
+        reply = self.served.hello("", self.max_bytes, min(horizon, p))
+        bad = spec_mismatches(reply, robot, self.served.cameras, self.served.image_size)
+        if horizon > p:
+            bad.append(f"horizon: the robot declares {horizon}, the policy's chunk has P={p}")
+        if bad:
+            self.log(f"refused {who}: " + "; ".join(bad))
             context.abort(grpc.StatusCode.FAILED_PRECONDITION,
                           "the robot does not match the served policy: " + "; ".join(bad))
-        with self.sessions_lock:
-            self._expire()
-            if len(self.sessions) >= self.max_sessions:
-                context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED,
-                              f"server busy: {len(self.sessions)} robots connected (max_sessions="
-                              f"{self.max_sessions}); stop one or start the server with a larger max_sessions=")
-            sid = uuid.uuid4().hex
-            gen = torch.Generator(device=self.served.strategy.runner.device).manual_seed(int(request.seed))
-            self.sessions[sid] = Session(gen)
-        self.log(f"session {sid[:8]} opened by {request.client or context.peer()} "
-                 f"(method {self.served.strategy.name}, seed {request.seed})")
+        gen = torch.Generator(device=self.served.strategy.runner.device).manual_seed(int(request.seed))
+        try:
+            sid = self.sessions.open(Session(gen, client=who, min_horizon=horizon))
+        except Busy as ex:
+            context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, str(ex))
+        self.log(f"session {sid[:8]} opened by {who} (method {self.served.strategy.name}, seed {request.seed})")
         reply.session_id = sid
+        reply.session_idle_s = self.sessions.idle_s
+        reply.max_tick_step = self.sessions.max_tick_step
         return reply
 
+    def Keepalive(self, request: pb.KeepaliveRequest, context) -> pb.KeepaliveReply:
+        if self.sessions.touch(request.session_id) is None:
+            context.abort(grpc.StatusCode.FAILED_PRECONDITION,
+                          "unknown session (the server restarted or the session expired): handshake again")
+        return pb.KeepaliveReply(session_idle_s=self.sessions.idle_s)
+
     def Bye(self, request: pb.ByeRequest, context) -> pb.ByeReply:
-        self._auth(context)
-        with self.sessions_lock:
-            s = self.sessions.pop(request.session_id, None)
+        s = self.sessions.close(request.session_id)
         if s is not None:
-            self.log(f"session {request.session_id[:8]} closed after {s.served} chunks")
+            refused = f" ({s.refused_chunks} refused)" if s.refused_chunks else ""
+            self.log(f"session {request.session_id[:8]} closed after {s.served} chunks{refused}")
         return pb.ByeReply()
 
-    def _parse(self, request: pb.ChunkRequest) -> tuple[dict, np.ndarray | None, int, int]:
+    def _parse(self, request: pb.ChunkRequest, session: Session) -> tuple[dict, np.ndarray | None, int, int]:
         strat = self.served.strategy
         pol = strat.runner.policy
         p, d_act = strat.chunk_size, pol.action_dim
@@ -159,9 +167,12 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             h, w = self.served.image_size
             obs["images"] = decode(request.images, "images", dtype="uint8",
                                    shape=(len(self.served.cameras), h, w, 3))
+        elif request.HasField("images"):
+            raise WireError("images: the policy takes no camera images (a state policy): send none")
         horizon = int(request.horizon)
-        if not 1 <= horizon <= p:
-            raise WireError(f"horizon: {horizon}, must be in [1, P={p}]")
+        if not session.min_horizon <= horizon <= p:
+            raise WireError(f"horizon: {horizon}, must be in [{session.min_horizon}, P={p}]"
+                            + (" (the robot declared that horizon at handshake)" if session.min_horizon > 1 else ""))
         prefix = None
         if request.HasField("prefix"):
             prefix = decode(request.prefix, "prefix", shape=(p, d_act))
@@ -171,24 +182,34 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
                 raise WireError(f"delay: {request.delay}, must be in [0, P - horizon = {p - horizon}]")
         elif request.delay != 0:
             raise WireError(f"delay: {request.delay} without a prefix (a query without prefix has delay 0)")
+        elif request.prefix_len != 0:
+            raise WireError(f"prefix_len: {request.prefix_len} without a prefix (must be 0)")
+        self.sessions.admit(session, int(request.tick))
+        # last: the values are well-formed; are they sane? (the rows the strategy uses: P - horizon)
+        self.bounds.check_input("state", obs["state"])
+        if prefix is not None and strat.method != "none":
+            self.bounds.check_input("prefix", prefix[: p - horizon], kind="action")
         return obs, prefix, int(request.delay), horizon
 
+    def _refuse(self, context, code, fault: str | None, message: str):
+        if fault:
+            context.set_trailing_metadata(((FAULT_KEY, fault),))
+        context.abort(code, message)
+
     def Predict(self, request: pb.ChunkRequest, context) -> pb.ChunkReply:
-        self._auth(context)
         self.requests += 1
-        with self.sessions_lock:
-            session = self.sessions.get(request.session_id)
-            if session is None:
-                context.abort(grpc.StatusCode.FAILED_PRECONDITION,
-                              "unknown session (the server restarted or the session expired): handshake again")
-            session.last_seen = time.monotonic()
-            session.latest_tick = max(session.latest_tick, int(request.tick))
-        try:
-            obs, prefix, delay, horizon = self._parse(request)
+        session = self.sessions.get(request.session_id)
+        if session is None:
+            context.abort(grpc.StatusCode.FAILED_PRECONDITION,
+                          "unknown session (the server restarted or the session expired): handshake again")
+        try:  # every check before anything of the session changes
+            obs, prefix, delay, horizon = self._parse(request, session)
         except WireError as ex:
             self.errors += 1
-            self.log(f"bad request from {context.peer()}: {ex}")
-            context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"malformed request: {ex}")
+            self.log(f"bad request from {session.client}: {ex}")
+            fault = "observation" if isinstance(ex, ValueRefused) else None
+            self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, fault, f"malformed request: {ex}")
+        self.sessions.commit(session, int(request.tick))
         strat = self.served.strategy
         with self.model_lock:
             if session.latest_tick > request.tick:  # a newer observation of this robot is waiting
@@ -205,6 +226,15 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
                 self.log(f"inference failed: {ex!r}")
                 context.abort(grpc.StatusCode.INTERNAL, f"inference failed: {ex!r}")
             compute = time.perf_counter() - t0
+            problem = self.bounds.chunk_problem(chunk)
+            if problem is not None:  # never sent to a robot
+                self.refused_chunks += 1
+                session.refused_chunks += 1
+                if session.refused_chunks == 1:
+                    self.log(f"session {request.session_id[:8]} of {session.client}: refused a chunk at tick "
+                             f"{request.tick}: {problem}; further refusals of this session are counted, not logged")
+                self._refuse(context, grpc.StatusCode.INTERNAL, "chunk",
+                             f"chunk not sent: {problem}; hold the last action and query again")
             session.served += 1
             if self.record:
                 self.received.setdefault(request.session_id, []).append(
@@ -220,13 +250,16 @@ class PolicyServer:
 
     def __init__(self, served: ServedPolicy, host: str = "127.0.0.1", port: int = 50051, *,
                  token: str | None = None, max_sessions: int = 4, workers: int = 8,
-                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, log=None):
-        self.servicer = PolicyServicer(served, token=token, max_sessions=max_sessions,
-                                       max_message_bytes=max_message_bytes, log=log)
+                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, session_idle_s: float = DEFAULT_IDLE_S,
+                 max_tick_step: int = DEFAULT_MAX_TICK_STEP, log=None):
+        self.servicer = PolicyServicer(served, max_sessions=max_sessions, session_idle_s=session_idle_s,
+                                       max_tick_step=max_tick_step, max_message_bytes=max_message_bytes, log=log)
+        self.gate = RequestGate(token, log=self.servicer.log)
         opts = [("grpc.max_receive_message_length", int(max_message_bytes)),
                 ("grpc.max_send_message_length", int(max_message_bytes)),
                 ("grpc.so_reuseport", 0)]
-        self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=int(workers)), options=opts)
+        self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=int(workers)), options=opts,
+                                  interceptors=[self.gate])
         pb_grpc.add_PolicyServiceServicer_to_server(self.servicer, self.server)
         self.host = host
         self.port = self.server.add_insecure_port(f"{_bracket(host)}:{int(port)}")
@@ -250,9 +283,11 @@ def _bracket(host: str) -> str:
 
 
 def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_steps: int | None = None,
-                rtc_beta: float | None = None) -> ServedPolicy:
+                rtc_beta: float | None = None, max_input_z: float | None = DEFAULT_MAX_INPUT_Z,
+                max_action_z: float | None = DEFAULT_MAX_ACTION_Z) -> ServedPolicy:
     """Load ``ckpt`` (anything ``remac_ft.runs.load_run`` accepts) and build ``method``'s strategy
-    with the run's sampling settings, as ``remac-ft eval`` does."""
+    with the run's sampling settings, as ``remac-ft eval`` does; ``max_input_z`` /
+    ``max_action_z`` are the value bounds of ``guard.Bounds``."""
     from remac_ft.checkpoint import weights_fingerprint
     from remac_ft.envs.aloha import DT
     from remac_ft.deploy.wire import state_layout
@@ -281,4 +316,4 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
                         weights_fingerprint(strategy.runner.policy.state_dict()),
                         tuple(sm.cameras), tuple(sm.image_size) if sm.cameras else (),
                         {id(remac): run.q_max, id(ttrtc): getattr(run, "ttrtc_q_max", None)}.get(
-                            id(strategy.runner)) or 0)
+                            id(strategy.runner)) or 0, max_input_z=max_input_z, max_action_z=max_action_z)
