@@ -41,8 +41,10 @@ def _served(pixels: bool):
     runner = PolicyRunner(pol, identity_stats(S, D))
     strat = make_strategy("remac", runner, runner)
     cams = ("top",) if pixels else ()
+    # the clock's actions are 100 t in normalized units: the output bound is widened (not
+    # switched off) so the server still pays for the full check of every chunk
     return ServedPolicy(strat, "bench:state(35)", 0.02, weights_fingerprint(pol.state_dict()), cams,
-                        (120, 160) if pixels else ())
+                        (120, 160) if pixels else (), max_action_z=1e7)
 
 
 def child(port: int, pixels: bool) -> None:

@@ -21,6 +21,8 @@ SERVE_KEYS = {
     "ckpt": (str, None), "method": (str, "remac"), "host": (str, "127.0.0.1"), "port": (int, 50051),
     "token": (str, None), "device": (str, "cpu"), "num_steps": (int, None), "max_sessions": (int, 4),
     "max_message_bytes": (int, 16 * 1024 * 1024), "threads": (int, 1),
+    "session_idle_s": (float, 5.0), "max_tick_step": (int, 100_000),
+    "max_input_z": (float, 1e4), "max_action_z": (float, 100.0),
 }
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
@@ -31,28 +33,36 @@ ROBOT_KEYS = {
 }
 
 SERVE_HELP = """\
-usage: remac-ft serve ckpt=RUN [method=remac] [host=127.0.0.1] [port=50051] [token=SECRET]
+usage: remac-ft serve ckpt=RUN [method=remac] [host=127.0.0.1] [port=50051] [key=value ...]
 
 Serve a policy over gRPC for `remac-ft robot` (or your own RobotClient): chunk requests
 carry the observation, the prefix and the delay estimate, and are answered with the same
 execution strategies as `remac-ft eval`, one model call at a time, each reply with the
 server's compute time. Binds loopback unless host= says otherwise (no TLS: use a trusted
-network). Ctrl-C stops it cleanly.
+network). Ctrl-C stops it cleanly. It never sends a chunk that is not finite or is outside
+max_action_z training standard deviations (the robot holds its last action and asks
+again), refuses malformed or absurd requests with a message, and closes a session that
+sends no traffic for session_idle_s (what it refuses: docs/results/deploy.md).
 
 keys:
   ckpt=RUN              run directory (base/, remac/), REMAC output dir, or a (merged) checkpoint
   method=NAME           naive | rtc | remac | remac+rtc | remac+naive | bid | remac+bid | ttrtc
   host=127.0.0.1        address to bind (0.0.0.0: every interface, an explicit choice)
   port=50051            TCP port (0: pick a free one, printed at start)
-  token=SECRET          shared token every call must carry (or $REMAC_FT_TOKEN)
+  token=SECRET          shared token every call must carry; prefer $REMAC_FT_TOKEN: a token=
+                        on the command line is visible to every user of the machine (ps)
   num_steps=N           sampling steps (default: the run's sampling.num_steps)
   max_sessions=4        robots served at once; more are refused with a clear message
+  session_idle_s=5      a session without a query or keepalive this long is closed (its slot freed)
+  max_tick_step=100000  a query's tick may be at most this far beyond the session's newest
+  max_input_z=1e4       refuse a state/prefix entry further than this many training std from the mean
+  max_action_z=100      never send a chunk entry further than this (0: only the finiteness check)
   max_message_bytes=N   largest request accepted (default 16 MiB)
   device=cpu            torch device;  threads=1  torch intra-op threads
 
 examples:
   remac-ft serve ckpt=runs/flow_transfer_cube method=remac
-  remac-ft serve ckpt=runs/flow_transfer_cube method=rtc port=50052 token=s3cret
+  REMAC_FT_TOKEN=s3cret remac-ft serve ckpt=runs/flow_transfer_cube method=rtc port=50052
 """
 
 ROBOT_HELP = """\
@@ -74,7 +84,7 @@ keys:
   h=N                     query every h ticks (default P/2)
   injected_latency=0.0    seconds added to every reply (0.075, 0.150: the paper's injections)
   window=5                delay estimate = max of the last `window` measured delays
-  token=SECRET            the server's token (or $REMAC_FT_TOKEN)
+  token=SECRET            the server's token; prefer $REMAC_FT_TOKEN (token= shows in ps)
   fingerprint=HEX         refuse a server whose policy fingerprint differs
   episode_len=400         ticks per episode
   retry_after=0.5         re-send a query unanswered for this long (s); deadline=5.0 per call
@@ -132,6 +142,14 @@ def cmd_serve(args: list[str]) -> int:
         raise ConfigError("`remac-ft serve` needs ckpt=RUN (see `remac-ft serve --help`)")
     if not 0 <= cfg["port"] <= 65535:
         raise ConfigError(f"port={cfg['port']} is not a TCP port (0..65535)")
+    import math
+
+    for key in ("session_idle_s", "max_input_z", "max_action_z"):
+        if not (math.isfinite(cfg[key]) and cfg[key] >= 0) or (key != "max_action_z" and cfg[key] == 0):
+            raise ConfigError(f"{key}={cfg[key]} must be a finite number > 0"
+                              + (" (0: only the finiteness check)" if key == "max_action_z" else ""))
+    if cfg["max_tick_step"] < 1 or cfg["max_sessions"] < 1:
+        raise ConfigError("max_tick_step= and max_sessions= must be >= 1")
     _need_grpc()
     import torch
 
@@ -142,12 +160,14 @@ def cmd_serve(args: list[str]) -> int:
         raise ConfigError(f"method={cfg['method']!r} is unknown; valid: {', '.join(STRATEGIES)}")
     torch.set_num_threads(max(1, cfg["threads"]))
     try:
-        served = load_served(cfg["ckpt"], cfg["method"], device=cfg["device"], num_steps=cfg["num_steps"])
+        served = load_served(cfg["ckpt"], cfg["method"], device=cfg["device"], num_steps=cfg["num_steps"],
+                             max_input_z=cfg["max_input_z"], max_action_z=cfg["max_action_z"] or None)
     except (MissingPolicy, NotApplicable) as ex:
         raise DeployError(str(ex)) from None
     try:
         server = PolicyServer(served, cfg["host"], cfg["port"], token=_token(cfg["token"]),
-                              max_sessions=cfg["max_sessions"], max_message_bytes=cfg["max_message_bytes"])
+                              max_sessions=cfg["max_sessions"], max_message_bytes=cfg["max_message_bytes"],
+                              session_idle_s=cfg["session_idle_s"], max_tick_step=cfg["max_tick_step"])
     except (OSError, RuntimeError) as ex:
         raise DeployError(f"cannot listen on {cfg['host']}:{cfg['port']}: {ex}") from None
     pol = served.strategy.runner.policy
@@ -167,7 +187,9 @@ def cmd_serve(args: list[str]) -> int:
     while not done.wait(0.2):
         pass
     server.stop(grace=1.0)
-    print(f"[remac-ft serve] stopped ({server.servicer.requests} requests, {server.servicer.errors} errors)",
+    sv = server.servicer
+    print(f"[remac-ft serve] stopped ({sv.requests} requests, {sv.errors} errors, {sv.refused_chunks} chunks "
+          f"refused, {server.gate.refused} unauthenticated calls, {sv.sessions.expired} idle sessions closed)",
           flush=True)
     return 0
 

@@ -58,10 +58,11 @@ class Bounds:
         self.max_action_z = _bound("max_action_z", max_action_z)
 
     @staticmethod
-    def _worst(x: np.ndarray, mean: np.ndarray, std: np.ndarray) -> tuple[float, tuple]:
+    def _over(x: np.ndarray, mean: np.ndarray, std: np.ndarray, bound: float) -> tuple[float, tuple] | None:
+        """The largest |z| of ``x`` and where, when it exceeds ``bound`` (else None: the fast path)."""
         z = np.abs((np.asarray(x, dtype=np.float64) - mean) / std)
-        if z.size == 0:
-            return 0.0, ()
+        if z.size == 0 or z.max() <= bound:  # NaN compares False: refused
+            return None
         i = np.unravel_index(int(np.argmax(z)), z.shape)
         return float(z[i]), tuple(int(k) for k in i)
 
@@ -71,21 +72,23 @@ class Bounds:
         if self.max_input_z is None:
             return
         mean, std = (self.state_mean, self.state_std) if kind == "state" else (self.action_mean, self.action_std)
-        z, at = self._worst(x, mean, std)
-        if z > self.max_input_z:
+        over = self._over(x, mean, std, self.max_input_z)
+        if over is not None:
+            z, at = over
             raise ValueRefused(f"{field}: entry {at} = {float(np.asarray(x)[at]):.3g} is {z:.3g} training standard "
                                f"deviations from the mean (the bound is {self.max_input_z:g}, max_input_z=): "
                                "a unit or sensor fault? not computed; send the next observation")
 
     def chunk_problem(self, chunk: np.ndarray) -> str | None:
         """Why ``chunk`` (raw units) must not be sent, or None when it may."""
-        bad = int(np.size(chunk) - np.isfinite(chunk).sum())
-        if bad:
-            return f"the policy's chunk holds {bad} NaN or infinite values of {np.size(chunk)}"
+        finite = np.isfinite(chunk)
+        if not finite.all():
+            return f"the policy's chunk holds {int(finite.size - finite.sum())} NaN or infinite values of {finite.size}"
         if self.max_action_z is None:
             return None
-        z, at = self._worst(chunk, self.action_mean, self.action_std)
-        if z > self.max_action_z:
+        over = self._over(chunk, self.action_mean, self.action_std, self.max_action_z)
+        if over is not None:
+            z, at = over
             return (f"the policy's chunk entry {at} = {float(chunk[at]):.3g} is {z:.3g} training standard deviations "
                     f"from the mean action (the bound is {self.max_action_z:g}, max_action_z=)")
         return None
