@@ -206,9 +206,10 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             obs, prefix, delay, horizon = self._parse(request, session)
         except WireError as ex:
             self.errors += 1
-            self.log(f"bad request from {session.client}: {ex}")
-            fault = "observation" if isinstance(ex, ValueRefused) else None
-            self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, fault, f"malformed request: {ex}")
+            value = isinstance(ex, ValueRefused)
+            self.log(f"{'refused an observation' if value else 'bad request'} in session {request.session_id[:8]}: {ex}")
+            self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, "observation" if value else None,
+                         f"{'observation out of range' if value else 'malformed request'}: {ex}")
         self.sessions.commit(session, int(request.tick))
         strat = self.served.strategy
         with self.model_lock:
