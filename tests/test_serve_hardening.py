@@ -22,7 +22,7 @@ from remac_ft.checkpoint import weights_fingerprint
 from remac_ft.deploy import policy_pb2 as pb
 from remac_ft.deploy.client import Refused, RobotClient
 from remac_ft.deploy.server import PolicyServer, ServedPolicy
-from remac_ft.deploy.wire import DTYPES, PROTOCOL, WireError, decode, encode
+from remac_ft.deploy.wire import DTYPES, WireError, decode, encode
 from remac_ft.execution.strategies import make_strategy
 from remac_ft.execution.toy import ClockPolicy, TickRobot, identity_stats
 from remac_ft.policies.runner import PolicyRunner
@@ -121,8 +121,9 @@ def refused(call, *args, **kw) -> grpc.RpcError:
 
 def test_extreme_observation_is_refused_not_answered_with_nan(serve):
     srv = serve(flow_served())
-    c = RobotClient(srv.address, pb.RobotSpec(action_dim=14, state_dim=35, state_layout=srv.servicer.served.state_layout,
-                                             control_period_s=0.02), connect_timeout_s=10)
+    robot = pb.RobotSpec(action_dim=14, state_dim=35, state_layout=srv.servicer.served.state_layout,
+                         control_period_s=0.02)
+    c = RobotClient(srv.address, robot, connect_timeout_s=10)
     sid = c.connect().session_id
     ok = pb.ChunkRequest(session_id=sid, tick=1, state=encode(np.zeros(35)), horizon=4)
     big_state = pb.ChunkRequest(session_id=sid, tick=2, state=encode(np.full(35, HUGE)), horizon=4)
@@ -339,3 +340,16 @@ def test_robot_holds_through_refusals_and_resumes(serve, case):
     assert len(held) and (held == held[0]).all()
     assert max(q["tick"] for q in log.queries) >= 40  # ... and chunks flowed again afterwards
     assert not any(q["tick"] in bad for q in log.queries)  # nothing computed from a refused query was used
+
+
+# ------------------------------------------------------------------- the command line
+
+@pytest.mark.parametrize("arg, msg", [("session_idle_s=nan", "session_idle_s"), ("session_idle_s=0", "session_idle_s"),
+                                      ("max_input_z=-1", "max_input_z"), ("max_action_z=inf", "max_action_z"),
+                                      ("max_tick_step=0", "max_tick_step")])
+def test_serve_refuses_bad_limits_before_loading_anything(arg, msg):
+    from remac_ft.config.loader import ConfigError
+    from remac_ft.deploy.cli import cmd_serve
+
+    with pytest.raises(ConfigError, match=msg):
+        cmd_serve(["ckpt=/nonexistent/run", arg])  # the checkpoint is never opened

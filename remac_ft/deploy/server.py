@@ -207,7 +207,8 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         except WireError as ex:
             self.errors += 1
             value = isinstance(ex, ValueRefused)
-            self.log(f"{'refused an observation' if value else 'bad request'} in session {request.session_id[:8]}: {ex}")
+            what = "refused an observation" if value else "bad request"
+            self.log(f"{what} in session {request.session_id[:8]}: {ex}")
             self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, "observation" if value else None,
                          f"{'observation out of range' if value else 'malformed request'}: {ex}")
         self.sessions.commit(session, int(request.tick))
