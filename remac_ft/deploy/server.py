@@ -187,7 +187,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         self.sessions.admit(session, int(request.tick))
         # last: the values are well-formed; are they sane? (the rows the strategy uses: P - horizon)
         self.bounds.check_input("state", obs["state"])
-        if prefix is not None and strat.method != "none":
+        if prefix is not None:  # (BID compares candidates with it even where the method ignores it)
             self.bounds.check_input("prefix", prefix[: p - horizon], kind="action")
         return obs, prefix, int(request.delay), horizon
 
@@ -226,7 +226,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             except Exception as ex:  # the model failed on this input: report it, keep serving
                 self.errors += 1
                 self.log(f"inference failed: {ex!r}")
-                context.abort(grpc.StatusCode.INTERNAL, f"inference failed: {ex!r}")
+                self._refuse(context, grpc.StatusCode.INTERNAL, "chunk", f"inference failed: {ex!r}")
             compute = time.perf_counter() - t0
             problem = self.bounds.chunk_problem(chunk)
             if problem is not None:  # never sent to a robot
