@@ -6,8 +6,9 @@ In-process loopback server (``ClockPolicy``, the flow recipe's shapes: 35-dim st
 P = 16 x 14 chunk and prefix, token set). Three figures, none a pass/fail test:
 
 * the value checks per request (``guard.Bounds``: state, prefix rows, chunk), timed alone;
-* a 15 MiB garbage body: time to UNAUTHENTICATED without the token (refused before the
-  body is read) against INVALID_ARGUMENT with it (received and parsed, then refused);
+* a 15 MiB garbage body: time to UNAUTHENTICATED without the token (no handler reads or
+  parses it) against INVALID_ARGUMENT with it (received and parsed, then refused); and the
+  time to UNAUTHENTICATED for 10 B, 1 MiB, 15 MiB and 60 MiB (over the 16 MiB limit) bodies;
 * 20 robots that handshake and vanish without Bye (4 slots): seconds until a new robot's
   handshake is accepted (retrying every 0.1 s), at the default ``session_idle_s``.
 """
@@ -57,7 +58,7 @@ def checks(n: int) -> dict:
 
 
 def garbage(server) -> dict:
-    ch = grpc.insecure_channel(server.address, options=[("grpc.max_send_message_length", 32 << 20)])
+    ch = grpc.insecure_channel(server.address, options=[("grpc.max_send_message_length", 64 << 20)])
     raw = ch.unary_unary("/remac_ft.deploy.v1.PolicyService/Predict")
     body = b"\xff" * (15 << 20)
     out = {}
@@ -72,6 +73,17 @@ def garbage(server) -> dict:
                 assert ex.code() == want, (ex.code(), ex.details())
             ts.append(time.perf_counter() - t0)
         out[name] = {"median_ms": 1e3 * float(np.median(ts)), "status": want.name}
+    out["no_token_by_size"] = {}
+    for size in (10, 1 << 20, 15 << 20, 60 << 20):
+        ts, body = [], b"\xff" * size
+        for _ in range(5):
+            t0 = time.perf_counter()
+            try:
+                raw(body, timeout=30)
+            except grpc.RpcError as ex:
+                assert ex.code() == grpc.StatusCode.UNAUTHENTICATED, (size, ex.code())
+            ts.append(time.perf_counter() - t0)
+        out["no_token_by_size"][str(size)] = 1e3 * float(np.median(ts))
     ch.close()
     return out
 

@@ -248,10 +248,14 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
 
 
 class PolicyServer:
-    """A started gRPC server around a ``ServedPolicy``; ``port=0`` picks a free port."""
+    """A started gRPC server around a ``ServedPolicy``; ``port=0`` picks a free port.
+
+    ``workers`` (default 4 per session + 4): every session may have a few queries waiting
+    on the model lock (the client re-sends an overdue one) and a keepalive; the pool must
+    not be so small that a live robot's keepalive waits behind them past ``session_idle_s``."""
 
     def __init__(self, served: ServedPolicy, host: str = "127.0.0.1", port: int = 50051, *,
-                 token: str | None = None, max_sessions: int = 4, workers: int = 8,
+                 token: str | None = None, max_sessions: int = 4, workers: int | None = None,
                  max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, session_idle_s: float = DEFAULT_IDLE_S,
                  max_tick_step: int = DEFAULT_MAX_TICK_STEP, log=None):
         self.servicer = PolicyServicer(served, max_sessions=max_sessions, session_idle_s=session_idle_s,
@@ -260,7 +264,8 @@ class PolicyServer:
         opts = [("grpc.max_receive_message_length", int(max_message_bytes)),
                 ("grpc.max_send_message_length", int(max_message_bytes)),
                 ("grpc.so_reuseport", 0)]
-        self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=int(workers)), options=opts,
+        workers = int(workers) if workers else 4 * int(max_sessions) + 4
+        self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), options=opts,
                                   interceptors=[self.gate])
         pb_grpc.add_PolicyServiceServicer_to_server(self.servicer, self.server)
         self.host = host
