@@ -9,9 +9,10 @@ byte of the body is read:
 * with a token, a call must carry exactly one ``x-remac-token`` entry equal to it
   (constant-time comparison; two entries are refused, whatever they hold). A refused call
   is answered UNAUTHENTICATED by a handler that never reads the request stream, so the
-  body is not parsed and the call ends at once; the sender is stopped by HTTP/2 flow
-  control (gRPC's receive limit is per server, not per call, so this is the "small limit"
-  an unauthenticated peer gets). Refusals are counted and logged at 1, 10, 100, ...
+  body is not parsed and no handler of ours runs. gRPC Python has no per-call receive
+  limit (only the server's ``max_message_bytes``), so gRPC's core may still take in the
+  bytes a client pushes; nothing here looks at them. Refusals are counted and logged at
+  the 1st, 10th, 100th, ...
 * an accepted call's body is parsed here, not by gRPC: a body that is not the method's
   message is INVALID_ARGUMENT naming it, with no traceback in the log.
 """
