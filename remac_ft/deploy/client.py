@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -108,6 +109,34 @@ def _fault(ex: BaseException) -> str | None:
         return None
 
 
+def _keepalive(ref, closing: threading.Event) -> None:
+    """Keep the client's open session's slot while its loop holds, pauses or waits (the tick
+    loop learns of outages from its own calls; a failed ping is only skipped). Holds the
+    client weakly: a client dropped without ``close()`` stops pinging."""
+    while True:
+        c = ref()
+        if c is None:
+            return
+        idle = float(c.hello.session_idle_s) if c.hello is not None else 0.0
+        del c
+        if closing.wait(max(0.2, idle / 4) if idle > 0 else 1.0):
+            return
+        c = ref()
+        if c is None:
+            return
+        hello, stub, meta = c.hello, c.stub, c.metadata
+        del c
+        if hello is None or not hello.session_idle_s:  # none open, or a server without idle expiry
+            continue
+        try:
+            stub.Keepalive(pb.KeepaliveRequest(session_id=hello.session_id),
+                           timeout=max(0.2, hello.session_idle_s / 4), metadata=meta)
+        except grpc.RpcError:
+            continue
+        except ValueError:  # the channel was closed
+            return
+
+
 class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 5,
@@ -161,27 +190,9 @@ class RobotClient:
             raise Refused(f"horizon={self._horizon} is not in [1, P={reply.chunk_size}] of the served policy")
         self.hello, self.fingerprint = reply, reply.fingerprint
         if self._pinger is None and not self._closing.is_set():
-            self._pinger = threading.Thread(target=self._keepalive, name="remac-keepalive", daemon=True)
+            self._pinger = threading.Thread(target=_keepalive, args=(weakref.ref(self), self._closing),
+                                            name="remac-keepalive", daemon=True)
             self._pinger.start()
-
-    def _keepalive(self) -> None:
-        """Keep the open session's slot while the loop holds, pauses or waits (the tick loop
-        learns of outages from its own calls; a failed ping is only skipped)."""
-        while True:
-            hello = self.hello
-            idle = float(hello.session_idle_s) if hello is not None else 0.0
-            if self._closing.wait(max(0.2, idle / 4) if idle > 0 else 1.0):
-                return
-            hello = self.hello
-            if hello is None or not hello.session_idle_s:  # none open, or a server without idle expiry
-                continue
-            try:
-                self.stub.Keepalive(pb.KeepaliveRequest(session_id=hello.session_id),
-                                    timeout=max(0.2, hello.session_idle_s / 4), metadata=self.metadata)
-            except grpc.RpcError:
-                continue
-            except ValueError:  # the channel was closed
-                return
 
     def connect(self, seed: int = 0, timeout_s: float | None = None) -> pb.HelloReply:
         """Handshake (waiting up to ``timeout_s`` for the server to be up)."""
