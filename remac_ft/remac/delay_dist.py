@@ -35,11 +35,14 @@ def check_delay_dist(spec: str) -> None:
 
 
 def sample_training_delays(spec: str, batch: int, progress: float, q_min: int, q_max: int, *,
-                           anneal: bool = True, device=None, generator: torch.Generator | None = None) -> torch.Tensor:
-    """(batch,) long delays for one training batch."""
+                           anneal: bool = True, device=None, generator: torch.Generator | None = None,
+                           rounding: str = "round") -> torch.Tensor:
+    """(batch,) long delays for one training batch (``rounding``: of the annealed q, as
+    ``schedules.delay_interval``)."""
     if spec == UNIFORM:
-        return sample_delays(batch, progress, q_min, q_max, generator=generator, device=device, anneal=anneal)
-    lo, hi = delay_interval(progress, q_min, q_max, anneal)
+        return sample_delays(batch, progress, q_min, q_max, generator=generator, device=device, anneal=anneal,
+                             rounding=rounding)
+    lo, hi = delay_interval(progress, q_min, q_max, anneal, rounding)
     pool = torch.tensor(_trace_delays(str(spec)), dtype=torch.long)
     idx = torch.randint(0, len(pool), (batch,), generator=generator)
     return pool[idx].clamp(lo, hi).to(device)
