@@ -52,16 +52,23 @@ def test_config_refuses_a_missing_trace(tmp_path):
     validate(cfg)
 
 
-@pytest.mark.parametrize("method", ["remac", "ttrtc"])
+@pytest.mark.parametrize("method", ["remac", "ttrtc", "official"])
 def test_the_finetunes_train_on_the_traced_delays(tmp_path, method):
+    from remac_ft.config.presets import preset_keys
     from remac_ft.config.schema import RemacConfig
     from remac_ft.policies import FlowConfig, FlowPolicy, ShapeMeta
     from remac_ft.remac.module import RemacModule
 
     torch.manual_seed(0)
     pol = FlowPolicy(FlowConfig(chunk_size=8, dim=16, num_heads=2, num_layers=1, num_steps=2), ShapeMeta(5, 3))
-    cfg = OmegaConf.structured(RemacConfig(method=method, q_max=3, anneal_delays=False, curriculum=False,
-                                           delay_dist=_trace(tmp_path, [2] * 20)))
+    cfg = OmegaConf.structured(RemacConfig(method="ttrtc" if method == "ttrtc" else "remac"))
+    if method == "official":  # the released code's preset (remac.preset=official)
+        for k, v in preset_keys("official", "flow").items():
+            if k.startswith("remac."):
+                OmegaConf.update(cfg, k[len("remac."):], v, merge=False)
+    for k, v in {"q_max": 3, "anneal_delays": False, "curriculum": False,
+                 "delay_dist": _trace(tmp_path, [2] * 20)}.items():
+        OmegaConf.update(cfg, k, v, merge=False)
     m = RemacModule(pol, cfg, num_steps=2, dataset_size=16)
     g = torch.Generator().manual_seed(1)
     b = {"state": torch.randn(16, 5, generator=g), "actions": torch.randn(16, 8, 3, generator=g),
