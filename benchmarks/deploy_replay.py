@@ -8,8 +8,9 @@ placements (issue 29's measurement), in one command:
 
 Per variant (``NAME=RUN:H``; default the delay-sensitive flow variant at P = 8, h = 4 and the
 shipped flow transfer cube at P = 16, h = 8), per method (a method the run has no policy
-for, or that this checkout does not know yet, is listed as skipped): one `remac-ft serve`
-process (torch 1 thread), then for each injected latency one `remac-ft robot` process
+for, or that this checkout does not know yet, is listed as skipped; ``official`` is the
+remac method served from ``<run>_official``, the same recipe finetuned with
+``remac.preset=official``): one `remac-ft serve` process (torch 1 thread), then for each injected latency one `remac-ft robot` process
 running ``--episodes`` episodes on `eval_seeds(0, N)` with the run's task, observations and
 execution noise (the same noise stream the simulator draws for the same seed), its file
 holding every query's delay trace. Then for each of those files `remac-ft eval
@@ -62,6 +63,15 @@ def run_task(ckpt: str) -> dict:
             "action_noise_std": float((cfg.get("eval") or {}).get("action_noise_std", 0.0))}
 
 
+def parse_method(text: str, run: str) -> tuple[str, str, str]:
+    """``method`` or ``label=method@RUN`` ("{run}" in RUN: the variant's run directory) ->
+    (label, method, run directory). ``official=remac@{run}_official``: the remac method served
+    from the variant's run finetuned with remac.preset=official."""
+    label, _, spec = text.partition("=") if "=" in text else (text, "", text)
+    method, _, ckpt = spec.partition("@")
+    return label, method, (ckpt.replace("{run}", run) if ckpt else run)
+
+
 def has_policy(ckpt: str, method: str) -> str | None:
     """None when the run can serve ``method``, else why not."""
     from remac_ft.execution.strategies import STRATEGIES, strategy_policy
@@ -82,41 +92,42 @@ def _load_ok(args) -> float:
     return load
 
 
-def real(args, name: str, ckpt: str, h: int, task: dict, method: str) -> None:
+def real(args, name: str, ckpt: str, h: int, task: dict, method: str, label: str) -> None:
     work = Path(args.work) / name
     work.mkdir(parents=True, exist_ok=True)
-    todo = [lat for lat in args.lat if not (work / f"real_{method}_{ms(lat)}ms.json").exists()]
+    todo = [lat for lat in args.lat if not (work / f"real_{label}_{ms(lat)}ms.json").exists()]
     if not todo:
         return
     port = _port()
-    proc, _ = start_server(ckpt, method, port, work / f"serve_{method}.log")
+    proc, _ = start_server(ckpt, method, port, work / f"serve_{label}.log")
     try:
         for lat in todo:
-            out = work / f"real_{method}_{ms(lat)}ms.json"
+            out = work / f"real_{label}_{ms(lat)}ms.json"
             cmd = _cli() + ["robot", f"server=127.0.0.1:{port}", f"task={task['name']}", f"obs={task['obs']}",
                             f"episodes={args.episodes}", f"episode_len={args.episode_len or task['episode_len']}",
                             f"h={h}", f"injected_latency={lat}", f"action_noise_std={task['action_noise_std']}",
                             "seed=0", f"out={out.with_suffix('.tmp.json')}"]
             load0 = _load_ok(args)
-            print(f"[{name}] real {method} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
+            print(f"[{name}] real {label} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
             t0 = time.time()
-            with open(work / f"robot_{method}_{ms(lat)}ms.log", "w") as lf:
+            with open(work / f"robot_{label}_{ms(lat)}ms.log", "w") as lf:
                 rc = subprocess.call(cmd, stdout=lf, stderr=subprocess.STDOUT, env=_env())
             if rc != 0:
                 raise RuntimeError(f"remac-ft robot exited {rc}; see {lf.name}")
             res = json.loads(out.with_suffix(".tmp.json").read_text())
             res["wall_s"], res["load_average"] = time.time() - t0, [load0, os.getloadavg()[0]]
+            res["label"], res["ckpt"] = label, ckpt
             out.with_suffix(".tmp.json").unlink()
             out.write_text(json.dumps(res, indent=1))
     finally:
         stop(proc)
 
 
-def replay(args, name: str, ckpt: str, h: int, task: dict, method: str) -> None:
+def replay(args, name: str, ckpt: str, h: int, task: dict, method: str, label: str) -> None:
     work = Path(args.work) / name
     for lat in args.lat:
-        trace = work / f"real_{method}_{ms(lat)}ms.json"
-        out = work / f"replay_{method}_{ms(lat)}ms"
+        trace = work / f"real_{label}_{ms(lat)}ms.json"
+        out = work / f"replay_{label}_{ms(lat)}ms"
         if not trace.exists() or (out / "results.json").exists():
             continue
         cmd = _cli() + ["eval", f"ckpt={ckpt}", f"methods={method}", "delay_model=replay", f"trace={trace}",
@@ -124,8 +135,8 @@ def replay(args, name: str, ckpt: str, h: int, task: dict, method: str) -> None:
                         f"eval.action_noise_std={task['action_noise_std']}",
                         f"task.episode_len={args.episode_len or task['episode_len']}", "workers=0",
                         f"eval.num_envs={min(args.episodes, 10)}"]
-        print(f"[{name}] replay {method} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
-        with open(work / f"replay_{method}_{ms(lat)}ms.log", "w") as lf:
+        print(f"[{name}] replay {label} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
+        with open(work / f"replay_{label}_{ms(lat)}ms.log", "w") as lf:
             rc = subprocess.call(cmd, stdout=lf, stderr=subprocess.STDOUT, env=_env())
         if rc != 0:
             raise RuntimeError(f"remac-ft eval exited {rc}; see {lf.name}")
@@ -136,6 +147,7 @@ def rows_of(args, name: str, h: int) -> list[dict]:
     for f in sorted(work.glob("real_*ms.json")):
         res = json.loads(f.read_text())
         r, eps = dict(res["rows"][0]), res["episodes"]
+        r["method"] = res.get("label", r["method"])  # e.g. "official": remac on the official-preset run
         med = lambda key: float(sorted(e[key] for e in eps)[len(eps) // 2]) if eps else None  # noqa: E731
         r.update(variant=f"{name}: serve+robot", latency_ms_p50=med("latency_ms_p50"),
                  compute_ms_p50=med("compute_ms_p50"), wall_s=res.get("wall_s"),
@@ -147,7 +159,7 @@ def rows_of(args, name: str, h: int) -> list[dict]:
             (c,) = sim["cells"]
             lo, hi = c["success_ci"]
             rows.append({"task": sim["task"]["name"], "variant": f"{name}: simulator replaying the traces",
-                         "policy": r["policy"], "method": c["method"], "d": c["delay"], "h": c["horizon"],
+                         "policy": r["policy"], "method": r["method"], "d": c["delay"], "h": c["horizon"],
                          "injected_ms": r["injected_ms"], "success": c["success_rate"], "ci_low": lo, "ci_high": hi,
                          "episodes": c["episodes"], "seeds": sim["seeds"], "starved": c["starved"],
                          "underestimates": c["underestimates"], "queries": c["queries"], "source": str(rep)})
@@ -191,7 +203,8 @@ def report(args, variants) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variant", action="append", help="NAME=RUN_DIR:H (repeatable)")
-    ap.add_argument("--methods", default="naive,rtc,ttrtc,remac,official,a2c2")
+    ap.add_argument("--methods", default="naive,rtc,ttrtc,remac,official=remac@{run}_official,a2c2",
+                    help="METHOD or LABEL=METHOD@RUN ({run}: the variant's run directory)")
     ap.add_argument("--latencies", default="0,0.04,0.075,0.15")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--episode-len", type=int, default=None, help="ticks per episode (default: the run's)")
@@ -207,14 +220,15 @@ def main() -> None:
     if not args.report_only:
         for name, ckpt, h in variants:
             task = run_task(ckpt)
-            for m in args.methods.split(","):
-                why = has_policy(ckpt, m)
+            for spec in args.methods.split(","):
+                label, m, run = parse_method(spec, ckpt)
+                why = has_policy(run, m)
                 if why:
-                    skipped.append({"variant": name, "method": m, "reason": why})
-                    print(f"[{name}] {m}: skipped ({why})", flush=True)
+                    skipped.append({"variant": name, "method": label, "reason": why})
+                    print(f"[{name}] {label}: skipped ({why})", flush=True)
                     continue
-                real(args, name, ckpt, h, task, m)
-                replay(args, name, ckpt, h, task, m)
+                real(args, name, run, h, task, m, label)
+                replay(args, name, run, h, task, m, label)
     res = report(args, variants)
     if args.out:
         res = {"command": "python benchmarks/deploy_replay.py " + " ".join(sys.argv[1:]),
