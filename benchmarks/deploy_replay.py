@@ -52,15 +52,15 @@ def parse_variant(text: str) -> tuple[str, str, int]:
 
 
 def run_task(ckpt: str) -> dict:
-    """The run's task (name, obs, episode length) and the execution noise its recipe evaluates with."""
-    import yaml
+    """The run's task (name, obs, episode length; ``remac_ft.runs.load_run``'s reading) and the
+    execution noise its recipe evaluates with."""
+    from remac_ft.runs import load_run
 
-    recipe = Path(ckpt) / "recipe.yaml"
-    cfg = yaml.safe_load(recipe.read_text()) if recipe.exists() else {}
-    task = dict(cfg.get("task") or {})
-    return {"name": task.get("name", "transfer_cube"), "obs": task.get("obs", "state"),
-            "episode_len": int(task.get("episode_len", 400)),
-            "action_noise_std": float((cfg.get("eval") or {}).get("action_noise_std", 0.0))}
+    run = load_run(ckpt)
+    task = dict(run.task)
+    noise = float(((run.recipe or {}).get("eval") or {}).get("action_noise_std", 0.0) or 0.0)
+    return {"name": task["name"], "obs": task["obs"], "episode_len": int(task.get("episode_len", 400)),
+            "action_noise_std": noise}
 
 
 def parse_method(text: str, run: str) -> tuple[str, str, str]:
