@@ -30,11 +30,11 @@ TASKS = ("transfer_cube", "insertion", "transfer_cube_moving")
 OBS_MODES = tuple(STATE_LAYOUTS)
 # a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)
 CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
-SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant")
+SIGMA_SCHEDULES = ("piecewise_linear", "linear", "cosine", "constant", "ramp_hold")  # = remac.schedules
 PREFIX_INPUTS = ("clean", "noisy")
 SELF_COND_ROWS = ("all", "prefix")
 SAMPLING_INITS = ("prefix", "noise")
-DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max")
+DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max", "replay")
 EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc",
                 "a2c2", "remac+a2c2", "ttrtc+a2c2", "vlash")
 FINETUNE_METHODS = ("remac", "ttrtc", "a2c2", "vlash")  # a2c2: the correction head (remac_ft.a2c2)
@@ -184,6 +184,25 @@ def validate(cfg: DictConfig) -> None:
         )
     if not 0.0 <= r.sigma_value <= 1.0:
         raise ConfigError(f"remac.sigma_value must be in [0, 1], got {r.sigma_value}")
+    if r.delay_dist != "uniform":
+        from remac_ft.remac.delay_dist import check_delay_dist  # deferred: config is imported first
+
+        try:
+            check_delay_dist(str(r.delay_dist))
+        except ValueError as ex:
+            raise ConfigError(f"remac.delay_dist must be 'uniform' or a delay trace file: {ex}") from None
+    _one_of("remac.adapter_gate", r.adapter_gate, ("none", "mask"))
+    _one_of("remac.lora_init_b", r.lora_init_b, ("zero", "random"))
+    if r.mask_proj and r.adapter_gate != "mask":
+        raise ConfigError("remac.mask_proj=true feeds the delay mask into the gated adapter; it needs "
+                          "remac.adapter_gate=mask")
+    for key in ("keep_loss", "sigma_final", "sigma_hold", "lora_dropout"):
+        if not 0.0 <= float(r[key]) <= (1.0 if key != "keep_loss" else float("inf")):
+            raise ConfigError(f"remac.{key} must be >= 0{' and <= 1' if key != 'keep_loss' else ''}, got {r[key]}")
+    if not 0.0 <= float(r.ema) < 1.0:
+        raise ConfigError(f"remac.ema is an EMA decay in [0, 1) (0 = off; the released code: 0.999), got {r.ema}")
+    if int(r.schedule_epochs) < 0:
+        raise ConfigError(f"remac.schedule_epochs must be >= 0 (0 = per step), got {r.schedule_epochs}")
     if r.q_min < 0 or r.q_min > r.q_max:
         raise ConfigError(f"remac.q_min <= remac.q_max must hold with q_min >= 0; got q_min={r.q_min}, q_max={r.q_max}")
 
@@ -192,6 +211,16 @@ def validate(cfg: DictConfig) -> None:
 
     e = cfg.eval
     _one_of("eval.delay_model", e.delay_model, DELAY_MODELS)
+    if e.delay_model == "replay" and not getattr(e, "trace", None):
+        raise ConfigError("eval.delay_model=replay needs trace=FILE: the results file of "
+                          "`remac-ft robot ... out=FILE.json` whose measured delays are replayed")
+    if e.delay_model == "replay":
+        from remac_ft.execution.traces import TraceError, load_trace  # a leaf module (numpy, json)
+
+        try:
+            load_trace(e.trace)
+        except TraceError as ex:
+            raise ConfigError(str(ex)) from None
     for m in e.methods:
         _one_of("eval.methods", m, EVAL_METHODS)
     _positive("eval.episodes", e.episodes)
@@ -226,7 +255,8 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(
                 f"remac.q_max < policy.chunk_size must hold; got q_max={r.q_max}, chunk_size={P}"
             )
-        check_eval_pairs(list(e.delays), e.horizons, P)
+        if e.delay_model != "replay":  # replay: the delays are the trace's, beyond d <= min(h, P - h)
+            check_eval_pairs(list(e.delays), e.horizons, P)
 
 
 def _check_prefix_conditioning(policy_type: str) -> None:

@@ -21,38 +21,50 @@ SERVE_KEYS = {
     "ckpt": (str, None), "method": (str, "remac"), "host": (str, "127.0.0.1"), "port": (int, 50051),
     "token": (str, None), "device": (str, "cpu"), "num_steps": (int, None), "max_sessions": (int, 4),
     "max_message_bytes": (int, 16 * 1024 * 1024), "threads": (int, 1),
+    "session_idle_s": (float, 5.0), "max_tick_step": (int, 100_000),
+    "max_input_z": (float, 1e4), "max_action_z": (float, 100.0),
 }
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
     "episodes": (int, 1), "seed": (int, 0), "h": (int, None), "injected_latency": (float, 0.0),
-    "window": (int, 5), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
+    "window": (int, 20), "quantile": (float, 0.95), "cold_start": (int, 1), "adaptive": (bool, True),
+    "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
+    "action_noise_std": (float, 0.0),
 }
 
 SERVE_HELP = """\
-usage: remac-ft serve ckpt=RUN [method=remac] [host=127.0.0.1] [port=50051] [token=SECRET]
+usage: remac-ft serve ckpt=RUN [method=remac] [host=127.0.0.1] [port=50051] [key=value ...]
 
 Serve a policy over gRPC for `remac-ft robot` (or your own RobotClient): chunk requests
 carry the observation, the prefix and the delay estimate, and are answered with the same
 execution strategies as `remac-ft eval`, one model call at a time, each reply with the
 server's compute time. Binds loopback unless host= says otherwise (no TLS: use a trusted
-network). Ctrl-C stops it cleanly.
+network). Ctrl-C stops it cleanly. It never sends a chunk that is not finite or is outside
+max_action_z training standard deviations (the robot holds its last action and asks
+again), refuses malformed or absurd requests with a message, and closes a session that
+sends no traffic for session_idle_s (what it refuses: docs/results/deploy.md).
 
 keys:
   ckpt=RUN              run directory (base/, remac/), REMAC output dir, or a (merged) checkpoint
   method=NAME           naive | rtc | remac | remac+rtc | remac+naive | bid | remac+bid | ttrtc
   host=127.0.0.1        address to bind (0.0.0.0: every interface, an explicit choice)
   port=50051            TCP port (0: pick a free one, printed at start)
-  token=SECRET          shared token every call must carry (or $REMAC_FT_TOKEN)
+  token=SECRET          shared token every call must carry; prefer $REMAC_FT_TOKEN: a token=
+                        on the command line is visible to every user of the machine (ps)
   num_steps=N           sampling steps (default: the run's sampling.num_steps)
   max_sessions=4        robots served at once; more are refused with a clear message
+  session_idle_s=5      a session without a query or keepalive this long is closed (its slot freed)
+  max_tick_step=100000  a query's tick may be at most this far beyond the session's newest
+  max_input_z=1e4       refuse a state/prefix entry further than this many training std from the mean
+  max_action_z=100      never send a chunk entry further than this (0: only the finiteness check)
   max_message_bytes=N   largest request accepted (default 16 MiB)
   device=cpu            torch device;  threads=1  torch intra-op threads
 
 examples:
   remac-ft serve ckpt=runs/flow_transfer_cube method=remac
-  remac-ft serve ckpt=runs/flow_transfer_cube method=rtc port=50052 token=s3cret
+  REMAC_FT_TOKEN=s3cret remac-ft serve ckpt=runs/flow_transfer_cube method=rtc port=50052
 """
 
 ROBOT_HELP = """\
@@ -60,27 +72,35 @@ usage: remac-ft robot server=HOST:PORT task=transfer_cube episodes=N [injected_l
 
 Drive the ALOHA simulator on wall-clock time (one action per 0.02 s tick) from a policy
 served by `remac-ft serve`: the client queues the chunk's actions, queries every h ticks
-with the observation, the prefix and the delay estimate (max of the last `window`
-measured delays), splices each reply in at the tick it arrives for, holds the last
-action when the server is gone and reconnects when it is back. Prints per episode the
-success, the measured delays, starved ticks (last action held), late chunks (discarded)
-and outages; writes everything to out= (JSON).
+(sooner when the recent delays would let the chunk run out) with the observation, the
+prefix and the delay estimate (the `quantile` of the last `window` measured delays, the
+first `cold_start` queries left out, never more than the chunk's remaining actions),
+splices each reply in at the tick it arrives for, holds the last action when the chunk
+runs out or the server is gone and reconnects when it is back. Prints per episode the
+success, the measured delays, underestimates, starved ticks (last action held), late
+chunks (discarded) and outages; writes everything to out= (JSON), with every query's
+delay trace (`remac-ft eval delay_model=replay trace=FILE` replays it). Ctrl-C stops
+after the current tick and writes what was done (exit 130); a second Ctrl-C aborts.
 
 keys:
   server=127.0.0.1:50051  the policy server
-  task=transfer_cube      transfer_cube | insertion;  obs=state|state_noqvel|pixels
+  task=transfer_cube      transfer_cube | insertion | transfer_cube_moving;  obs=state|state_noqvel|pixels
   episodes=1              episodes, on the evaluation seeds of seed= (never a training placement)
   seed=0                  evaluation seed block (remac_ft/seeds.py)
   h=N                     query every h ticks (default P/2)
   injected_latency=0.0    seconds added to every reply (0.075, 0.150: the paper's injections)
-  window=5                delay estimate = max of the last `window` measured delays
-  token=SECRET            the server's token (or $REMAC_FT_TOKEN)
+  window=20 quantile=0.95 delay estimate = that quantile of the last `window` measured delays
+  cold_start=1            first measured delays kept out of the estimate (warm-up spikes)
+  adaptive=true margin=1  query early enough that the reply is due before the chunk runs out
+                          (h shortened to P - recent max delay - margin); false: every h ticks
+  token=SECRET            the server's token; prefer $REMAC_FT_TOKEN (token= shows in ps)
   fingerprint=HEX         refuse a server whose policy fingerprint differs
   episode_len=400         ticks per episode
   retry_after=0.5         re-send a query unanswered for this long (s); deadline=5.0 per call
   connect_timeout=30      seconds to wait for the server at the start of an episode
   out=FILE.json           results file (default runs/robot/robot_<time>.json)
   cameras=top image_size=120x160   pixel policies only
+  action_noise_std=0.0    Gaussian noise on executed actions (the eval's stream for the same seed)
 
 examples:
   remac-ft robot server=127.0.0.1:50051 task=transfer_cube episodes=20
@@ -107,6 +127,11 @@ def parse(args: list[str], keys: dict, command: str) -> dict:
         if v.lower() in ("null", "none", "") and keys[k][1] is None:
             out[k] = None
             continue
+        if kind is bool:
+            if v.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ConfigError(f"{k}={v!r} is not a boolean (true or false)")
+            out[k] = v.lower() in ("true", "1", "yes")
+            continue
         try:
             out[k] = kind(v)
         except ValueError:
@@ -132,6 +157,14 @@ def cmd_serve(args: list[str]) -> int:
         raise ConfigError("`remac-ft serve` needs ckpt=RUN (see `remac-ft serve --help`)")
     if not 0 <= cfg["port"] <= 65535:
         raise ConfigError(f"port={cfg['port']} is not a TCP port (0..65535)")
+    import math
+
+    for key in ("session_idle_s", "max_input_z", "max_action_z"):
+        if not (math.isfinite(cfg[key]) and cfg[key] >= 0) or (key != "max_action_z" and cfg[key] == 0):
+            raise ConfigError(f"{key}={cfg[key]} must be a finite number > 0"
+                              + (" (0: only the finiteness check)" if key == "max_action_z" else ""))
+    if cfg["max_tick_step"] < 1 or cfg["max_sessions"] < 1:
+        raise ConfigError("max_tick_step= and max_sessions= must be >= 1")
     _need_grpc()
     import torch
 
@@ -148,12 +181,14 @@ def cmd_serve(args: list[str]) -> int:
         raise ConfigError(f"method={cfg['method']!r} is unknown; valid: {', '.join(STRATEGIES)}")
     torch.set_num_threads(max(1, cfg["threads"]))
     try:
-        served = load_served(cfg["ckpt"], cfg["method"], device=cfg["device"], num_steps=cfg["num_steps"])
+        served = load_served(cfg["ckpt"], cfg["method"], device=cfg["device"], num_steps=cfg["num_steps"],
+                             max_input_z=cfg["max_input_z"], max_action_z=cfg["max_action_z"] or None)
     except (MissingPolicy, NotApplicable) as ex:
         raise DeployError(str(ex)) from None
     try:
         server = PolicyServer(served, cfg["host"], cfg["port"], token=_token(cfg["token"]),
-                              max_sessions=cfg["max_sessions"], max_message_bytes=cfg["max_message_bytes"])
+                              max_sessions=cfg["max_sessions"], max_message_bytes=cfg["max_message_bytes"],
+                              session_idle_s=cfg["session_idle_s"], max_tick_step=cfg["max_tick_step"])
     except (OSError, RuntimeError) as ex:
         raise DeployError(f"cannot listen on {cfg['host']}:{cfg['port']}: {ex}") from None
     pol = served.strategy.runner.policy
@@ -173,14 +208,17 @@ def cmd_serve(args: list[str]) -> int:
     while not done.wait(0.2):
         pass
     server.stop(grace=1.0)
-    print(f"[remac-ft serve] stopped ({server.servicer.requests} requests, {server.servicer.errors} errors)",
+    sv = server.servicer
+    print(f"[remac-ft serve] stopped ({sv.requests} requests, {sv.errors} errors, {sv.refused_chunks} chunks "
+          f"refused, {server.gate.refused} unauthenticated calls, {sv.sessions.expired} idle sessions closed)",
           flush=True)
     return 0
 
 
-def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
+def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threading.Event | None = None) -> dict:
     """Run ``cfg["episodes"]`` simulated episodes through a server; returns the results dict
-    (also written to ``cfg["out"]``)."""
+    (also written to ``cfg["out"]``). ``stop`` set (Ctrl-C): the running episode ends at its
+    next tick, is left out of the results (it is incomplete), and the file is written."""
     from remac_ft.deploy.client import Refused, RobotClient, ServerUnavailable, robot_spec
     from remac_ft.envs.aloha import AlohaEnv
     from remac_ft.execution.metrics import wilson_interval
@@ -195,9 +233,14 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
     cams = [c for c in cfg["cameras"].split(",") if c]
     spec = robot_spec(cfg["task"], cfg["obs"], cams, size, fingerprint=cfg["fingerprint"])
     out = Path(cfg["out"] or f"runs/robot/robot_{time.strftime('%Y%m%d_%H%M%S')}.json")
-    client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"], window=cfg["window"],
-                         injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
-                         deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"])
+    try:
+        client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"],
+                             window=cfg["window"], quantile=cfg["quantile"], cold_start=cfg["cold_start"],
+                             adaptive=cfg["adaptive"], margin=cfg["margin"],
+                             injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
+                             deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"])
+    except ValueError as ex:  # the estimator's settings
+        raise ConfigError(f"{ex} (see `remac-ft robot --help`)") from None
     seeds = eval_seeds(cfg["seed"], cfg["episodes"])
     env = AlohaEnv(cfg["task"], cfg["obs"], cameras=cams or ("top",), image_size=tuple(size))
     episodes, interrupted = [], False
@@ -214,7 +257,10 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
                (client.horizon if hello else None), "injected_latency_s": cfg["injected_latency"],
                "success": k / n if n else None, "ci_low": lo, "ci_high": hi, "episodes": n,
                "seeds": {"first": seeds[0], "count": n} if n else None,
+               "injected_ms": 1e3 * cfg["injected_latency"],
                "starved": sum(e["starved"] for e in episodes), "late": sum(e["late"] for e in episodes),
+               "underestimates": sum(e["underestimates"] for e in episodes),
+               "queries": sum(e["queries"] for e in episodes),
                "overruns": sum(e["overruns"] for e in episodes)}
         return {"command": "remac-ft robot " + " ".join(argv or []), "server": cfg["server"],
                 "fingerprint": client.fingerprint, "rows": [row], "episodes": episodes,
@@ -222,13 +268,17 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
 
     try:
         for i, seed in enumerate(seeds):
-            robot = SimRobot(env, seed)
+            robot = SimRobot(env, seed, cfg["action_noise_std"])
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
             try:
-                dlog = client.run(robot, cfg["episode_len"], seed=seed)
+                dlog = client.run(robot, cfg["episode_len"], seed=seed, stop=stop)
             except Refused as ex:
                 raise DeployError(str(ex)) from None
             except ServerUnavailable as ex:
                 raise DeployError(str(ex)) from None
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
             s = dlog.summary()
             ep = {"seed": seed, "success": bool(robot.success), "return": float(sum(robot.rewards)), **s}
             episodes.append(ep)
@@ -236,7 +286,8 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print) -> dict:
             log(f"episode {i + 1}/{len(seeds)} seed {seed}: success={int(ep['success'])} "
                 f"delays mean {s['mean_delay'] if s['mean_delay'] is None else round(s['mean_delay'], 2)} "
                 f"[{min(md) if md else '-'}..{max(md) if md else '-'}] latency p50 {s['latency_ms_p50']:.1f} ms "
-                f"(server compute {s['compute_ms_p50']:.1f} ms) starved {s['starved']} late {s['late']} "
+                f"(server compute {s['compute_ms_p50']:.1f} ms) underestimates {s['underestimates']}/{s['queries']} "
+                f"starved {s['starved']} late {s['late']} "
                 f"overruns {s['overruns']} outages {len(s['faults'])}")
     except KeyboardInterrupt:
         interrupted = True
@@ -258,12 +309,29 @@ def cmd_robot(args: list[str]) -> int:
     cfg = parse(args, ROBOT_KEYS, "robot")
     if cfg["episodes"] < 1 or cfg["episode_len"] < 1:
         raise ConfigError("episodes= and episode_len= must be >= 1")
-    if cfg["task"] not in ("transfer_cube", "insertion"):
-        raise ConfigError(f"task={cfg['task']!r} is unknown; valid: transfer_cube, insertion")
+    from remac_ft.envs.aloha import TASKS
+
+    if cfg["task"] not in TASKS:
+        raise ConfigError(f"task={cfg['task']!r} is unknown; valid: {', '.join(TASKS)}")
+    if cfg["action_noise_std"] < 0:
+        raise ConfigError("action_noise_std= must be >= 0")
     if cfg["obs"] not in ("state", "state_noqvel", "pixels"):
         raise ConfigError(f"obs={cfg['obs']!r} is unknown; valid: state, state_noqvel, pixels")
     if cfg["injected_latency"] < 0:
         raise ConfigError("injected_latency= must be >= 0 (seconds)")
+    if cfg["margin"] < 0:
+        raise ConfigError("margin= must be >= 0 (ticks)")
     _need_grpc()
-    res = run_robot(cfg, args)
+    stop = threading.Event()
+
+    def _stop(signum, frame):  # Ctrl-C / SIGTERM: finish the tick, write the results; again: abort
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    # installed explicitly: a robot started in the background by a script inherits SIGINT
+    # ignored, and Ctrl-C (kill -INT) would otherwise do nothing (as for `remac-ft serve`)
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    res = run_robot(cfg, args, stop=stop)
     return 130 if res["interrupted"] else 0
