@@ -159,3 +159,23 @@ def test_policy_chunks_travel_with_the_checkpoint():
     again = A2C2Module(A2C2Head(1, 2, P, (8,)), ClockPolicy(P, noise=1.0), None, 10, seed=5)
     again.on_load_checkpoint(ckpt)
     assert torch.equal(again.policy_chunks(batch), first)  # not redrawn (another seed would differ)
+
+
+@pytest.mark.parametrize("d,h", [(2, 4), (3, 5)])
+def test_replayed_delays_correct_every_action_as_the_fixed_model_does(tmp_path, d, h):
+    """A constant recorded trace replays the fixed-delay schedule (issue 29); the A2C2
+    correction must then give the same executed actions on both paths."""
+    from test_delay_estimate import _trace_file
+
+    head = HeadRunner(random_head(2), identity_stats(1, 2))
+    trace = _trace_file(tmp_path, [(s, [d] * 5, d) for s in (11, 12)], margin=0)
+    out = {}
+    for model in ("fixed", "replay"):
+        env = ClockEnv()
+        run_episodes(env, make_strategy("a2c2", clock_runner(), heads={"base": head}), [11, 12], horizon=h,
+                     delay=d, episode_len=30, delay_model=model, trace=trace if model == "replay" else None)
+        out[model] = env.actions
+    naive = ClockEnv()
+    run_episodes(naive, make_strategy("naive", clock_runner()), [11, 12], horizon=h, delay=d, episode_len=30)
+    np.testing.assert_allclose(out["replay"], out["fixed"], rtol=1e-6)
+    assert not np.allclose(out["replay"], naive.actions)  # the correction was applied
