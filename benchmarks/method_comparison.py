@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from comparison import merge_rows, pooled_row  # noqa: E402
+from remac_ft.studies.rows import merge_rows, pooled_row  # noqa: E402
 from delay_sensitive import RUNS as DS_RUNS, Run, parse_share  # noqa: E402
 
 from remac_ft.seeds import TEST_EVAL_SEED, VALIDATION_EVAL_SEED  # noqa: E402

@@ -435,7 +435,7 @@ def plot(res: dict, path: Path) -> None:
 
 def comparison_rows(study: Study, res: dict) -> list[dict]:
     """The study's rows for method_comparison.json, training seeds pooled per (method, d)."""
-    from comparison import pooled_row
+    from remac_ft.studies.rows import pooled_row
 
     eval_seed = next((int(o.split("=")[1]) for o in study.eval_overrides if o.startswith("eval.seed=")), 0)
     policy = study.recipe.split("_")[0]
@@ -461,9 +461,9 @@ def report(name: str) -> dict:
     if any(r["cells"] for r in res["rows"]):
         plot(res, RESULTS / f"study_{name}.png")
     if STUDIES[name].comparison:
-        from comparison import merge_rows
+        from remac_ft.studies.rows import merge_rows
 
-        merge_rows(comparison_rows(STUDIES[name], res), res["command"])
+        merge_rows(comparison_rows(STUDIES[name], res), res["command"], path=RESULTS / "method_comparison.json")
     return res
 
 

@@ -1,4 +1,5 @@
-"""``benchmarks/results/method_comparison.json``: one table of every method, merged by key.
+"""The row schema of ``benchmarks/results/method_comparison.json``: one table of every method,
+merged by key (moved here from benchmarks/comparison.py: the study engine writes it).
 
 Several studies (and several engineers) add rows to the same file, so rows are *merged*:
 a row is identified by (task, variant, policy, method, d, h) and a new row replaces only
@@ -22,7 +23,7 @@ from pathlib import Path
 from remac_ft.execution.metrics import wilson_interval
 from remac_ft.execution.report import write_json
 
-PATH = Path(__file__).resolve().parent / "results" / "method_comparison.json"
+PATH = Path("benchmarks") / "results" / "method_comparison.json"  # relative to the repository root
 KEY = ("task", "variant", "policy", "method", "d", "h")
 
 

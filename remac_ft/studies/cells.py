@@ -1,0 +1,99 @@
+"""What is measured: a (row, training seed, d, h) cell found in an evaluation on disk (any
+``eval_*/*/results.json`` under the row's run, made with the stage's settings), else in the
+committed results file's rows (``per_seed`` holds each seed's success over the stage's
+episodes). A machine starts with an empty ``runs/``: the committed rows let it skip what an
+earlier machine measured, and the finetunes only those cells needed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from remac_ft.checkpoint import CONFIG_FILE
+from remac_ft.remac.export import finetune_dir
+from remac_ft.studies.graph import Job, base_run, finetune_method, finetune_run, horizons, row_run
+from remac_ft.studies.spec import Row, Spec, Stage
+
+_CACHE: dict[Path, tuple[float, dict]] = {}
+_RECORDED: dict[tuple[Path, str], tuple[float, dict]] = {}
+
+
+def results_path(spec: Spec, root: Path, stage: Stage) -> Path:
+    """The committed results file a stage's rows go to."""
+    d = Path(root) / spec.results_dir
+    return d / spec.comparison_file if stage.results == "comparison" else d / f"{spec.name}_{stage.name}.json"
+
+
+def _results(run: Path) -> list[dict]:
+    out = []
+    for f in sorted(run.glob("eval_*/*/results.json")):
+        m = f.stat().st_mtime
+        if f not in _CACHE or _CACHE[f][0] != m:
+            _CACHE[f] = (m, json.loads(f.read_text()))
+        out.append(_CACHE[f][1])
+    return out
+
+
+def _init(row: Row) -> str | None:
+    return next((o.split("=", 1)[1] for o in row.sampling if o.startswith("sampling.init=")), None)
+
+
+def recorded_cells(spec: Spec, root: Path, stage: Stage) -> dict[tuple[str, int, int, int], dict]:
+    """(method, training seed, d, h) -> cell, rebuilt from the stage's rows in its results file."""
+    path = results_path(spec, root, stage)
+    if not path.exists():
+        return {}
+    setup = spec.setups[stage.setup]
+    mtime, key = path.stat().st_mtime, (path, stage.name)
+    if _RECORDED.get(key, (None,))[0] != mtime:
+        out = {}
+        for r in json.loads(path.read_text()).get("rows", []):
+            if (r.get("stage") != stage.name or r["h"] == "mean" or r.get("eval_seed") != stage.eval_seed
+                    or r.get("variant") != setup.variant or r.get("policy") != setup.policy
+                    or int(r["episodes"]) != stage.episodes * len(r["seeds"])):
+                continue
+            for s, rate in r["per_seed"].items():
+                k = round(float(rate) * stage.episodes)
+                out[(r["method"], int(s), int(r["d"]), int(r["h"]))] = {
+                    "method": r.get("harness"), "delay": int(r["d"]), "horizon": int(r["h"]),
+                    "episodes": stage.episodes, "successes": k, "success_rate": k / stage.episodes, "recorded": True}
+        _RECORDED[key] = (mtime, out)
+    return _RECORDED[key][1]
+
+
+def on_disk(spec: Spec, root: Path, stage: Stage, row: Row, seed: int, d: int, h: int) -> dict | None:
+    noise = spec.setups[stage.setup].noise
+    for res in _results(row_run(spec, root, stage, row, seed)):
+        c = res["config"]
+        if (c["episodes"] != stage.episodes or c["seed"] != stage.eval_seed
+                or abs(float(c["action_noise_std"]) - noise) > 1e-9 or not c.get("stop_on_success")):
+            continue
+        if _init(row) is not None and c.get("init") != _init(row):
+            continue
+        for cell in res["cells"]:
+            if cell["method"] == row.harness and cell["delay"] == d and cell["horizon"] == h:
+                return cell
+    return None
+
+
+def find_cell(spec: Spec, root: Path, stage: Stage, row: Row, seed: int, d: int, h: int) -> dict | None:
+    """The measured cell, on disk first, else the one the committed results file recorded."""
+    cell = on_disk(spec, root, stage, row, seed, d, h)
+    return cell if cell is not None else recorded_cells(spec, root, stage).get((row.method, seed, d, h))
+
+
+def todo_horizons(spec: Spec, root: Path, job: Job) -> list[int]:
+    st = spec.stages[job.stage]
+    return [h for h in horizons(spec, st, job.d, job.row, job.seed)
+            if find_cell(spec, root, st, job.row, job.seed, job.d, h) is None]
+
+
+def is_done(spec: Spec, root: Path, job: Job) -> bool:
+    """A base or finetune whose checkpoint is written; an evaluation with every cell measured."""
+    if job.kind == "base":
+        return (base_run(spec, root, job.base) / "base" / CONFIG_FILE).exists()
+    if job.kind == "finetune":
+        run = finetune_run(spec, root, spec.stages[job.stage].setup, job.finetune, job.seed)
+        return (run / finetune_dir(finetune_method(spec, job.finetune)) / CONFIG_FILE).exists()
+    return not todo_horizons(spec, root, job)

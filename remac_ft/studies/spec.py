@@ -1,0 +1,318 @@
+"""A study spec (``studies/NAME.yaml``) read into frozen dataclasses, validated like recipes:
+an unknown key is an error naming the nearest valid key, a wrong type names the key and the
+type it takes. Nothing is half-loaded: a spec is valid as a whole or raises ``SpecError``.
+
+Layout (every section but ``stages`` optional)::
+
+    note: what the study asks
+    runs: runs/mc                 # where finetunes, evaluations and claims go (under the root)
+    episodes: 100                 # per cell and training seed (a stage may override)
+    num_envs: 15
+    bases:                        # pretrained runs: recipe + overrides + training seed
+      NAME: {recipe: R, overrides: [k=v, ...], seed: 0, run_dir: runs/...}
+    setups:                       # one policy on one task variant
+      NAME: {policy: flow, recipe: R, overrides: [...], bases: {SEED: BASE}, runs: SUBDIR,
+             noise: 0.02, task: T, variant: V, chunk: 8}
+    finetunes:                    # remac.* overrides on the setup's recipe
+      NAME: [remac.preset=paper, ...]
+    row_sets:                     # rows shared by several stages
+      NAME: [ROW, ...]
+    stages:
+      NAME: {note, setup, seeds: [0, 1], eval_seed: validation|test, cells: all|[[d, h], ...],
+             episodes, results: comparison|own, command, rows: [ROW | ROW_SET_NAME, ...]}
+    reports:
+      targets: {method: remac_best, sync_as: naive, at_d: 4, peers: {naive: 0.2, rtc: 0.0},
+                every_d: {peer: naive, slack: 0.02}, drop: {peer: naive, fraction: 0.5, moonshot: 0.05}}
+
+A ROW is ``{method, harness, finetune, sampling: [k=v], delays, hd_seeds, hd_delays, seeds,
+d0_seeds}``: the row's name in the results, the eval method, the finetune it runs on ("" =
+the base), its sampling overrides, and the cuts of a CPU budget (``hd_seeds``: seeds that run
+only h = d; ``hd_delays``: delays where every seed runs only h = d; ``seeds``: the only seeds
+the row runs on; ``d0_seeds``: of ``hd_seeds``, those that still run every h at d = 0).
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+
+import yaml
+
+from remac_ft.config.errors import ConfigError
+from remac_ft.seeds import TEST_EVAL_SEED, VALIDATION_EVAL_SEED
+
+EVAL_SEEDS = {"validation": VALIDATION_EVAL_SEED, "test": TEST_EVAL_SEED}
+
+
+class SpecError(ConfigError):
+    """A malformed study spec (exit code 2)."""
+
+
+@dataclass(frozen=True)
+class Base:
+    name: str
+    recipe: str
+    run_dir: str
+    seed: int = 0
+    overrides: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Setup:
+    name: str
+    policy: str
+    recipe: str
+    bases: tuple[tuple[int, str], ...]
+    runs: str
+    overrides: tuple[str, ...] = ()  # data overrides of every finetune
+    noise: float = 0.0  # the execution noise its evaluations run with (the recipe's)
+    task: str = "transfer_cube"
+    variant: str = "standard"
+    chunk: int = 16
+
+    def base_of(self, seed: int) -> str:
+        return dict(self.bases)[seed]
+
+
+@dataclass(frozen=True)
+class Row:
+    method: str
+    harness: str
+    finetune: str = ""
+    sampling: tuple[str, ...] = ()
+    delays: tuple[int, ...] = (1, 2, 3, 4)
+    hd_seeds: tuple[int, ...] = ()
+    hd_delays: tuple[int, ...] = ()
+    seeds: tuple[int, ...] = ()
+    d0_seeds: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    note: str
+    setup: str
+    rows: tuple[Row, ...]
+    seeds: tuple[int, ...]
+    eval_seed: int
+    cells: tuple[tuple[int, int], ...] = ()  # () = every valid h of each row's delays
+    episodes: int = 100
+    results: str = "comparison"  # "comparison": merged into method_comparison.json; "own": its own file
+    command: str = ""  # the command its results file records ("" = `remac-ft study run NAME stage=S`)
+
+
+@dataclass(frozen=True)
+class Targets:
+    method: str
+    at_d: int = 4
+    sync_as: str = ""  # the row whose d = 0 stands in for sync's (naive at d = 0 is sync)
+    peers: tuple[tuple[str, float], ...] = ()
+    every_d_peer: str = ""
+    every_d_slack: float = 0.0
+    drop_peer: str = ""
+    drop_fraction: float = 0.5
+    drop_moonshot: float = 0.05
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    path: Path
+    stages: dict[str, Stage]
+    bases: dict[str, Base] = field(default_factory=dict)
+    setups: dict[str, Setup] = field(default_factory=dict)
+    finetunes: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    note: str = ""
+    runs: str = "runs/studies"
+    num_envs: int = 15
+    results_dir: str = "benchmarks/results"
+    comparison_file: str = "method_comparison.json"
+    targets: Targets | None = None
+
+
+# ----------------------------------------------------------------------------- validation helpers
+
+def _keys(d, allowed: list[str], where: str, required: tuple[str, ...] = ()) -> dict:
+    if not isinstance(d, dict):
+        raise SpecError(f"{where}: expected a mapping of {', '.join(allowed)}; got {type(d).__name__}")
+    for k in d:
+        if k not in allowed:
+            near = difflib.get_close_matches(str(k), allowed, n=1, cutoff=0.5)
+            hint = f"; did you mean '{near[0]}'?" if near else ""
+            raise SpecError(f"{where}: unknown key '{k}'{hint} (valid keys: {', '.join(allowed)})")
+    missing = [k for k in required if k not in d]
+    if missing:
+        raise SpecError(f"{where}: missing the key(s) {', '.join(missing)}")
+    return d
+
+
+def _typed(v, kind, where: str):
+    if kind is int and isinstance(v, bool) or not isinstance(v, kind):
+        name = {int: "an integer", float: "a number", str: "a string"}.get(kind, str(kind))
+        raise SpecError(f"{where}: expected {name}; got {v!r}")
+    return v
+
+
+def _ints(v, where: str) -> tuple[int, ...]:
+    if not isinstance(v, list):
+        raise SpecError(f"{where}: expected a list of integers, e.g. [0, 1]; got {v!r}")
+    return tuple(_typed(x, int, where) for x in v)
+
+
+def _strs(v, where: str) -> tuple[str, ...]:
+    if not isinstance(v, list):
+        raise SpecError(f"{where}: expected a list of key=value strings; got {v!r}")
+    return tuple(_typed(x, str, where) for x in v)
+
+
+def _name(v, pool, what: str, where: str) -> str:
+    if v not in pool:
+        near = difflib.get_close_matches(str(v), list(pool), n=1, cutoff=0.5)
+        hint = f"; did you mean '{near[0]}'?" if near else ""
+        raise SpecError(f"{where}: unknown {what} '{v}'{hint} ({what}s: {', '.join(pool) or 'none defined'})")
+    return v
+
+
+_CONVERT = {"int": lambda v, w: _typed(v, int, w), "float": lambda v, w: float(_typed(v, (int, float), w)),
+            "str": lambda v, w: _typed(v, str, w), "tuple[int, ...]": _ints, "tuple[str, ...]": _strs}
+
+
+def _dataclass(cls, d: dict, where: str, skip: tuple[str, ...] = (), **extra):
+    """``cls`` from the mapping ``d`` (its plain fields: ints, floats, strings and their tuples)."""
+    plain = [f for f in fields(cls) if f.name not in skip and f.name not in extra]
+    required = tuple(f.name for f in plain if f.default is MISSING and f.default_factory is MISSING)
+    _keys(d, [f.name for f in plain], where, required)
+    vals = {f.name: _CONVERT[f.type](d[f.name], f"{where}.{f.name}") for f in plain if f.name in d}
+    return cls(**vals, **extra)
+
+
+# ----------------------------------------------------------------------------- loading
+
+TOP = ["note", "runs", "episodes", "num_envs", "results_dir", "comparison_file", "bases", "setups", "finetunes",
+       "row_sets", "stages", "reports"]
+STAGE_KEYS = ["note", "setup", "seeds", "eval_seed", "cells", "episodes", "results", "command", "rows"]
+
+
+def _cells(v, where: str) -> tuple[tuple[int, int], ...]:
+    if v == "all":
+        return ()
+    if not isinstance(v, list) or not all(isinstance(c, list) and len(c) == 2 for c in v):
+        raise SpecError(f"{where}: expected `all` or a list of [d, h] pairs, e.g. [[0, 4], [4, 4]]; got {v!r}")
+    return tuple((_typed(d, int, where), _typed(h, int, where)) for d, h in v)
+
+
+def _rows(items, row_sets: dict[str, tuple[Row, ...]], finetunes: dict, where: str) -> tuple[Row, ...]:
+    if not isinstance(items, list) or not items:
+        raise SpecError(f"{where}: expected a non-empty list of rows (mappings) or row_sets names")
+    out: list[Row] = []
+    for i, it in enumerate(items):
+        w = f"{where}[{i}]"
+        if isinstance(it, str):
+            out += row_sets[_name(it, row_sets, "row set", w)]
+            continue
+        row = _dataclass(Row, it, w)
+        if row.finetune:
+            _name(row.finetune, finetunes, "finetune", f"{w}.finetune")
+        out.append(row)
+    seen = [r.method for r in out]
+    dup = sorted({m for m in seen if seen.count(m) > 1})
+    if dup:
+        raise SpecError(f"{where}: the row(s) {', '.join(dup)} appear twice; a row's method names it in the results")
+    return tuple(out)
+
+
+def _targets(d: dict, where: str) -> Targets:
+    _keys(d, ["method", "at_d", "sync_as", "peers", "every_d", "drop"], where, ("method",))
+    kw: dict = {"method": _typed(d["method"], str, f"{where}.method")}
+    if "at_d" in d:
+        kw["at_d"] = _typed(d["at_d"], int, f"{where}.at_d")
+    if "sync_as" in d:
+        kw["sync_as"] = _typed(d["sync_as"], str, f"{where}.sync_as")
+    if "peers" in d:
+        peers = _keys(d["peers"], list(d["peers"]) if isinstance(d["peers"], dict) else [], f"{where}.peers")
+        kw["peers"] = tuple((str(k), float(_typed(v, (int, float), f"{where}.peers.{k}"))) for k, v in peers.items())
+    if "every_d" in d:
+        e = _keys(d["every_d"], ["peer", "slack"], f"{where}.every_d", ("peer",))
+        kw["every_d_peer"], kw["every_d_slack"] = str(e["peer"]), float(e.get("slack", 0.0))
+    if "drop" in d:
+        e = _keys(d["drop"], ["peer", "fraction", "moonshot"], f"{where}.drop", ("peer",))
+        kw["drop_peer"] = str(e["peer"])
+        kw["drop_fraction"], kw["drop_moonshot"] = float(e.get("fraction", 0.5)), float(e.get("moonshot", 0.05))
+    return Targets(**kw)
+
+
+def parse(raw, name: str, path: Path) -> Spec:
+    """A validated ``Spec`` from the YAML mapping ``raw``."""
+    w = f"study {name}"
+    _keys(raw, TOP, w, ("stages",))
+    episodes = _typed(raw.get("episodes", 100), int, f"{w}: episodes")
+    bases = {k: _dataclass(Base, v, f"{w}: bases.{k}", name=k) for k, v in _keys(raw.get("bases") or {}, list(raw.get("bases") or {}), f"{w}: bases").items()}
+    setups = {}
+    for k, v in (raw.get("setups") or {}).items():
+        wk = f"{w}: setups.{k}"
+        if not isinstance(v, dict) or not isinstance(v.get("bases"), dict):
+            raise SpecError(f"{wk}: expected a mapping with `bases: {{TRAINING_SEED: BASE_NAME}}`")
+        sb = tuple((_typed(s, int, f"{wk}.bases"), _name(b, bases, "base", f"{wk}.bases.{s}")) for s, b in v["bases"].items())
+        setups[k] = _dataclass(Setup, {kk: vv for kk, vv in v.items() if kk != "bases"}, wk, name=k, bases=sb)
+    finetunes = {k: _strs(v, f"{w}: finetunes.{k}") for k, v in (raw.get("finetunes") or {}).items()}
+    row_sets: dict[str, tuple[Row, ...]] = {}
+    for k, v in (raw.get("row_sets") or {}).items():
+        row_sets[k] = _rows(v, row_sets, finetunes, f"{w}: row_sets.{k}")
+    stages = {}
+    if not isinstance(raw["stages"], dict) or not raw["stages"]:
+        raise SpecError(f"{w}: stages must be a non-empty mapping of stage names to stages")
+    for k, v in raw["stages"].items():
+        ws = f"{w}: stages.{k}"
+        _keys(v, STAGE_KEYS, ws, ("setup", "seeds", "eval_seed", "rows"))
+        setup = setups[_name(v["setup"], setups, "setup", f"{ws}.setup")]
+        seeds = _ints(v["seeds"], f"{ws}.seeds")
+        missing = [s for s in seeds if s not in dict(setup.bases)]
+        if missing:
+            raise SpecError(f"{ws}.seeds: setup {setup.name} has no base for training seed(s) {missing}; "
+                            f"add them to setups.{setup.name}.bases")
+        results = _typed(v.get("results", "comparison"), str, f"{ws}.results")
+        _name(results, ["comparison", "own"], "results kind", f"{ws}.results")
+        stages[k] = Stage(name=k, note=_typed(v.get("note", ""), str, f"{ws}.note"), setup=setup.name,
+                          rows=_rows(v["rows"], row_sets, finetunes, f"{ws}.rows"), seeds=seeds,
+                          eval_seed=EVAL_SEEDS[_name(v["eval_seed"], EVAL_SEEDS, "eval_seed role", f"{ws}.eval_seed")],
+                          cells=_cells(v.get("cells", "all"), f"{ws}.cells"),
+                          episodes=_typed(v.get("episodes", episodes), int, f"{ws}.episodes"), results=results,
+                          command=_typed(v.get("command", ""), str, f"{ws}.command"))
+    reports = _keys(raw.get("reports") or {}, ["targets"], f"{w}: reports")
+    return Spec(name=name, path=path, stages=stages, bases=bases, setups=setups, finetunes=finetunes,
+                note=_typed(raw.get("note", ""), str, f"{w}: note"),
+                runs=_typed(raw.get("runs", "runs/studies"), str, f"{w}: runs"),
+                num_envs=_typed(raw.get("num_envs", 15), int, f"{w}: num_envs"),
+                results_dir=_typed(raw.get("results_dir", "benchmarks/results"), str, f"{w}: results_dir"),
+                comparison_file=_typed(raw.get("comparison_file", "method_comparison.json"), str,
+                                       f"{w}: comparison_file"),
+                targets=_targets(reports["targets"], f"{w}: reports.targets") if "targets" in reports else None)
+
+
+def study_dirs(root: Path) -> list[Path]:
+    """Where ``remac-ft study NAME`` looks: ``ROOT/studies``, then the package's own ``studies/``."""
+    own = Path(__file__).resolve().parents[2] / "studies"
+    return list(dict.fromkeys([Path(root) / "studies", own]))
+
+
+def available(root: Path) -> list[str]:
+    return sorted({p.stem for d in study_dirs(root) if d.is_dir() for p in d.glob("*.yaml")})
+
+
+def load(name_or_path: str, root: Path = Path(".")) -> Spec:
+    """The spec named ``NAME`` (``studies/NAME.yaml``) or at a path ending in ``.yaml``."""
+    p = Path(name_or_path)
+    if p.suffix not in (".yaml", ".yml"):
+        p = next((d / f"{name_or_path}.yaml" for d in study_dirs(root) if (d / f"{name_or_path}.yaml").exists()), p)
+    if not p.is_file():
+        names = available(root)
+        near = difflib.get_close_matches(name_or_path, names, n=1)
+        hint = f"did you mean {near[0]}? " if near else ""
+        raise SpecError(f"no study '{name_or_path}': {hint}studies: {', '.join(names) or 'none'} "
+                        f"(a spec is studies/NAME.yaml)")
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise SpecError(f"{p}: not valid YAML: {e}") from None
+    return parse(raw, p.stem, p)
