@@ -85,6 +85,7 @@ commands:
   serve           serve a policy over gRPC for a robot client (loopback by default)
   robot           run the simulated robot on wall-clock time against a policy server
   kinetix         Kinetix levels, PPO experts, demonstrations (`remac-ft kinetix --help`)
+  study           run, resume or report a benchmark study (`remac-ft study --help`)
 
 {COMMON_KEYS}
 
@@ -548,6 +549,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if argv[0] == "kinetix":
             return _kinetix(argv[1:])
+        if argv[0] == "study":  # remac_ft.studies: benchmark studies as data
+            return _lazy("remac_ft.studies.cli", "main")(argv[1:])
         command, args = _split_command(argv)
         if command == "data":
             sys.stdout.write(HELP["data generate"] + "\n" + HELP["data info"] + "\n" + HELP["data export"])

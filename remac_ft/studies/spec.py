@@ -290,6 +290,23 @@ def parse(raw, name: str, path: Path) -> Spec:
                 targets=_targets(reports["targets"], f"{w}: reports.targets") if "targets" in reports else None)
 
 
+class _Loader(yaml.SafeLoader):
+    """safe_load that refuses a key given twice (YAML keeps the last one silently)."""
+
+
+def _mapping(loader, node, deep=False):
+    seen = set()
+    for k, _ in node.value:
+        key = loader.construct_object(k, deep=deep)
+        if key in seen:
+            raise SpecError(f"line {k.start_mark.line + 1}: the key '{key}' appears twice in one mapping")
+        seen.add(key)
+    return loader.construct_mapping(node, deep)
+
+
+_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+
+
 def study_dirs(root: Path) -> list[Path]:
     """Where ``remac-ft study NAME`` looks: ``ROOT/studies``, then the package's own ``studies/``."""
     own = Path(__file__).resolve().parents[2] / "studies"
@@ -312,7 +329,9 @@ def load(name_or_path: str, root: Path = Path(".")) -> Spec:
         raise SpecError(f"no study '{name_or_path}': {hint}studies: {', '.join(names) or 'none'} "
                         f"(a spec is studies/NAME.yaml)")
     try:
-        raw = yaml.safe_load(p.read_text())
+        raw = yaml.load(p.read_text(), Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except SpecError as e:
+        raise SpecError(f"{p}: {e}") from None
     except yaml.YAMLError as e:
         raise SpecError(f"{p}: not valid YAML: {e}") from None
     return parse(raw, p.stem, p)

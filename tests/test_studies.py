@@ -1,0 +1,203 @@
+"""The study engine (remac_ft/studies): a malformed spec is a clear error; `study report`
+rewrites the committed results byte-identical from their rows; a tiny study (smoke sizes,
+real pretraining, LoRA finetune and MuJoCo evaluation) run by two engines at once runs each
+job once; killed mid-way and restarted (on Ray when it is installed) it redoes nothing that
+finished and ends with the same evaluations as the local run."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from remac_ft.studies import engine, spec as S
+from remac_ft.studies.cli import main as study_main
+from remac_ft.studies.executors import LocalExecutor
+from remac_ft.studies.report import collect
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = """\
+note: a tiny study (smoke sizes)
+runs: runs/study
+episodes: 1
+num_envs: 1
+results_dir: results
+comparison_file: tiny.json
+bases:
+  b0: {{recipe: flow_transfer_cube, seed: 0, run_dir: runs/b0,
+        overrides: [smoke=true, "data.dir={data}", logger=none, pretrain.max_steps=3, pretrain.val_every=3]}}
+setups:
+  flow: {{policy: flow, recipe: flow_transfer_cube, bases: {{0: b0}}, runs: flow, variant: tiny, chunk: 16,
+          overrides: [smoke=true, "data.dir={data}", logger=none, remac.train.max_steps=3, remac.train.val_every=3]}}
+finetunes:
+  lora: [remac.prefix_mask=false, remac.curriculum=false, remac.delta_loss=false]
+stages:
+  main:
+    setup: flow
+    seeds: [0]
+    eval_seed: test
+    cells: [[0, 4], [1, 4]]
+    rows:
+      - {{method: sync, harness: sync, delays: [0]}}
+      - {{method: lora, harness: remac, finetune: lora, sampling: [sampling.init=noise], delays: [0, 1]}}
+"""
+KEYS = {"base_b0", "flow_lora_s0", "main_sync_s0_d0", "main_lora_s0_d0", "main_lora_s0_d1"}
+
+
+def _tiny(root: Path, data: Path) -> S.Spec:
+    (root / "studies").mkdir(parents=True, exist_ok=True)
+    (root / "studies" / "tiny.yaml").write_text(TINY.format(data=data))
+    return S.load("tiny", root)
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+
+
+def _engine(root: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "remac_ft.cli", "study", "run", "tiny", "jobs=1", *extra], cwd=root,
+                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+
+def _logged(root: Path) -> list[str]:
+    f = root / "runs" / "study" / "study_log" / "tiny.jsonl"
+    return [json.loads(x)["key"] for x in f.read_text().splitlines() if x] if f.exists() else []
+
+
+def _cells(root: Path) -> dict[str, list]:
+    return {p.parent.name: json.loads(p.read_text())["cells"] for p in sorted(root.glob("runs/**/eval_tiny/*/results.json"))}
+
+
+# ----------------------------------------------------------------------------- specs
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace("episodes: 1", "episods: 1"), "unknown key 'episods'; did you mean 'episodes'?"),
+    (lambda t: t.replace("finetune: lora,", "finetun: lora,"), "unknown key 'finetun'; did you mean 'finetune'?"),
+    (lambda t: t.replace("finetune: lora,", "finetune: lorra,"), "unknown finetune 'lorra'; did you mean 'lora'?"),
+    (lambda t: t.replace("seeds: [0]", "seeds: [0, 1]"), "setup flow has no base for training seed(s) [1]"),
+    (lambda t: t.replace("eval_seed: test", "eval_seed: tset"), "unknown eval_seed role 'tset'; did you mean 'test'?"),
+    (lambda t: t.replace("cells: [[0, 4], [1, 4]]", "cells: [0, 4]"), "a list of [d, h] pairs"),
+    (lambda t: t.replace("  main:\n", "  main:\n    seeds: [0]\n", 1), "the key 'seeds' appears twice"),
+    (lambda t: t.replace("cells: [[0, 4], [1, 4]]", "cells: [[0, 4], [1, 4]"), "not valid YAML"),
+])
+def test_a_malformed_spec_is_a_clear_error_and_runs_nothing(tmp_path, capsys, edit, message):
+    (tmp_path / "studies").mkdir()
+    (tmp_path / "studies" / "tiny.yaml").write_text(edit(TINY.format(data=tmp_path / "data")))
+    with pytest.raises(S.SpecError, match=re.escape(message)):
+        S.load("tiny", tmp_path)
+    from remac_ft.cli import main
+
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        assert main(["study", "run", "tiny"]) == 2
+    finally:
+        os.chdir(cwd)
+    assert message in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["studies"]  # nothing written
+
+
+def test_cli_keys_are_checked(tmp_path):
+    _tiny(tmp_path, tmp_path / "data")
+    for args, msg in ((["stage=mian"], "did you mean main"), (["job=2"], "did you mean jobs"),
+                      (["rows=lorra"], "unknown row"), (["executor=spark"], "expected local or ray")):
+        with pytest.raises(S.SpecError, match=msg):
+            study_main(["run", "tiny", *args], root=tmp_path)
+
+
+# ----------------------------------------------------------------------------- the committed studies
+
+
+@pytest.mark.parametrize("name, files", [
+    ("method_comparison", ["method_comparison.json", "method_comparison_select.json",
+                           "method_comparison_diffusion_select.json"]),
+])
+def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, name, files, capsys):
+    """A fresh checkout (no runs/): every row is rebuilt from the committed rows and pooled again."""
+    res = tmp_path / "benchmarks" / "results"
+    res.mkdir(parents=True)
+    for f in files:
+        # the rows really are rebuilt: the copy lacks every mean row (pooled again from the per-h rows)
+        data = json.loads((ROOT / "benchmarks" / "results" / f).read_text())
+        data["rows"] = [r for r in data["rows"] if r["h"] != "mean"]
+        (res / f).write_text(json.dumps(data, indent=1))
+    spec = S.load(name, tmp_path)  # the repository's spec (studies/ of the package)
+    assert sum(len(collect(spec, tmp_path, s)) for s in spec.stages) > 100
+    assert study_main(["report", name], root=tmp_path) == 0
+    for f in files:
+        assert (res / f).read_bytes() == (ROOT / "benchmarks" / "results" / f).read_bytes(), f
+    assert "remac_best" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- a tiny study, end to end
+
+
+@pytest.fixture(scope="module")
+def two_engines(tc_demos, tmp_path_factory):
+    """The tiny study run by two engines started at once on one root."""
+    root = tmp_path_factory.mktemp("two_engines")
+    _tiny(root, tc_demos)
+    a, b = _engine(root), _engine(root)
+    outs = [p.communicate(timeout=600)[0] for p in (a, b)]
+    assert a.returncode == 0 and b.returncode == 0, outs
+    return root
+
+
+@pytest.mark.slow
+def test_two_engines_on_one_study_never_run_a_job_twice(two_engines):
+    logged = _logged(two_engines)
+    assert sorted(logged) == sorted(KEYS)  # every job once, by one engine or the other
+    assert not list((two_engines / "runs" / "study" / "claims").glob("*.claim"))
+    rows = json.loads((two_engines / "results" / "tiny.json").read_text())["rows"]
+    assert {(r["method"], r["d"], r["h"]) for r in rows} >= {("sync", 0, 4), ("lora", 0, 4), ("lora", 1, 4)}
+    # done is done: a third engine finds nothing to run
+    spec = S.load("tiny", two_engines)
+    out = engine.run(spec, two_engines, LocalExecutor(1), log=lambda *_: None)
+    assert out.ran == [] and out.skipped == len(KEYS)
+
+
+@pytest.mark.slow
+def test_killed_mid_way_and_restarted_it_redoes_nothing_that_finished(two_engines, tc_demos, tmp_path):
+    """Killed (SIGKILL, the whole process group) after its first job; restarted on Ray when it
+    is installed (a local instance, 2 CPUs), else locally: the finished jobs are not rerun, the
+    killed one is (its claim is a dead process's), and the evaluations equal the local run's."""
+    spec = _tiny(tmp_path, tc_demos)
+    p = _engine(tmp_path)
+    t0 = time.time()
+    while not _logged(tmp_path) and p.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.5)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.communicate()
+    before = _logged(tmp_path)
+    assert before and set(before) < KEYS, before
+    try:
+        import ray
+    except ImportError:
+        ray = None
+    if ray is not None:
+        from remac_ft.studies.executors import RayExecutor
+
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
+        ex = RayExecutor(jobs=2)
+    else:
+        ex = LocalExecutor(1)
+    try:
+        out = engine.run(spec, tmp_path, ex, log=lambda *_: None, poll_s=0.5)
+    finally:
+        if ray is not None:
+            ray.shutdown()
+    assert out.failed == {}
+    assert not set(out.ran) & set(before)  # nothing that finished ran again
+    assert sorted(before + out.ran) == sorted(KEYS)
+    assert _cells(tmp_path) == _cells(two_engines)  # the same checkpoints, the same evaluations
