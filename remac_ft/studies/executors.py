@@ -94,19 +94,23 @@ class RayExecutor:
         except ImportError:
             raise ImportError("executor=ray needs Ray: pip install 'remac-ft[ray]'") from None
         self.ray = ray
-        if not ray.is_initialized():
-            ray.init(address=address, **init_kwargs, log_to_driver=False, include_dashboard=False)
+        if not ray.is_initialized():  # address=local: a new instance on this machine
+            ray.init(address=None if address == "local" else address, **init_kwargs, log_to_driver=False,
+                     include_dashboard=False)
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.slots = max(1, jobs or cpus)
         # every task: this package from the same path (a shared checkout), one torch thread
-        self.task = ray.remote(run_payload).options(runtime_env={"env_vars": {"OMP_NUM_THREADS": "1",
-                                                                             "MUJOCO_GL": "egl"}})
+        env = {"OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+        if os.environ.get("PYTHONPATH"):
+            env["PYTHONPATH"] = os.environ["PYTHONPATH"]
+        self.env = {"env_vars": env}
+        self.task = ray.remote(run_payload)
         self.running: dict = {}
 
     def submit(self, payload: dict, cpus: int = 1, gpus: float = 0) -> None:
         # max_retries=0: a task lost with its node is rescheduled by the engine, which checks
         # the claim and the disk first (a retry by Ray could run a job that finished)
-        ref = self.task.options(num_cpus=cpus, num_gpus=gpus, max_retries=0).remote(payload)
+        ref = self.task.options(num_cpus=cpus, num_gpus=gpus, max_retries=0, runtime_env=self.env).remote(payload)
         self.running[ref] = payload["key"]
 
     def wait(self, timeout: float) -> list[tuple[str, dict | None, BaseException | None]]:
