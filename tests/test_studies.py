@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -143,61 +144,66 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
 
 
 @pytest.fixture(scope="module")
-def two_engines(tc_demos, tmp_path_factory):
-    """The tiny study run by two engines started at once on one root."""
-    root = tmp_path_factory.mktemp("two_engines")
-    _tiny(root, tc_demos)
-    a, b = _engine(root), _engine(root)
-    outs = [p.communicate(timeout=600)[0] for p in (a, b)]
-    assert a.returncode == 0 and b.returncode == 0, outs
-    return root
-
-
-@pytest.mark.slow
-def test_two_engines_on_one_study_never_run_a_job_twice(two_engines):
-    logged = _logged(two_engines)
-    assert sorted(logged) == sorted(KEYS)  # every job once, by one engine or the other
-    assert not list((two_engines / "runs" / "study" / "claims").glob("*.claim"))
-    rows = json.loads((two_engines / "results" / "tiny.json").read_text())["rows"]
-    assert {(r["method"], r["d"], r["h"]) for r in rows} >= {("sync", 0, 4), ("lora", 0, 4), ("lora", 1, 4)}
-    # done is done: a third engine finds nothing to run
-    spec = S.load("tiny", two_engines)
-    out = engine.run(spec, two_engines, LocalExecutor(1), log=lambda *_: None)
-    assert out.ran == [] and out.skipped == len(KEYS)
-
-
-@pytest.mark.slow
-def test_killed_mid_way_and_restarted_it_redoes_nothing_that_finished(two_engines, tc_demos, tmp_path):
-    """Killed (SIGKILL, the whole process group) after its first job; restarted on Ray when it
-    is installed (a local instance, 2 CPUs), else locally: the finished jobs are not rerun, the
-    killed one is (its claim is a dead process's), and the evaluations equal the local run's."""
-    spec = _tiny(tmp_path, tc_demos)
-    p = _engine(tmp_path)
+def interrupted(tc_demos, tmp_path_factory):
+    """The tiny study started by two engines at once on one root, both killed (SIGKILL, the
+    whole process group: the engine and its pool) after two jobs finished, then restarted."""
+    root = tmp_path_factory.mktemp("study")
+    spec = _tiny(root, tc_demos)
+    engines = [_engine(root), _engine(root)]
     t0 = time.time()
-    while not _logged(tmp_path) and p.poll() is None and time.time() - t0 < 300:
-        time.sleep(0.5)
-    os.killpg(p.pid, signal.SIGKILL)
-    p.communicate()
-    before = _logged(tmp_path)
-    assert before and set(before) < KEYS, before
-    try:
-        import ray
-    except ImportError:
-        ray = None
-    if ray is not None:
-        from remac_ft.studies.executors import RayExecutor
+    while len(_logged(root)) < 2 and all(p.poll() is None for p in engines) and time.time() - t0 < 400:
+        time.sleep(0.2)
+    for p in engines:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.communicate()
+    before = _logged(root)
+    claims = sorted(p.stem for p in (root / "runs" / "study" / "claims").glob("*.claim"))  # the killed jobs'
+    out = engine.run(spec, root, LocalExecutor(2), log=lambda *_: None, poll_s=0.5)
+    return root, spec, before, claims, out
 
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
-        ex = RayExecutor(jobs=2)
-    else:
-        ex = LocalExecutor(1)
+
+@pytest.mark.slow
+def test_killed_two_engines_restart_and_no_job_runs_twice(interrupted):
+    root, spec, before, claims, out = interrupted
+    assert 2 <= len(before) < len(KEYS) and "base_b0" in before, before
+    assert out.failed == {} and set(before) <= set(out.skipped)
+    assert not set(out.ran) & set(out.skipped)  # nothing that finished ran again
+    assert sorted(out.ran + out.skipped) == sorted(KEYS)
+    assert set(claims) <= set(out.ran) | set(out.skipped)  # the killed engines' claims (dead pids) were taken over
+    logged = _logged(root)
+    assert len(logged) == len(set(logged)) and set(out.ran) <= set(logged)  # every job once, across all engines
+    assert not list((root / "runs" / "study" / "claims").glob("*.claim"))
+    from remac_ft.studies.report import report
+
+    rows = report(spec, root, "main")
+    assert {(r["method"], r["d"], r["h"]) for r in rows} == {("sync", 0, 4), ("lora", 0, 4), ("lora", 1, 4),
+                                                              ("lora", 0, "mean"), ("lora", 1, "mean"),
+                                                              ("sync", 0, "mean")}
+    assert json.loads((root / "results" / "tiny.json").read_text())["rows"] == sorted(
+        rows, key=lambda r: (r["method"], str(r["d"]).zfill(4), str(r["h"]).zfill(4)))
+    again = engine.run(spec, root, LocalExecutor(1), log=lambda *_: None)  # done is done
+    assert again.ran == [] and sorted(again.skipped) == sorted(KEYS)
+    st = engine.status(spec, root)["main"]
+    assert st["done"] == len(KEYS) and st["missing"] == [] and st["running"] == []
+
+
+@pytest.mark.slow
+def test_ray_and_local_executors_give_identical_results(interrupted, tmp_path):
+    """The evaluations rerun as Ray tasks (a local instance, ray.init(num_cpus=2)) on the same
+    checkpoints: the same cells as the local pool's, bit for bit."""
+    ray = pytest.importorskip("ray")
+    from remac_ft.studies.executors import RayExecutor
+
+    root = interrupted[0]
+    shutil.copytree(root / "runs", tmp_path / "runs", symlinks=True)
+    shutil.rmtree(tmp_path / "runs" / "study" / "study_log")
+    for d in tmp_path.glob("runs/**/eval_tiny"):
+        shutil.rmtree(d)
+    spec = _tiny(tmp_path, interrupted[1].bases["b0"].overrides[1].split("=", 1)[1])
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        out = engine.run(spec, tmp_path, ex, log=lambda *_: None, poll_s=0.5)
+        out = engine.run(spec, tmp_path, RayExecutor(jobs=2), log=lambda *_: None, poll_s=0.5)
     finally:
-        if ray is not None:
-            ray.shutdown()
-    assert out.failed == {}
-    assert not set(out.ran) & set(before)  # nothing that finished ran again
-    assert sorted(before + out.ran) == sorted(KEYS)
-    assert _cells(tmp_path) == _cells(two_engines)  # the same checkpoints, the same evaluations
+        ray.shutdown()
+    assert out.failed == {} and sorted(out.ran) == sorted(k for k in KEYS if k.startswith("main_"))
+    assert _cells(tmp_path) == _cells(root) and len(_cells(root)) >= 3

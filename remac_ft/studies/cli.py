@@ -123,7 +123,7 @@ def main(argv: list[str], root: Path = Path(".")) -> int:
 
         ex = make(opts.get("executor", "local"), opts["jobs"], opts.get("address"))
         out = run(spec, root, ex, stages, rows=opts["rows"], seeds=opts["seeds"], gpus=opts["gpus"])
-        print(f"study {spec.name}: ran {len(out.ran)} jobs, {out.skipped} were done already, {len(out.failed)} failed")
+        print(f"study {spec.name}: ran {len(out.ran)} jobs, {len(out.skipped)} were done already, {len(out.failed)} failed")
         _print_report(spec, root, stages)
         for k, e in out.failed.items():
             print(f"error: job {k} failed: {e}", file=sys.stderr)

@@ -30,7 +30,7 @@ POLL_S = 5.0
 class Outcome:
     ran: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
-    skipped: int = 0  # done before this run
+    skipped: list[str] = field(default_factory=list)  # done before this run
 
 
 def claims_for(spec: Spec, root: Path) -> Claims:
@@ -75,7 +75,7 @@ def run(spec: Spec, root: Path, executor, stages: list[str] | None = None, rows:
         while True:
             todo, done = needed(spec, root, jobs)
             if first:
-                out.skipped = len({j.key for j in jobs} & done)
+                out.skipped = [j.key for j in jobs if j.key in done]
                 first = False
             todo = [j for j in todo if j.key not in out.failed and j.key not in running]
             for j in todo:
