@@ -1,17 +1,12 @@
-"""benchmarks/comparison.py: method_comparison.json rows merge by key, never overwrite the file."""
+"""remac_ft/studies/rows.py: method_comparison.json rows merge by key, never overwrite the file."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-_spec = importlib.util.spec_from_file_location(
-    "comparison", Path(__file__).resolve().parents[1] / "benchmarks" / "comparison.py")
-comparison = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(comparison)
+from remac_ft.studies import rows as comparison
 
 
 def cell(k, n=100):

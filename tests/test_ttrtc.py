@@ -301,9 +301,6 @@ def test_preset_leaves_explicit_keys_and_resolves_once(tmp_path):
 def test_best_on_diffusion_is_its_own_validation_choice():
     """Diffusion's `best` (chosen by its own validation stage) turns REMAC's training terms off and
     keeps the chunk's time for the held rows: the keys of the comparison's lora finetune."""
-    import importlib.util
-    import sys
-
     diff = load_config(["recipe=diffusion_transfer_cube_dyn"], command="fit")  # the recipe says preset: best
     assert diff.remac.preset == "best"
     assert (diff.remac.prefix_mask, diff.remac.curriculum, diff.remac.delta_loss) == (False, False, False)
@@ -315,12 +312,11 @@ def test_best_on_diffusion_is_its_own_validation_choice():
     on = load_config(["recipe=diffusion_transfer_cube_dyn", "remac.prefix_mask=true"], command="fit")
     assert on.remac.prefix_mask is True and on.remac.curriculum is False
     # the measured finetune: the comparison's lora keys train what the preset trains
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    spec = importlib.util.spec_from_file_location("mc_preset_t", ROOT / "benchmarks" / "method_comparison.py")
-    mc = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mc
-    spec.loader.exec_module(mc)
-    lora = load_config(["recipe=diffusion_transfer_cube_dyn", *mc.COMMON, *mc.FINETUNES["lora"]], command="fit")
+    from remac_ft.studies.spec import load as load_study
+
+    mc = load_study("method_comparison")  # studies/method_comparison.yaml
+    lora = load_config(["recipe=diffusion_transfer_cube_dyn", *mc.setups["diffusion"].overrides, *mc.finetunes["lora"]],
+                       command="fit")
     trained = ("prefix_mask", "curriculum", "delta_loss", "prefix_time", "method", "lora_rank", "lora_alpha",
                "q_min", "q_max", "lambda_m", "prefix_input", "mask_embedding")
     assert {k: lora.remac[k] for k in trained} == {k: diff.remac[k] for k in trained}
