@@ -21,7 +21,7 @@ import pytest
 from remac_ft.studies import engine, spec as S
 from remac_ft.studies.cli import main as study_main
 from remac_ft.studies.executors import LocalExecutor
-from remac_ft.studies.report import collect
+from remac_ft.studies.report import report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,6 +122,7 @@ def test_cli_keys_are_checked(tmp_path):
 @pytest.mark.parametrize("name, files", [
     ("method_comparison", ["method_comparison.json", "method_comparison_select.json",
                            "method_comparison_diffusion_select.json"]),
+    ("delay_sensitive", ["delay_sensitive.json"]),
 ])
 def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, name, files, capsys):
     """A fresh checkout (no runs/): every row is rebuilt from the committed rows and pooled again."""
@@ -133,11 +134,11 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
         data["rows"] = [r for r in data["rows"] if r["h"] != "mean"]
         (res / f).write_text(json.dumps(data, indent=1))
     spec = S.load(name, tmp_path)  # the repository's spec (studies/ of the package)
-    assert sum(len(collect(spec, tmp_path, s)) for s in spec.stages) > 100
+    assert sum(len(report(spec, tmp_path, s)) for s in spec.stages) > 100  # rows rebuilt from the copy
     assert study_main(["report", name], root=tmp_path) == 0
     for f in files:
         assert (res / f).read_bytes() == (ROOT / "benchmarks" / "results" / f).read_bytes(), f
-    assert "remac_best" in capsys.readouterr().out
+    assert "| sync |" in capsys.readouterr().out  # the tables printed
 
 
 # ----------------------------------------------------------------------------- a tiny study, end to end

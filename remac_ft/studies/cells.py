@@ -12,8 +12,8 @@ from pathlib import Path
 
 from remac_ft.checkpoint import CONFIG_FILE
 from remac_ft.remac.export import finetune_dir
-from remac_ft.studies.graph import Job, base_run, finetune_method, finetune_run, horizons, row_run
-from remac_ft.studies.spec import Row, Spec, Stage
+from remac_ft.studies.graph import Job, base_run, eval_dir, finetune_method, finetune_run, horizons, row_run
+from remac_ft.studies.spec import Eval, Row, Spec, Stage
 
 _CACHE: dict[Path, tuple[float, dict]] = {}
 _RECORDED: dict[tuple[Path, str], tuple[float, dict]] = {}
@@ -22,6 +22,8 @@ _RECORDED: dict[tuple[Path, str], tuple[float, dict]] = {}
 def results_path(spec: Spec, root: Path, stage: Stage) -> Path:
     """The committed results file a stage's rows go to."""
     d = Path(root) / spec.results_dir
+    if stage.results == "cells":
+        return d / f"{spec.name}.json"
     return d / spec.comparison_file if stage.results == "comparison" else d / f"{spec.name}_{stage.name}.json"
 
 
@@ -89,10 +91,34 @@ def todo_horizons(spec: Spec, root: Path, job: Job) -> list[int]:
             if find_cell(spec, root, st, job.row, job.seed, job.d, h) is None]
 
 
+def _rows_of(path: Path) -> list[dict]:
+    m = path.stat().st_mtime
+    if path not in _CACHE or _CACHE[path][0] != m:
+        _CACHE[path] = (m, json.loads(path.read_text()))
+    return _CACHE[path][1].get("rows", [])
+
+
+def recorded_eval(spec: Spec, root: Path, stage: Stage, ev: Eval) -> list[dict]:
+    """A `cells` stage's evaluation as the committed file's per-h rows record it (file order)."""
+    path = results_path(spec, root, stage)
+    if not path.exists():
+        return []
+    variant = ev.run + (f"+{ev.tag}" if ev.tag else "")
+    return [r for r in _rows_of(path) if r.get("stage") == stage.name and r.get("variant") == variant
+            and r["method"] == ev.method and r["d"] == ev.delay and r["h"] != "mean" and r["h"] in ev.horizons
+            and r.get("eval_seed") == stage.eval_seed and r.get("episodes") == stage.episodes]
+
+
 def is_done(spec: Spec, root: Path, job: Job) -> bool:
     """A base or finetune whose checkpoint is written; an evaluation with every cell measured."""
     if job.kind == "base":
         return (base_run(spec, root, job.base) / "base" / CONFIG_FILE).exists()
+    if job.kind == "finetune" and not job.stage:  # a base's own REMAC finetune
+        return (base_run(spec, root, job.base) / finetune_dir("remac") / CONFIG_FILE).exists()
+    if job.ev is not None:
+        st = spec.stages[job.stage]
+        return (eval_dir(spec, root, job.stage, job.ev) / "results.json").exists() or bool(
+            recorded_eval(spec, root, st, job.ev))
     if job.kind == "finetune":
         run = finetune_run(spec, root, spec.stages[job.stage].setup, job.finetune, job.seed)
         return (run / finetune_dir(finetune_method(spec, job.finetune)) / CONFIG_FILE).exists()

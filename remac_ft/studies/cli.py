@@ -79,9 +79,12 @@ def _options(args: list[str], spec: Spec) -> dict:
 
 
 def _print_report(spec: Spec, root: Path, stages: list[str]) -> None:
-    from remac_ft.studies.report import markdown, report, targets
+    from remac_ft.studies.report import markdown, markdown_cells, report, report_cells, targets
 
-    for s in stages:
+    if any(spec.stages[s].results == "cells" for s in stages):  # one file for all of them
+        res = report_cells(spec, root)
+        print(markdown_cells(res or {"rows": []}))
+    for s in [s for s in stages if spec.stages[s].results != "cells"]:
         rows = report(spec, root, s)
         print(f"## {s}\n{markdown(rows, spec.stages[s].episodes)}")
         if spec.targets is not None and spec.stages[s].results == "comparison":

@@ -16,6 +16,13 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 
 
+def _link_base(run: Path, base: Path) -> None:
+    """RUN/base -> ``base`` (a relative link: runs/ may move), unless it is RUN/base itself."""
+    run.mkdir(parents=True, exist_ok=True)
+    if not (run / "base").exists() and run / "base" != base:
+        (run / "base").symlink_to(os.path.relpath(base, run))
+
+
 def run_payload(payload: dict) -> dict:
     """Run one job in this process; returns its wall time."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -30,13 +37,13 @@ def run_payload(payload: dict) -> dict:
         from remac_ft.training.pretrain import run_pretrain
 
         run_pretrain(load_config(args, command="pretrain"))
+    elif kind == "link":  # a run whose base is another run's
+        _link_base(Path(payload["run"]), Path(payload["base"]))
     elif kind == "finetune":
         from remac_ft.remac.fit import run_finetune
 
         run, base = Path(payload["run"]), Path(payload["base"])
-        run.mkdir(parents=True, exist_ok=True)
-        if not (run / "base").exists():
-            (run / "base").symlink_to(os.path.relpath(base, run))  # relative: runs/ may move
+        _link_base(run, base)
         run_finetune(load_config(args, command="fit"), base)
     elif kind == "eval":
         from remac_ft.execution.evaluate import run_eval

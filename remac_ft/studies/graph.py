@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from remac_ft.studies.spec import Row, Spec, Stage
+from remac_ft.studies.spec import Eval, Row, Spec, Stage
 
 #: the order evaluation jobs run in: the largest delay and d = 0 first (what a table needs most)
 DELAY_ORDER = (4, 0, 2, 3, 1)
@@ -28,6 +28,7 @@ class Job:
     finetune: str = ""  # a key of spec.finetunes
     row: Row | None = None
     d: int = 0
+    ev: Eval | None = None  # an evaluation of a `cells` stage
 
 
 def finetune_method(spec: Spec, finetune: str) -> str:
@@ -67,9 +68,39 @@ def _finetune_key(spec: Spec, setup: str, finetune: str, seed: int) -> str:
     return f"{spec.setups[setup].runs}_{finetune}_s{seed}"
 
 
+def eval_dir(spec: Spec, root: Path, stage_name: str, ev: Eval) -> Path:
+    """Where a `cells` stage's evaluation writes: RUN/eval_ds/<stage>_<name>/."""
+    return base_run(spec, root, ev.run) / "eval_ds" / f"{stage_name}_{ev.name()}"
+
+
+def _base_jobs(spec: Spec, base: str, out: dict[str, "Job"]) -> str:
+    """The job that makes ``base`` (after the base it links, if any); returns its key."""
+    b = spec.bases[base]
+    deps = (_base_jobs(spec, b.base_from, out),) if b.base_from else ()
+    key = _base_key(base)
+    out.setdefault(key, Job("base", key, deps, base=base, seed=b.seed))
+    if b.finetune:
+        fk = f"remac_{base}"
+        out.setdefault(fk, Job("finetune", fk, (key,), base=base, seed=b.seed))
+        return fk
+    return key
+
+
+def _eval_stage_jobs(spec: Spec, stage_name: str) -> list[Job]:
+    out: dict[str, Job] = {}
+    for ev in spec.stages[stage_name].evals:
+        dep = _base_jobs(spec, ev.run, out)
+        key = f"{stage_name}_{ev.run}_{ev.name()}"
+        out[key] = Job("eval", key, (dep,), stage=stage_name, seed=spec.bases[ev.run].seed, base=ev.run, d=ev.delay,
+                       ev=ev)
+    return list(out.values())
+
+
 def stage_jobs(spec: Spec, stage_name: str) -> list[Job]:
     """The stage's jobs in priority order, every job after the jobs it needs."""
     st = spec.stages[stage_name]
+    if st.evals:
+        return _eval_stage_jobs(spec, stage_name)
     setup = spec.setups[st.setup]
     out: dict[str, Job] = {}
     for d in sorted({d for r in st.rows for d in r.delays}, key=lambda d: (DELAY_ORDER + (d,)).index(d)):
@@ -105,12 +136,27 @@ def all_jobs(spec: Spec, stages: list[str] | None = None) -> list[Job]:
 def command_args(spec: Spec, root: Path, job: Job, todo: list[int] | None = None) -> dict:
     """What a worker runs: plain data (no spec), so any process or Ray node can run it."""
     root = Path(root).resolve()
+    b = spec.bases.get(job.base)
+    if job.kind == "base" and b.base_from:
+        return {"kind": "link", "key": job.key, "run": str(root / b.run_dir),
+                "base": str(base_run(spec, root, b.base_from) / "base"), "args": []}
     if job.kind == "base":
-        b = spec.bases[job.base]
         return {"kind": "base", "key": job.key,
                 "args": [f"recipe={b.recipe}", *b.overrides, f"seed={b.seed}", f"run_dir={root / b.run_dir}",
                          "resume=true"]}
+    if job.kind == "finetune" and not job.stage:  # a base's own REMAC finetune, RUN/remac
+        run = root / b.run_dir
+        return {"kind": "finetune", "key": job.key, "run": str(run), "base": str(run / "base"),
+                "args": [f"recipe={b.recipe}", *b.overrides, f"seed={b.seed}", f"run_dir={run}", "resume=true",
+                         *b.finetune]}
     st = spec.stages[job.stage]
+    if job.ev is not None:
+        ev = job.ev
+        return {"kind": "eval", "key": job.key,
+                "args": [f"ckpt={root / b.run_dir}", f"methods={ev.method}", f"delays={ev.delay}",
+                         f"horizons={','.join(map(str, ev.horizons))}", f"eval.episodes={st.episodes}",
+                         f"eval.seed={st.eval_seed}", f"eval.num_envs={spec.num_envs}", "eval.stop_on_success=true",
+                         f"out={eval_dir(spec, root, job.stage, ev)}", *ev.overrides]}
     setup = spec.setups[st.setup]
     if job.kind == "finetune":
         run = finetune_run(spec, root, st.setup, job.finetune, job.seed)

@@ -109,6 +109,9 @@ def targets(rows: list[dict], t: Targets) -> list[str]:
 
 def report(spec: Spec, root: Path, stage_name: str) -> list[dict]:
     """Write the stage's rows to its results file; with nothing measured, leave the file alone."""
+    if spec.stages[stage_name].results == "cells":
+        res = report_cells(spec, root)
+        return [r for r in (res or {}).get("rows", []) if r["stage"] == stage_name]
     rows = collect(spec, root, stage_name)
     if not rows:  # nothing measured here or recorded: keep the committed results as they are
         return rows
@@ -120,3 +123,97 @@ def report(spec: Spec, root: Path, stage_name: str) -> list[dict]:
     else:
         write_json(path, {"command": command(spec, stage_name), "note": st.note, "rows": rows})
     return rows
+
+
+# ----------------------------------------------------------------------------- `cells` stages
+
+_KEY = ("task", "variant", "policy", "method", "stage", "eval_seed", "seeds", "run", "action_noise_std")
+
+
+def collect_cells(spec: Spec, root: Path) -> tuple[list[dict], list[str]]:
+    """The rows of every `cells` stage (one per evaluated (run, method, d, h), one per (stage,
+    run, tag, method, d) with h = "mean" pooling its evaluations' h) and the stages they come from."""
+    import json
+
+    from remac_ft.execution.metrics import mean_over_horizons
+    from remac_ft.studies.cells import recorded_eval
+    from remac_ft.studies.graph import eval_dir
+
+    rows, done = [], []
+    groups: dict[tuple, tuple[dict, list[dict]]] = {}
+    for name, st in spec.stages.items():
+        for ev in st.evals:
+            f = eval_dir(spec, root, name, ev) / "results.json"
+            if f.exists():
+                res = json.loads(f.read_text())
+                b = spec.bases[ev.run]
+                key = {"task": res["task"]["name"], "variant": ev.run + (f"+{ev.tag}" if ev.tag else ""),
+                       "policy": res["policies"]["base"], "method": ev.method, "stage": name,
+                       "eval_seed": st.eval_seed, "seeds": [b.seed], "run": b.run_dir,
+                       "action_noise_std": res["config"]["action_noise_std"]}
+                cells = [c for c in res["cells"] if c["method"] == ev.method]
+                new = [{**key, "d": c["delay"], "h": c["horizon"], "success": c["success_rate"],
+                        "ci_low": c["success_ci"][0], "ci_high": c["success_ci"][1], "episodes": c["episodes"],
+                        "switch_change": c.get("switch_change")} for c in cells]
+            else:
+                new = recorded_eval(spec, root, st, ev)
+                if not new:
+                    continue
+                key = {k: new[0][k] for k in _KEY}
+            if name not in done:
+                done.append(name)
+            rows += new
+            groups.setdefault((name, ev.run, ev.tag, ev.method, ev.delay), (key, []))[1].extend(new)
+    for (_, _, _, _, d), (key, cells) in groups.items():
+        m = mean_over_horizons(cells)
+        rows.append({**key, "d": d, "h": "mean", "horizons": sorted(c["h"] for c in cells),
+                     "success": m["success_rate"], "ci_low": m["success_ci"][0], "ci_high": m["success_ci"][1],
+                     "episodes": m["episodes"], "switch_change": m.get("switch_change")})
+    return rows, done
+
+
+def base_command(spec: Spec, base: str) -> str:
+    b = spec.bases[base]
+    if b.base_from:
+        return f"ln -s ../{Path(spec.bases[b.base_from].run_dir).name}/base {b.run_dir}/base"
+    return " ".join(["remac-ft pretrain", f"recipe={b.recipe}", *b.overrides, f"seed={b.seed}", f"run_dir={b.run_dir}"])
+
+
+def report_cells(spec: Spec, root: Path) -> dict | None:
+    """Write RESULTS/NAME.json from every `cells` stage; its recorded commands (``pretrain``,
+    ``finetune``: what made each run) are kept, and those of runs it lacks are added."""
+    import json
+
+    from remac_ft.execution.report import atomic_write
+    from remac_ft.studies.cells import results_path
+    from remac_ft.studies.spec import EVAL_SEEDS
+
+    stages = [s for s in spec.stages.values() if s.results == "cells"]
+    if not stages:
+        return None
+    rows, done = collect_cells(spec, root)
+    if not rows:
+        return None
+    path = results_path(spec, root, stages[0])
+    old = json.loads(path.read_text()) if path.exists() else {}
+    used = list(dict.fromkeys(ev.run for s in stages for ev in s.evals))
+    pretrain = {**old.get("pretrain", {}), **{b: base_command(spec, b) for b in used if b not in old.get("pretrain", {})}}
+    finetune = {**old.get("finetune", {}), **{b: " ".join(["remac-ft fit", f"recipe={spec.bases[b].recipe}",
+                                                            *spec.bases[b].overrides, *spec.bases[b].finetune,
+                                                            f"seed={spec.bases[b].seed}",
+                                                            f"run_dir={spec.bases[b].run_dir}"])
+                                              for b in used if spec.bases[b].finetune and b not in old.get("finetune", {})}}
+    prefix = stages[0].command or f"remac-ft study run {spec.name} stage="
+    cmd = prefix + (" " if stages[0].command else "") + (" " if stages[0].command else ",").join(done)
+    res = {"command": cmd, "status": old.get("status", "pilot"), "pretrain": pretrain, "finetune": finetune,
+           "validation_eval_seed": EVAL_SEEDS["validation"], "test_eval_seed": EVAL_SEEDS["test"], "rows": rows}
+    atomic_write(path, json.dumps(res, indent=1) + "\n")
+    return res
+
+
+def markdown_cells(res: dict) -> str:
+    lines = ["| run | variant | method | d | h | success [95% Wilson] | episodes |", "|---|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        lines.append(f"| {r['run']} | {r['variant']} | {r['method']} | {r['d']} | {r['h']} | "
+                     f"{r['success']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}] | {r['episodes']} |")
+    return "\n".join(lines)

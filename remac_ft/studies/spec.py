@@ -56,6 +56,23 @@ class Base:
     run_dir: str
     seed: int = 0
     overrides: tuple[str, ...] = ()
+    base_from: str = ""  # RUN/base is a link to this other base's (no pretraining of its own)
+    finetune: tuple[str, ...] = ()  # a REMAC finetune into RUN/remac (these overrides) after RUN/base
+
+
+@dataclass(frozen=True)
+class Eval:
+    """One explicit evaluation of a ``cells`` stage: a base run, a method, d and its h list."""
+    run: str  # a key of bases
+    method: str
+    delay: int
+    horizons: tuple[int, ...]
+    overrides: tuple[str, ...] = ()
+    tag: str = ""  # names the overrides in the row's variant (RUN+TAG)
+
+    def name(self) -> str:
+        hs = "-".join(map(str, self.horizons))
+        return f"{self.method.replace('+', '_')}_d{self.delay}_h{hs}" + (f"_{self.tag}" if self.tag else "")
 
 
 @dataclass(frozen=True)
@@ -92,13 +109,16 @@ class Row:
 class Stage:
     name: str
     note: str
-    setup: str
-    rows: tuple[Row, ...]
-    seeds: tuple[int, ...]
     eval_seed: int
+    setup: str = ""
+    rows: tuple[Row, ...] = ()
+    seeds: tuple[int, ...] = ()
+    evals: tuple[Eval, ...] = ()  # a `cells` stage: explicit evaluations instead of rows x seeds
     cells: tuple[tuple[int, int], ...] = ()  # () = every valid h of each row's delays
     episodes: int = 100
-    results: str = "comparison"  # "comparison": merged into method_comparison.json; "own": its own file
+    #: "comparison": merged into method_comparison.json; "own": its own file; "cells": the
+    #: study's file of per-run cells (``evals`` stages, no seed pooling), RESULTS/NAME.json
+    results: str = "comparison"
     command: str = ""  # the command its results file records ("" = `remac-ft study run NAME stage=S`)
 
 
@@ -191,7 +211,7 @@ def _dataclass(cls, d: dict, where: str, skip: tuple[str, ...] = (), **extra):
 
 TOP = ["note", "runs", "episodes", "num_envs", "results_dir", "comparison_file", "bases", "setups", "finetunes",
        "row_sets", "stages", "reports"]
-STAGE_KEYS = ["note", "setup", "seeds", "eval_seed", "cells", "episodes", "results", "command", "rows"]
+STAGE_KEYS = ["note", "setup", "seeds", "eval_seed", "cells", "episodes", "results", "command", "rows", "evals"]
 
 
 def _cells(v, where: str) -> tuple[tuple[int, int], ...]:
@@ -264,6 +284,26 @@ def parse(raw, name: str, path: Path) -> Spec:
         raise SpecError(f"{w}: stages must be a non-empty mapping of stage names to stages")
     for k, v in raw["stages"].items():
         ws = f"{w}: stages.{k}"
+        eval_seed = {"eval_seed": EVAL_SEEDS[_name(_keys(v, STAGE_KEYS, ws, ("eval_seed",))["eval_seed"], EVAL_SEEDS,
+                                                 "eval_seed role", f"{ws}.eval_seed")]}
+        common = dict(name=k, note=_typed(v.get("note", ""), str, f"{ws}.note"),
+                      episodes=_typed(v.get("episodes", episodes), int, f"{ws}.episodes"),
+                      command=_typed(v.get("command", ""), str, f"{ws}.command"), **eval_seed)
+        if "evals" in v:
+            bad = [x for x in ("setup", "seeds", "rows", "cells") if x in v]
+            if bad:
+                raise SpecError(f"{ws}: a stage of evals names its cells in each evaluation; drop {', '.join(bad)}")
+            if v.get("results", "cells") != "cells":
+                raise SpecError(f"{ws}.results: a stage of evals writes `cells` results; got {v['results']!r}")
+            if not isinstance(v["evals"], list) or not v["evals"]:
+                raise SpecError(f"{ws}.evals: expected a non-empty list of evaluations")
+            evs = []
+            for i, e in enumerate(v["evals"]):
+                ev = _dataclass(Eval, e, f"{ws}.evals[{i}]")
+                _name(ev.run, bases, "base", f"{ws}.evals[{i}].run")
+                evs.append(ev)
+            stages[k] = Stage(**common, evals=tuple(evs), results="cells")
+            continue
         _keys(v, STAGE_KEYS, ws, ("setup", "seeds", "eval_seed", "rows"))
         setup = setups[_name(v["setup"], setups, "setup", f"{ws}.setup")]
         seeds = _ints(v["seeds"], f"{ws}.seeds")
@@ -273,12 +313,11 @@ def parse(raw, name: str, path: Path) -> Spec:
                             f"add them to setups.{setup.name}.bases")
         results = _typed(v.get("results", "comparison"), str, f"{ws}.results")
         _name(results, ["comparison", "own"], "results kind", f"{ws}.results")
-        stages[k] = Stage(name=k, note=_typed(v.get("note", ""), str, f"{ws}.note"), setup=setup.name,
-                          rows=_rows(v["rows"], row_sets, finetunes, f"{ws}.rows"), seeds=seeds,
-                          eval_seed=EVAL_SEEDS[_name(v["eval_seed"], EVAL_SEEDS, "eval_seed role", f"{ws}.eval_seed")],
-                          cells=_cells(v.get("cells", "all"), f"{ws}.cells"),
-                          episodes=_typed(v.get("episodes", episodes), int, f"{ws}.episodes"), results=results,
-                          command=_typed(v.get("command", ""), str, f"{ws}.command"))
+        stages[k] = Stage(**common, setup=setup.name, rows=_rows(v["rows"], row_sets, finetunes, f"{ws}.rows"),
+                          seeds=seeds, cells=_cells(v.get("cells", "all"), f"{ws}.cells"), results=results)
+    for b in bases.values():
+        if b.base_from:
+            _name(b.base_from, bases, "base", f"{w}: bases.{b.name}.base_from")
     reports = _keys(raw.get("reports") or {}, ["targets"], f"{w}: reports")
     return Spec(name=name, path=path, stages=stages, bases=bases, setups=setups, finetunes=finetunes,
                 note=_typed(raw.get("note", ""), str, f"{w}: note"),
