@@ -10,7 +10,7 @@ the resulting keys, so re-reading it gives the same configuration.
 ``paper`` is the schema's defaults for these keys: the paper's REMAC, unchanged, and the
 default of every recipe except the delay-sensitive flow and diffusion ones. ``best`` is the
 combination issue 13's comparison chose on the *validation* seeds of the delay-sensitive flow
-variant (``python benchmarks/method_comparison.py select``; docs/results/method_comparison.md)
+variant (``remac-ft study run method_comparison stage=select``; docs/results/method_comparison.md)
 among the provisional keys below and each of them put back; those recipes
 (``{flow,diffusion}_transfer_cube_dyn``) set ``remac.preset: best``. Each key undoes one
 measured loss of the paper's method:
@@ -54,7 +54,7 @@ PRESETS: dict[str, dict[str, object]] = {
 }
 
 #: (preset, policy type) -> the keys a policy's own validation stage chose differently.
-#: Diffusion (``python benchmarks/method_comparison.py diffusion_select``, validation seeds):
+#: Diffusion (``remac-ft study run method_comparison stage=diffusion_select``, validation seeds):
 #: every REMAC training term off, the held prefix at the chunk's time, i.e. a plain LoRA
 #: finetune sampled with the executed prefix held. With the terms on, the finetune moves
 #: the d = 0 chunk ~10x further from the base (``benchmarks/row_error.py``) and loses at
