@@ -13,7 +13,7 @@ Rows go to the file's ``rows`` (plus ``training``, ``sampler``), with the top-le
 ``command``.
 
 ``--section recipes``: for every recipe with a base at ``runs/<recipe>/base``, the recorded
-wall times (base pretraining; each finetuned variant of ``benchmarks/remac_study.py`` under
+wall times (base pretraining; each finetuned variant of ``studies/remac_study.yaml`` under
 ``runs/bench/<recipe>/``) and the median time per chunk at batch 1 of the base (naive), the
 merged REMAC model (naive, and with the prefix held) and RTC on the base; written to the
 file's ``recipes`` (the two sections share one file; writing one keeps the other).
@@ -57,7 +57,7 @@ def recipe_costs(recipes: str, repeats: int) -> dict:
                 "wall_time_s", "steps", "samples_per_s", "trainable_fraction")}
         variant = ROOT / "runs" / "bench" / recipe / "remac_s0"
         if not (variant / "remac" / "config.json").exists():
-            print(f"{recipe}: no REMAC finetune at {variant} (python benchmarks/remac_study.py), skipped")
+            print(f"{recipe}: no REMAC finetune at {variant} (remac-ft study run remac_study), skipped")
             continue
         run = load_run(str(variant))
         task = run.task["name"]

@@ -43,7 +43,7 @@ from remac_ft.policies.runner import PolicyRunner
 from remac_ft.remac.lora import merge
 from remac_ft.remac.module import RemacModule
 
-# the comparison's finetunes (benchmarks/method_comparison.py FINETUNES): remac.* overrides
+# the comparison's finetunes (studies/method_comparison.yaml finetunes): remac.* overrides
 FINETUNES: dict[str, tuple[str, ...]] = {
     "lora": ("remac.prefix_mask=false", "remac.curriculum=false", "remac.delta_loss=false"),
     "ttrtc": ("remac.method=ttrtc",),

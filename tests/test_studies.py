@@ -123,6 +123,8 @@ def test_cli_keys_are_checked(tmp_path):
     ("method_comparison", ["method_comparison.json", "method_comparison_select.json",
                            "method_comparison_diffusion_select.json"]),
     ("delay_sensitive", ["delay_sensitive.json"]),
+    ("remac_study", sorted(p.name for p in (ROOT / "benchmarks" / "results").glob("study_*.json"))
+     + sorted(p.name for p in (ROOT / "benchmarks" / "results").glob("study_*.md")) + ["method_comparison.json"]),
 ])
 def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, name, files, capsys):
     """A fresh checkout (no runs/): every row is rebuilt from the committed rows and pooled again."""
@@ -130,8 +132,15 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
     res.mkdir(parents=True)
     for f in files:
         # the rows really are rebuilt: the copy lacks every mean row (pooled again from the per-h rows)
-        data = json.loads((ROOT / "benchmarks" / "results" / f).read_text())
-        data["rows"] = [r for r in data["rows"] if r["h"] != "mean"]
+        src = ROOT / "benchmarks" / "results" / f
+        if f.endswith(".md"):  # rebuilt from the study's json
+            continue
+        data = json.loads(src.read_text())
+        if name == "remac_study":  # the header comes from the spec, the cells from the committed rows
+            if f.startswith("study_"):
+                data["note"] = "stale"
+        else:
+            data["rows"] = [r for r in data["rows"] if r["h"] != "mean"]
         (res / f).write_text(json.dumps(data, indent=1))
     spec = S.load(name, tmp_path)  # the repository's spec (studies/ of the package)
     assert sum(len(report(spec, tmp_path, s)) for s in spec.stages) > 100  # rows rebuilt from the copy

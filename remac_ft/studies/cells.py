@@ -85,8 +85,10 @@ def find_cell(spec: Spec, root: Path, stage: Stage, row: Row, seed: int, d: int,
     return cell if cell is not None else recorded_cells(spec, root, stage).get((row.method, seed, d, h))
 
 
-def todo_horizons(spec: Spec, root: Path, job: Job) -> list[int]:
+def todo_horizons(spec: Spec, root: Path, job: Job) -> list[int] | None:
     st = spec.stages[job.stage]
+    if st.results != "comparison" and st.results != "own":
+        return None  # a cells or grid stage's evaluation knows its own cells
     return [h for h in horizons(spec, st, job.d, job.row, job.seed)
             if find_cell(spec, root, st, job.row, job.seed, job.d, h) is None]
 
@@ -111,6 +113,10 @@ def recorded_eval(spec: Spec, root: Path, stage: Stage, ev: Eval) -> list[dict]:
 
 def is_done(spec: Spec, root: Path, job: Job) -> bool:
     """A base or finetune whose checkpoint is written; an evaluation with every cell measured."""
+    if job.stage and spec.stages[job.stage].results == "study":
+        from remac_ft.studies import grid
+
+        return grid.is_done(spec, root, job)
     if job.kind == "base":
         return (base_run(spec, root, job.base) / "base" / CONFIG_FILE).exists()
     if job.kind == "finetune" and not job.stage:  # a base's own REMAC finetune

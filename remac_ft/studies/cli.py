@@ -84,7 +84,11 @@ def _print_report(spec: Spec, root: Path, stages: list[str]) -> None:
     if any(spec.stages[s].results == "cells" for s in stages):  # one file for all of them
         res = report_cells(spec, root)
         print(markdown_cells(res or {"rows": []}))
-    for s in [s for s in stages if spec.stages[s].results != "cells"]:
+    for s in [s for s in stages if spec.stages[s].results == "study"]:
+        from remac_ft.studies import grid
+
+        print(grid.markdown(grid.report(spec, root, s)))
+    for s in [s for s in stages if spec.stages[s].results in ("comparison", "own")]:
         rows = report(spec, root, s)
         print(f"## {s}\n{markdown(rows, spec.stages[s].episodes)}")
         if spec.targets is not None and spec.stages[s].results == "comparison":

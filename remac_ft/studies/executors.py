@@ -49,6 +49,10 @@ def run_payload(payload: dict) -> dict:
         from remac_ft.execution.evaluate import run_eval
 
         run_eval(load_config(args, command="eval"))
+        if payload.get("sidecar"):  # how the evaluation was made (grid stages find their cells by it)
+            from remac_ft.execution.report import write_json
+
+            write_json(Path(payload["sidecar"]["path"]), payload["sidecar"]["settings"])
     else:
         raise ValueError(f"unknown job kind {kind!r}")
     return {"key": payload["key"], "wall_s": time.time() - t0}

@@ -29,6 +29,7 @@ class Job:
     row: Row | None = None
     d: int = 0
     ev: Eval | None = None  # an evaluation of a `cells` stage
+    overrides: tuple[str, ...] = ()  # a grid stage's evaluation: its rows' eval overrides
 
 
 def finetune_method(spec: Spec, finetune: str) -> str:
@@ -99,6 +100,10 @@ def _eval_stage_jobs(spec: Spec, stage_name: str) -> list[Job]:
 def stage_jobs(spec: Spec, stage_name: str) -> list[Job]:
     """The stage's jobs in priority order, every job after the jobs it needs."""
     st = spec.stages[stage_name]
+    if st.results == "study":
+        from remac_ft.studies import grid
+
+        return grid.stage_jobs(spec, stage_name)
     if st.evals:
         return _eval_stage_jobs(spec, stage_name)
     setup = spec.setups[st.setup]
@@ -136,6 +141,10 @@ def all_jobs(spec: Spec, stages: list[str] | None = None) -> list[Job]:
 def command_args(spec: Spec, root: Path, job: Job, todo: list[int] | None = None) -> dict:
     """What a worker runs: plain data (no spec), so any process or Ray node can run it."""
     root = Path(root).resolve()
+    if job.stage and spec.stages[job.stage].results == "study":
+        from remac_ft.studies import grid
+
+        return grid.command_args(spec, root, job)
     b = spec.bases.get(job.base)
     if job.kind == "base" and b.base_from:
         return {"kind": "link", "key": job.key, "run": str(root / b.run_dir),

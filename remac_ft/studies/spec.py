@@ -123,6 +123,37 @@ class Stage:
 
 
 @dataclass(frozen=True)
+class GridRow:
+    """A row of a grid stage: a finetuned variant evaluated with one method at the stage's h."""
+    label: str
+    variant: str  # a key of finetunes ("remac" also provides the base)
+    method: str
+    seed: int = 0
+    eval_overrides: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class GridStage:
+    """A grid stage (the REMAC study's form): rows over a delay grid at one h, one recipe,
+    cells keyed by row label in RESULTS/study_<stage>.json (+ .md, .png)."""
+    name: str
+    recipe: str
+    horizon: int
+    delays: tuple[int, ...]
+    rows: tuple[GridRow, ...]
+    episodes: int = 100
+    eval_overrides: tuple[str, ...] = ()
+    note: str = ""
+    num_envs: int = 50
+    base: str = ""  # a key of base_variants ("" = the recipe's own base, runs/<recipe>/base)
+    comparison: tuple[tuple[str, str], ...] = ()  # label -> method in method_comparison.json
+    variant: str = "standard"
+    command: str = ""
+    results: str = "study"
+    evals: tuple = ()
+
+
+@dataclass(frozen=True)
 class Targets:
     method: str
     at_d: int = 4
@@ -149,6 +180,7 @@ class Spec:
     results_dir: str = "benchmarks/results"
     comparison_file: str = "method_comparison.json"
     targets: Targets | None = None
+    base_variants: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------- validation helpers
@@ -210,7 +242,28 @@ def _dataclass(cls, d: dict, where: str, skip: tuple[str, ...] = (), **extra):
 # ----------------------------------------------------------------------------- loading
 
 TOP = ["note", "runs", "episodes", "num_envs", "results_dir", "comparison_file", "bases", "setups", "finetunes",
-       "row_sets", "stages", "reports"]
+       "row_sets", "stages", "reports", "base_variants"]
+GRID_KEYS = ["recipe", "horizon", "delays", "rows", "episodes", "eval_overrides", "note", "num_envs", "base",
+             "comparison", "variant", "command"]
+
+
+def _grid(v: dict, k: str, ws: str, finetunes: dict, base_variants: dict) -> GridStage:
+    _keys(v, GRID_KEYS, ws, ("recipe", "horizon", "delays", "rows"))
+    if not isinstance(v["rows"], list) or not v["rows"]:
+        raise SpecError(f"{ws}.rows: expected a non-empty list of rows")
+    rows = tuple(_dataclass(GridRow, r, f"{ws}.rows[{i}]") for i, r in enumerate(v["rows"]))
+    for i, r in enumerate(rows):
+        _name(r.variant, finetunes, "finetune", f"{ws}.rows[{i}].variant")
+    labels = [r.label for r in rows]
+    if len(set(labels)) != len(labels):
+        raise SpecError(f"{ws}.rows: a label appears twice; a row's label names it in the results")
+    comp = v.get("comparison") or {}
+    comp = _keys(comp, labels, f"{ws}.comparison")
+    if v.get("base"):
+        _name(v["base"], base_variants, "base variant", f"{ws}.base")
+    return _dataclass(GridStage, {kk: vv for kk, vv in v.items() if kk not in ("rows", "comparison")}, ws,
+                      skip=("results", "evals"), name=k, rows=rows,
+                      comparison=tuple((str(a), _typed(b, str, f"{ws}.comparison.{a}")) for a, b in comp.items()))
 STAGE_KEYS = ["note", "setup", "seeds", "eval_seed", "cells", "episodes", "results", "command", "rows", "evals"]
 
 
@@ -282,8 +335,12 @@ def parse(raw, name: str, path: Path) -> Spec:
     stages = {}
     if not isinstance(raw["stages"], dict) or not raw["stages"]:
         raise SpecError(f"{w}: stages must be a non-empty mapping of stage names to stages")
+    base_variants = {k: _strs(v, f"{w}: base_variants.{k}") for k, v in (raw.get("base_variants") or {}).items()}
     for k, v in raw["stages"].items():
         ws = f"{w}: stages.{k}"
+        if isinstance(v, dict) and "recipe" in v:  # a grid stage
+            stages[k] = _grid(v, k, ws, finetunes, base_variants)
+            continue
         eval_seed = {"eval_seed": EVAL_SEEDS[_name(_keys(v, STAGE_KEYS, ws, ("eval_seed",))["eval_seed"], EVAL_SEEDS,
                                                  "eval_seed role", f"{ws}.eval_seed")]}
         common = dict(name=k, note=_typed(v.get("note", ""), str, f"{ws}.note"),
@@ -326,7 +383,8 @@ def parse(raw, name: str, path: Path) -> Spec:
                 results_dir=_typed(raw.get("results_dir", "benchmarks/results"), str, f"{w}: results_dir"),
                 comparison_file=_typed(raw.get("comparison_file", "method_comparison.json"), str,
                                        f"{w}: comparison_file"),
-                targets=_targets(reports["targets"], f"{w}: reports.targets") if "targets" in reports else None)
+                targets=_targets(reports["targets"], f"{w}: reports.targets") if "targets" in reports else None,
+                base_variants=base_variants)
 
 
 class _Loader(yaml.SafeLoader):
