@@ -89,8 +89,9 @@ def run(spec: Spec, root: Path, executor, stages: list[str] | None = None, rows:
                     claims.release(j.key)
                     continue
                 payload = command_args(spec, root, j, todo_horizons(spec, root, j) if j.kind == "eval" else None)
-                log(f"[{j.kind}] {j.key}: remac-ft {'pretrain' if j.kind == 'base' else 'fit' if j.kind == 'finetune' else 'eval'} "
-                    + " ".join(payload["args"]))
+                what = {"base": "remac-ft pretrain", "finetune": "remac-ft fit", "eval": "remac-ft eval",
+                        "link": f"ln -s {payload.get('base')} {payload.get('run')}/base"}[payload["kind"]]
+                log(f"[{j.kind}] {j.key}: {what} " + " ".join(payload["args"]))
                 executor.submit(payload, cpus=_cpus(j), gpus=gpus if j.kind != "eval" else 0)
                 running.add(j.key)
             if not running and not [j for j in todo if j.key not in out.failed]:
