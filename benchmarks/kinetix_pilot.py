@@ -6,7 +6,7 @@ cost of the full pilot and of RTC's protocol.
     python benchmarks/kinetix_pilot.py expert --level grasp_easy --expert runs/kinetix_experts/grasp_easy/seed_0
     python benchmarks/kinetix_pilot.py scout  --level grasp_easy,car_launch,...  [--episodes 64]
     python benchmarks/kinetix_pilot.py policy --run runs/flow_kinetix_<level> [--eval-dir eval_fit | --eval-dir A,B,...]
-    python benchmarks/kinetix_pilot.py write  [--out benchmarks/results/kinetix.json]
+    python benchmarks/kinetix_pilot.py write  [--out benchmarks/results/kinetix.json]   # = remac-ft study report kinetix
     python benchmarks/kinetix_pilot.py levels --level h17_unicycle,mjc_swimmer [--h 4]
 
 ``scout`` is the level choice's cheap pilot: the solve rate, return and episode length of an
@@ -41,7 +41,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-FIG = Path("runs/kinetix_pilot/figures.json")
+FIG = Path("runs/kinetix_pilot/figures.json")  # the figures stage of studies/kinetix.yaml
+
+from remac_ft.studies.figures import policy_id as _policy_id, policy_rows as _policy_rows  # noqa: E402,F401
 
 
 def _load() -> dict:
@@ -196,80 +198,6 @@ def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str]
     return out
 
 
-def _policy_id(e: dict) -> tuple:
-    """What a policy entry is rows of: a newer entry with the same id supersedes an older one."""
-    return e["level"], e["run"], e["method"]
-
-
-#: the results file's figure sections (figures.json key prefix -> section)
-SECTIONS = {"speed": "speed", "scout": "scout", "expert": "experts", "policy": "policies"}
-
-
-def _policy_rows(e: dict) -> list[dict]:
-    from remac_ft.execution.metrics import mean_over_horizons, wilson_interval
-
-    key = {"task": e["level"], "variant": e.get("variant", "pilot"), "policy": "flow", "method": e["method"],
-           "seeds": [0], "eval_seed": e["config"]["seed"], "run": e["run"]}
-    rows = []
-    for d in sorted({c["delay"] for c in e["cells"]}):
-        cells = [c for c in e["cells"] if c["delay"] == d]
-        for c in cells:
-            lo, hi = wilson_interval(c["successes"], c["episodes"])
-            rows.append({**key, "d": d, "h": c["horizon"], "success": c["success_rate"], "ci_low": lo, "ci_high": hi,
-                         "episodes": c["episodes"]})
-        m = mean_over_horizons(cells)
-        rows.append({**key, "d": d, "h": "mean", "success": m["success_rate"], "ci_low": m["success_ci"][0],
-                     "ci_high": m["success_ci"][1], "episodes": m["episodes"],
-                     "horizons": [c["horizon"] for c in cells]})
-    return rows
-
-
-def write(out: Path, command: str) -> dict:
-    """The results file from this machine's figures *and* the committed file's: a new machine
-    starts with an empty runs/, so the file is the lasting state; a fresh figure replaces the
-    committed one of the same key."""
-    fig = _load()
-    old = json.loads(out.read_text()) if out.exists() else {}
-    sec = {name: dict(old.get(name, {})) for name in SECTIONS.values()}
-    fresh = {_policy_id(v) for k, v in fig.items() if k.startswith("policy:")}
-    sec["policies"] = {k: v for k, v in sec["policies"].items() if _policy_id(v) not in fresh}
-    for k, v in fig.items():
-        name = SECTIONS.get(k.split(":", 1)[0])
-        if name:
-            sec[name][k] = v
-    rows = []
-    for key, e in sorted(sec["experts"].items()):
-        h = e["heldout"]
-        steps = h.get("env_steps", e["env_steps"])  # the evaluated checkpoint's
-        rows.append({"task": e["level"], "variant": f"pilot_expert_{steps}_steps", "policy": "ppo_expert",
-                     "method": "expert (every step, no chunking)", "d": 0, "h": 1, "success": h["solve_rate"],
-                     "ci_low": h["ci"][0], "ci_high": h["ci"][1], "episodes": h["episodes"], "seeds": h["seeds"],
-                     "expert": e["expert_dir"], "env_steps": steps, "train_wall_s": e["train_wall_s"]})
-    for key, e in sorted(sec["policies"].items()):
-        rows += _policy_rows(e)
-    proj = {}
-    # the projection uses the RTC levels' experts (the medium pilot level is far cheaper per step)
-    sps = [e["ppo_steps_per_s_steady"] for e in sec["experts"].values() if "/" not in e["level"]]
-    sps = sps or [e["ppo_steps_per_s_steady"] for e in sec["experts"].values()]
-    if sps:
-        s = float(np.mean(sps))
-        proj = {"ppo_steps_per_s_used": round(s, 1),
-                "rtc_protocol_hours (8 seeds x 12 levels x 65 M steps)": round(8 * 12 * 65e6 / s / 3600, 1),
-                "issue_pilot_hours (4 levels x 2 seeds x 16 M steps)": round(4 * 2 * 16e6 / s / 3600, 1),
-                "issue_pilot_hours (3 levels x 2 seeds x 10 M steps)": round(3 * 2 * 10e6 / s / 3600, 1),
-                "one_level_first_sitting_hours (1 seed x 5 M steps)": round(5e6 / s / 3600, 1)}
-    commands = list(dict.fromkeys([*old.get("commands", []), *fig.get("commands", [])]))
-    res = {"command": command, "commands": commands, "rows": rows, **sec, "projection": proj,
-           "note": "pilot on a 2-core CPU (load averages recorded). Flow/REMAC rows exist only for levels whose "
-                   "experts qualified (solve rate >= 0.65); see docs/results/kinetix.md"}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(res, indent=1))
-    os.replace(tmp, out)
-    print(json.dumps(proj, indent=1))
-    return res
-
-
 def level_mean(rows: list[dict], levels: list[str], h, variant: str = "pilot") -> dict[str, dict[int, float]]:
     """method -> d -> the unweighted mean over ``levels`` of the success at ``h``; only methods
     and delays that every level has (a mean over fewer levels would not be the same figure) and,
@@ -346,11 +274,12 @@ def main(argv=None) -> int:
         if a.expert is None:
             ap.error("expert needs --expert DIR")
         fig[f"expert:{a.level}:{a.expert}"] = expert(a.level, a.expert, a.episodes, a.num_envs, a.train_command)
-    else:
-        trains = [e["train_command"] for k, e in fig.items() if k.startswith("expert:") and e.get("train_command")]
-        cmd = " && ".join([*trains, *[c.split(" --train-command")[0] for c in fig.get("commands", [])],
-                           "python benchmarks/kinetix_pilot.py write"])
-        write(a.out, cmd)
+    else:  # `write`: the engine's report of the figures stage (`remac-ft study report kinetix`)
+        from remac_ft.studies.figures import report
+        from remac_ft.studies.spec import load
+
+        res = report(load("kinetix"), Path("."), "pilot", out=a.out, figures=FIG)
+        print(json.dumps(res["projection"], indent=1))
         return 0
     fig.setdefault("commands", []).append("python " + " ".join(sys.argv))
     _save(fig)

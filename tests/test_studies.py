@@ -123,6 +123,7 @@ def test_cli_keys_are_checked(tmp_path):
     ("method_comparison", ["method_comparison.json", "method_comparison_select.json",
                            "method_comparison_diffusion_select.json"]),
     ("delay_sensitive", ["delay_sensitive.json"]),
+    ("kinetix", ["kinetix.json"]),
     ("remac_study", sorted(p.name for p in (ROOT / "benchmarks" / "results").glob("study_*.json"))
      + sorted(p.name for p in (ROOT / "benchmarks" / "results").glob("study_*.md")) + ["method_comparison.json"]),
 ])
@@ -139,6 +140,8 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
         if name == "remac_study":  # the header comes from the spec, the cells from the committed rows
             if f.startswith("study_"):
                 data["note"] = "stale"
+        elif name == "kinetix":  # every row is rebuilt from the experts' and policies' sections
+            data["rows"], data["projection"] = [], {}
         else:
             data["rows"] = [r for r in data["rows"] if r["h"] != "mean"]
         (res / f).write_text(json.dumps(data, indent=1))

@@ -69,7 +69,7 @@ def _options(args: list[str], spec: Spec) -> dict:
     if opts["jobs"] is not None and opts["jobs"] < 1:
         raise SpecError(f"jobs={opts['jobs']}: expected at least 1")
     opts["rows"] = set(opts["rows"].split(",")) if "rows" in opts else None
-    known = {r.method for st in spec.stages.values() for r in st.rows}
+    known = {r.method for st in spec.stages.values() for r in getattr(st, "rows", ())}
     bad = sorted((opts["rows"] or set()) - known)
     if bad:
         raise SpecError(f"unknown row(s) {bad} for rows=; rows: {', '.join(sorted(known))}")
@@ -84,6 +84,12 @@ def _print_report(spec: Spec, root: Path, stages: list[str]) -> None:
     if any(spec.stages[s].results == "cells" for s in stages):  # one file for all of them
         res = report_cells(spec, root)
         print(markdown_cells(res or {"rows": []}))
+    for s in [s for s in stages if spec.stages[s].results == "figures"]:
+        import json
+
+        from remac_ft.studies import figures
+
+        print(json.dumps(figures.report(spec, root, s)["projection"], indent=1))
     for s in [s for s in stages if spec.stages[s].results == "study"]:
         from remac_ft.studies import grid
 

@@ -66,7 +66,7 @@ def run(spec: Spec, root: Path, executor, stages: list[str] | None = None, rows:
         seeds: set[int] | None = None, poll_s: float = POLL_S, gpus: float = 0, log=print) -> Outcome:
     """Run the missing jobs of ``stages`` (default all), only of these rows / training seeds if given."""
     jobs = [j for j in all_jobs(spec, stages)
-            if (seeds is None or j.seed in seeds) and (rows is None or j.kind != "eval" or j.row.method in rows)]
+            if (seeds is None or j.seed in seeds) and (rows is None or j.row is None or j.row.method in rows)]
     claims = claims_for(spec, root)
     out = Outcome()
     running: set[str] = set()

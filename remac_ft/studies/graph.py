@@ -100,6 +100,8 @@ def _eval_stage_jobs(spec: Spec, stage_name: str) -> list[Job]:
 def stage_jobs(spec: Spec, stage_name: str) -> list[Job]:
     """The stage's jobs in priority order, every job after the jobs it needs."""
     st = spec.stages[stage_name]
+    if st.results == "figures":
+        return []  # measurements: made by their own commands (benchmarks/kinetix_pilot.py)
     if st.results == "study":
         from remac_ft.studies import grid
 

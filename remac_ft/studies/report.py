@@ -109,6 +109,10 @@ def targets(rows: list[dict], t: Targets) -> list[str]:
 
 def report(spec: Spec, root: Path, stage_name: str) -> list[dict]:
     """Write the stage's rows to its results file; with nothing measured, leave the file alone."""
+    if spec.stages[stage_name].results == "figures":
+        from remac_ft.studies import figures
+
+        return figures.report(spec, root, stage_name)["rows"]
     if spec.stages[stage_name].results == "study":
         from remac_ft.studies import grid
 

@@ -154,6 +154,19 @@ class GridStage:
 
 
 @dataclass(frozen=True)
+class FiguresStage:
+    """Measurements recorded into a figures file, turned into a results file (``figures.py``)."""
+    name: str
+    figures: str  # the figures file, under the root (e.g. runs/kinetix_pilot/figures.json)
+    file: str  # the results file, under results_dir
+    note: str = ""
+    command: str = ""  # the last command of the file's `command` when fresh figures are written
+    results: str = "figures"
+    evals: tuple = ()
+    episodes: int = 0
+
+
+@dataclass(frozen=True)
 class Targets:
     method: str
     at_d: int = 4
@@ -338,6 +351,9 @@ def parse(raw, name: str, path: Path) -> Spec:
     base_variants = {k: _strs(v, f"{w}: base_variants.{k}") for k, v in (raw.get("base_variants") or {}).items()}
     for k, v in raw["stages"].items():
         ws = f"{w}: stages.{k}"
+        if isinstance(v, dict) and "figures" in v:  # a figures stage
+            stages[k] = _dataclass(FiguresStage, v, ws, skip=("results", "evals", "episodes"), name=k)
+            continue
         if isinstance(v, dict) and "recipe" in v:  # a grid stage
             stages[k] = _grid(v, k, ws, finetunes, base_variants)
             continue
