@@ -150,7 +150,7 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
     assert study_main(["report", name], root=tmp_path) == 0
     for f in files:
         assert (res / f).read_bytes() == (ROOT / "benchmarks" / "results" / f).read_bytes(), f
-    assert "| sync |" in capsys.readouterr().out  # the tables printed
+    assert capsys.readouterr().out.strip()  # the tables (or the projection) printed
 
 
 # ----------------------------------------------------------------------------- a tiny study, end to end
