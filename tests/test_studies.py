@@ -220,3 +220,18 @@ def test_ray_and_local_executors_give_identical_results(interrupted, tmp_path):
         ray.shutdown()
     assert out.failed == {} and sorted(out.ran) == sorted(k for k in KEYS if k.startswith("main_"))
     assert _cells(tmp_path) == _cells(root) and len(_cells(root)) >= 3
+
+
+def test_every_committed_spec_loads_and_uses_merges_the_shared_sections(tmp_path):
+    names = S.available(ROOT)
+    assert {"method_comparison", "delay_sensitive", "remac_study", "kinetix", "peers"} <= set(names)
+    for n in names:
+        assert S.load(n, ROOT).stages
+    peers, mc = S.load("peers", ROOT), S.load("method_comparison", ROOT)
+    assert peers.setups == mc.setups and peers.bases == mc.bases  # taken from the spec it uses
+    assert peers.finetunes["lora"] == mc.finetunes["lora"] and "a2c2" in peers.finetunes
+    (tmp_path / "studies").mkdir()
+    (tmp_path / "studies" / "a.yaml").write_text("uses: b\nstages: {}\n")
+    (tmp_path / "studies" / "b.yaml").write_text("uses: a\nstages: {}\n")
+    with pytest.raises(S.SpecError, match="is a cycle"):
+        S.load("a", tmp_path)

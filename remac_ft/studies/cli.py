@@ -97,8 +97,17 @@ def _print_report(spec: Spec, root: Path, stages: list[str]) -> None:
     for s in [s for s in stages if spec.stages[s].results in ("comparison", "own")]:
         rows = report(spec, root, s)
         print(f"## {s}\n{markdown(rows, spec.stages[s].episodes)}")
-        if spec.targets is not None and spec.stages[s].results == "comparison":
-            print("\n".join(targets(rows, spec.targets)))
+        if spec.targets is not None and spec.stages[s].results == "comparison" and rows:
+            # over every row of the file on this stage's variant, policy and eval seed (the
+            # peers a stage is checked against may be another stage's or study's rows)
+            import json
+
+            from remac_ft.studies.cells import results_path
+
+            key = {k: rows[0][k] for k in ("variant", "policy", "eval_seed")}
+            pool = [r for r in json.loads(results_path(spec, root, spec.stages[s]).read_text())["rows"]
+                    if all(r.get(k) == v for k, v in key.items())]
+            print("\n".join(targets(pool, spec.targets)))
 
 
 def main(argv: list[str], root: Path = Path(".")) -> int:

@@ -89,7 +89,8 @@ def targets(rows: list[dict], t: Targets) -> list[str]:
     for peer, margin in t.peers:
         if (peer, D) in mean:
             need = mean[(peer, D)] + margin
-            out.append(f"d={D}: {best} {bD:.3f} >= {peer} {mean[(peer, D)]:.3f}{f' + {margin:.2f}' if margin else ''}: "
+            sign = f" {'+' if margin > 0 else '-'} {abs(margin):.2f}" if margin else ""
+            out.append(f"d={D}: {best} {bD:.3f} >= {peer} {mean[(peer, D)]:.3f}{sign}: "
                        f"{'met' if bD >= need - 1e-9 else f'missed by {need - bD:.3f}'}")
     p = t.every_d_peer
     for d in range(D + 1) if p else ():

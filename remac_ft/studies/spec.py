@@ -255,7 +255,9 @@ def _dataclass(cls, d: dict, where: str, skip: tuple[str, ...] = (), **extra):
 # ----------------------------------------------------------------------------- loading
 
 TOP = ["note", "runs", "episodes", "num_envs", "results_dir", "comparison_file", "bases", "setups", "finetunes",
-       "row_sets", "stages", "reports", "base_variants"]
+       "row_sets", "stages", "reports", "base_variants", "uses"]
+#: the sections a spec may take from the specs it `uses` (its own entries win)
+SHARED = ("bases", "setups", "finetunes", "row_sets", "base_variants")
 GRID_KEYS = ["recipe", "horizon", "delays", "rows", "episodes", "eval_overrides", "note", "num_envs", "base",
              "comparison", "variant", "command"]
 
@@ -430,8 +432,23 @@ def available(root: Path) -> list[str]:
     return sorted({p.stem for d in study_dirs(root) if d.is_dir() for p in d.glob("*.yaml")})
 
 
-def load(name_or_path: str, root: Path = Path(".")) -> Spec:
-    """The spec named ``NAME`` (``studies/NAME.yaml``) or at a path ending in ``.yaml``."""
+def _with_uses(raw, name: str, root: Path, seen: tuple[str, ...] = ()) -> dict:
+    """``raw`` with the shared sections of the specs it ``uses`` merged in (its own entries win)."""
+    if not isinstance(raw, dict) or "uses" not in raw:
+        return raw
+    uses = raw["uses"] if isinstance(raw["uses"], list) else [raw["uses"]]
+    out = {k: v for k, v in raw.items() if k != "uses"}
+    for other in uses:
+        if other in seen + (name,):
+            raise SpecError(f"study {name}: `uses: {other}` is a cycle ({' -> '.join(seen + (name, other))})")
+        base = _with_uses(_read(_find(str(other), root)), str(other), root, seen + (name,))
+        for sec in SHARED:
+            if base.get(sec):
+                out[sec] = {**base[sec], **(out.get(sec) or {})}
+    return out
+
+
+def _find(name_or_path: str, root: Path) -> Path:
     p = Path(name_or_path)
     if p.suffix not in (".yaml", ".yml"):
         p = next((d / f"{name_or_path}.yaml" for d in study_dirs(root) if (d / f"{name_or_path}.yaml").exists()), p)
@@ -441,10 +458,19 @@ def load(name_or_path: str, root: Path = Path(".")) -> Spec:
         hint = f"did you mean {near[0]}? " if near else ""
         raise SpecError(f"no study '{name_or_path}': {hint}studies: {', '.join(names) or 'none'} "
                         f"(a spec is studies/NAME.yaml)")
+    return p
+
+
+def _read(p: Path):
     try:
-        raw = yaml.load(p.read_text(), Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+        return yaml.load(p.read_text(), Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
     except SpecError as e:
         raise SpecError(f"{p}: {e}") from None
     except yaml.YAMLError as e:
         raise SpecError(f"{p}: not valid YAML: {e}") from None
-    return parse(raw, p.stem, p)
+
+
+def load(name_or_path: str, root: Path = Path(".")) -> Spec:
+    """The spec named ``NAME`` (``studies/NAME.yaml``) or at a path ending in ``.yaml``."""
+    p = _find(name_or_path, root)
+    return parse(_with_uses(_read(p), p.stem, root), p.stem, p)

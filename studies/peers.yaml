@@ -1,0 +1,55 @@
+# Issue 28's ALOHA measurement: the strongest current peers (A2C2's per-step correction, VLASH's
+# offset training) and the remac-ft stacks against every method of the comparison, on the flow
+# and diffusion delay-sensitive variants (3 training seeds, 100 episodes a cell, every valid h).
+# Rows go to method_comparison.json beside the comparison's (their own stages).
+#
+#   remac-ft study status peers
+#   remac-ft study run peers stage=flow_peers_select     # validation seeds first (auto's choice)
+#   remac-ft study run peers stage=flow_peers jobs=2
+#
+# PLANNED: the methods a2c2, vlash, remac+a2c2, ttrtc+a2c2 and the finetune keys
+# remac.method=a2c2 / vlash, remac.a2c2=true (the head on a finetune's chunks) land with issue 28; until then `run` fails at those jobs (the
+# eval names the unknown method) and `status` lists what the study will cost. The keys below
+# are the issue's; align them with its implementation when it lands.
+note: issue 28, ALOHA part — A2C2, VLASH and remac-ft's stacks against the comparison's methods
+uses: method_comparison  # its bases, setups (flow, diffusion), finetunes and row sets
+runs: runs/mc  # the comparison's finetunes are shared, not retrained
+episodes: 100
+num_envs: 15
+finetunes:
+  a2c2: [remac.method=a2c2]  # the residual head on the frozen base's chunks
+  vlash: [remac.method=vlash]  # training-time offsets (ALOHA: absolute joint targets)
+  best_a2c2: [remac.preset=best, remac.anneal_delays=true, remac.a2c2=true]  # the head on REMAC's chunks
+  ttrtc_a2c2: [remac.method=ttrtc, remac.preset=paper, remac.a2c2=true]  # the head on ttrtc's chunks
+row_sets:
+  new_peers:
+    - {method: a2c2, harness: a2c2, finetune: a2c2, delays: [0, 1, 2, 3, 4]}
+    - {method: vlash, harness: vlash, finetune: vlash, delays: [0, 1, 2, 3, 4]}
+    - {method: "remac+a2c2", harness: "remac+a2c2", finetune: best_a2c2, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4]}
+    - {method: "ttrtc+a2c2", harness: "ttrtc+a2c2", finetune: ttrtc_a2c2, delays: [0, 1, 2, 3, 4]}
+stages:
+  flow_peers_select:
+    note: "issue 28's candidates on the seed-0 flow base, validation seeds (which one `auto` keeps)"
+    setup: flow
+    seeds: [0]
+    eval_seed: validation
+    cells: [[0, 2], [0, 4], [0, 8], [1, 1], [2, 2], [2, 4], [3, 3], [4, 4]]
+    results: own
+    rows: [new_peers, {method: remac_best, harness: remac, finetune: best_anneal, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4]}, {method: naive, harness: naive}, {method: sync, harness: sync, delays: [0]}]
+  flow_peers:
+    note: "A2C2, VLASH and the stacks on the calibrated flow variant, training seeds 0-2, test seeds"
+    setup: flow
+    seeds: [0, 1, 2]
+    eval_seed: test
+    rows: [new_peers]
+  diffusion_peers:
+    note: "A2C2, VLASH and the stacks on the calibrated variant with the diffusion base, training seeds 0-2, test seeds"
+    setup: diffusion
+    seeds: [0, 1, 2]
+    eval_seed: test
+    rows: [new_peers]
+reports:
+  # issue 28: the best method at the largest d >= every peer - 0.01, and >= naive - 0.02 at every d
+  targets: {method: "remac+a2c2", at_d: 4, sync_as: naive,
+            peers: {naive: -0.01, te: -0.01, bid: -0.01, rtc: -0.01, ttrtc: -0.01, a2c2: -0.01, vlash: -0.01},
+            every_d: {peer: naive, slack: 0.02}}
