@@ -209,10 +209,14 @@ def test_ray_and_local_executors_give_identical_results(interrupted, tmp_path):
 
     root = interrupted[0]
     shutil.copytree(root / "runs", tmp_path / "runs", symlinks=True)
-    shutil.rmtree(tmp_path / "runs" / "study" / "study_log")
     for d in tmp_path.glob("runs/**/eval_tiny"):
         shutil.rmtree(d)
     spec = _tiny(tmp_path, interrupted[1].bases["b0"].overrides[1].split("=", 1)[1])
+    st = engine.status(spec, tmp_path)["main"]  # the CPU time left, from the finished evaluations' wall times
+    walls = [json.loads(x)["wall_s"] for x in (tmp_path / "runs" / "study" / "study_log" / "tiny.jsonl").read_text()
+             .splitlines() if json.loads(x)["kind"] == "eval"]
+    assert len(st["missing"]) == 3 and st["jobs_without_estimate"] == 0
+    assert st["cpu_hours_left"] == pytest.approx(round(3 * sum(walls) / len(walls) / 3600, 2))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         out = engine.run(spec, tmp_path, RayExecutor(jobs=2), log=lambda *_: None, poll_s=0.5)
@@ -235,3 +239,40 @@ def test_every_committed_spec_loads_and_uses_merges_the_shared_sections(tmp_path
     (tmp_path / "studies" / "b.yaml").write_text("uses: a\nstages: {}\n")
     with pytest.raises(S.SpecError, match="is a cycle"):
         S.load("a", tmp_path)
+
+
+class _InProcess:
+    """Runs each job in the test's process (the engine's payloads, really run)."""
+    slots = 1
+
+    def __init__(self):
+        self.done = []
+
+    def submit(self, payload, cpus=1, gpus=0):
+        from remac_ft.studies.executors import run_payload
+
+        try:
+            self.done.append((payload["key"], run_payload(payload), None))
+        except Exception as e:  # noqa: BLE001 - the engine reports it
+            self.done.append((payload["key"], None, e))
+
+    def wait(self, timeout):
+        out, self.done = self.done, []
+        return out
+
+    def close(self):
+        pass
+
+
+def test_a_failed_job_blocks_what_needs_it_and_the_run_ends(tmp_path):
+    """A base whose pretraining fails (a bad override): its finetune and evaluations are not run,
+    the run ends (no endless wait) and says why, and no claim is left behind."""
+    (tmp_path / "studies").mkdir()
+    (tmp_path / "studies" / "tiny.yaml").write_text(
+        TINY.format(data=tmp_path / "data").replace("pretrain.max_steps=3,", "pretrain.max_steps=abc,"))
+    spec = S.load("tiny", tmp_path)
+    out = engine.run(spec, tmp_path, _InProcess(), log=lambda *_: None, poll_s=0.01)
+    assert out.ran == [] and set(out.failed) == KEYS
+    assert "pretrain.max_steps" in out.failed["base_b0"]
+    assert out.failed["flow_lora_s0"] == "not run: it needs base_b0, which failed"
+    assert not list((tmp_path / "runs" / "study" / "claims").glob("*.claim"))

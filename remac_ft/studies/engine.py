@@ -77,6 +77,10 @@ def run(spec: Spec, root: Path, executor, stages: list[str] | None = None, rows:
             if first:
                 out.skipped = [j.key for j in jobs if j.key in done]
                 first = False
+            for j in todo:  # deps come first: one pass blocks everything downstream of a failure
+                bad = next((d for d in j.deps if d in out.failed), None)
+                if bad is not None and j.key not in out.failed:
+                    out.failed[j.key] = f"not run: it needs {bad}, which failed"
             todo = [j for j in todo if j.key not in out.failed and j.key not in running]
             for j in todo:
                 if len(running) >= executor.slots:
