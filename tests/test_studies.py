@@ -156,6 +156,31 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
 # ----------------------------------------------------------------------------- a tiny study, end to end
 
 
+class _InProcess:
+    """Runs each job in the test's process (the engine's payloads, really run)."""
+    slots = 1
+
+    def __init__(self):
+        self.done = []
+
+    def submit(self, payload, cpus=1, gpus=0):
+        from remac_ft.studies.executors import run_payload
+
+        try:
+            self.done.append((payload["key"], run_payload(payload), None))
+        except Exception as e:  # noqa: BLE001 - the engine reports it
+            self.done.append((payload["key"], None, e))
+
+    def wait(self, timeout):
+        out, self.done = self.done, []
+        return out
+
+    def close(self):
+        pass
+
+
+
+
 @pytest.fixture(scope="module")
 def interrupted(tc_demos, tmp_path_factory):
     """The tiny study started by two engines at once on one root, both killed (SIGKILL, the
@@ -171,7 +196,7 @@ def interrupted(tc_demos, tmp_path_factory):
         p.communicate()
     before = _logged(root)
     claims = sorted(p.stem for p in (root / "runs" / "study" / "claims").glob("*.claim"))  # the killed jobs'
-    out = engine.run(spec, root, LocalExecutor(2), log=lambda *_: None, poll_s=0.5)
+    out = engine.run(spec, root, _InProcess(), log=lambda *_: None, poll_s=0.5)  # the restart, in this process
     return root, spec, before, claims, out
 
 
@@ -216,7 +241,7 @@ def test_ray_and_local_executors_give_identical_results(interrupted, tmp_path):
     walls = [json.loads(x)["wall_s"] for x in (tmp_path / "runs" / "study" / "study_log" / "tiny.jsonl").read_text()
              .splitlines() if json.loads(x)["kind"] == "eval"]
     assert len(st["missing"]) == 3 and st["jobs_without_estimate"] == 0
-    assert st["cpu_hours_left"] == pytest.approx(round(3 * sum(walls) / len(walls) / 3600, 2))
+    assert st["cpu_s_left"] == pytest.approx(3 * sum(walls) / len(walls)) and st["cpu_s_left"] > 0
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         out = engine.run(spec, tmp_path, RayExecutor(jobs=2), log=lambda *_: None, poll_s=0.5)
@@ -239,29 +264,6 @@ def test_every_committed_spec_loads_and_uses_merges_the_shared_sections(tmp_path
     (tmp_path / "studies" / "b.yaml").write_text("uses: a\nstages: {}\n")
     with pytest.raises(S.SpecError, match="is a cycle"):
         S.load("a", tmp_path)
-
-
-class _InProcess:
-    """Runs each job in the test's process (the engine's payloads, really run)."""
-    slots = 1
-
-    def __init__(self):
-        self.done = []
-
-    def submit(self, payload, cpus=1, gpus=0):
-        from remac_ft.studies.executors import run_payload
-
-        try:
-            self.done.append((payload["key"], run_payload(payload), None))
-        except Exception as e:  # noqa: BLE001 - the engine reports it
-            self.done.append((payload["key"], None, e))
-
-    def wait(self, timeout):
-        out, self.done = self.done, []
-        return out
-
-    def close(self):
-        pass
 
 
 def test_a_failed_job_blocks_what_needs_it_and_the_run_ends(tmp_path):

@@ -10,5 +10,7 @@ job twice (claim files). One engine in place of the hand-written runners benchma
 Modules: ``spec`` (schema and validation), ``graph`` (jobs and where they write),
 ``cells`` (what is measured), ``claims`` (who runs what), ``executors`` (local pool, Ray),
 ``engine`` (the scheduler), ``report`` (pooling, results files, markdown, targets),
-``cli`` (the commands).
+``rows`` (the method_comparison.json row schema and merge), ``grid`` (the REMAC study's grid
+stages), ``figures`` (measurements recorded into a results file: the Kinetix pilot),
+``cli`` (the commands). docs/studies.md is the user's page.
 """

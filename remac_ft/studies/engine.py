@@ -146,5 +146,6 @@ def status(spec: Spec, root: Path, stages: list[str] | None = None) -> dict:
         out[s] = {"jobs": len(jobs), "done": len(done & {j.key for j in jobs}), "running": running,
                   "not_needed": len(jobs) - len(done & {j.key for j in jobs}) - len(todo),
                   "missing": [j.key for j in missing], "cpu_hours_left": round(left / 3600, 2),
+                  "cpu_s_left": left,
                   "jobs_without_estimate": unknown}
     return out
