@@ -7,10 +7,10 @@
 #   remac-ft study run peers stage=flow_peers_select     # validation seeds first (auto's choice)
 #   remac-ft study run peers stage=flow_peers jobs=2
 #
-# PLANNED: the methods a2c2, vlash, remac+a2c2, ttrtc+a2c2 and the finetune keys
-# remac.method=a2c2 / vlash, remac.a2c2=true (the head on a finetune's chunks) land with issue 28; until then `run` fails at those jobs (the
-# eval names the unknown method) and `status` lists what the study will cost. The keys below
-# are the issue's; align them with its implementation when it lands.
+# The methods a2c2, vlash, remac+a2c2, ttrtc+a2c2 and the finetune keys remac.method=a2c2 (the
+# head on the base's chunks: RUN/a2c2/base), remac.method=vlash (RUN/vlash) and remac.a2c2=true
+# (after a remac or ttrtc finetune, the head on its chunks: RUN/a2c2/<method>) are issue 28's
+# implementation (remac_ft/a2c2, remac_ft/vlash; docs/design.md "Peers under delay"). Not run yet.
 note: issue 28, ALOHA part — A2C2, VLASH and remac-ft's stacks against the comparison's methods
 uses: method_comparison  # its bases, setups (flow, diffusion), finetunes and row sets
 runs: runs/mc  # the comparison's finetunes are shared, not retrained

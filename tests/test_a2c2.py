@@ -179,3 +179,17 @@ def test_replayed_delays_correct_every_action_as_the_fixed_model_does(tmp_path, 
     run_episodes(naive, make_strategy("naive", clock_runner()), [11, 12], horizon=h, delay=d, episode_len=30)
     np.testing.assert_allclose(out["replay"], out["fixed"], rtol=1e-6)
     assert not np.allclose(out["replay"], naive.actions)  # the correction was applied
+
+
+def test_remac_a2c2_true_trains_the_head_on_the_finetune_it_just_made(tc_demos, tmp_path):
+    from remac_ft.config.loader import ConfigError, load_config
+    from remac_ft.remac.fit import run_fit
+
+    args = ["recipe=flow_transfer_cube", "smoke=true", f"data.dir={tc_demos}", f"run_dir={tmp_path}",
+            "logger=none", "data.episodes=2", "pretrain.max_steps=4", "remac.train.max_steps=3",
+            "a2c2.train.max_steps=3", "remac.a2c2=true", "eval.delays=2", "eval.horizons=4", "task.episode_len=20"]
+    res = run_fit(load_config(args, command="fit"))
+    assert [c["method"] for c in res["results"]["cells"]] == ["naive", "remac", "remac+a2c2"]
+    assert json.loads((tmp_path / "a2c2" / "remac" / "config.json").read_text())["on"] == "remac"
+    with pytest.raises(ConfigError, match="remac.a2c2=true"):
+        load_config(["recipe=flow_transfer_cube", "remac.method=vlash", "remac.a2c2=true"], command="fit")

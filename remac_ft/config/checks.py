@@ -152,6 +152,9 @@ def validate(cfg: DictConfig) -> None:
     if r.preset == AUTO_PRESET:
         _check_auto(cfg)
     _one_of("a2c2.on", cfg.a2c2.on, A2C2_ON)
+    if r.a2c2 and r.method not in ("remac", "ttrtc"):
+        raise ConfigError(f"remac.a2c2=true trains the A2C2 head after a remac or ttrtc finetune; with "
+                          f"remac.method={r.method} drop it (remac.method=a2c2 a2c2.on=... trains a head alone)")
     if r.method == "vlash" and (is_kinetix_task(cfg.task.name) or cfg.task.obs == "symbolic"):
         raise ConfigError(
             "remac.method=vlash needs actions that are absolute joint targets in the state's units (ALOHA's "

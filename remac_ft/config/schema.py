@@ -121,6 +121,9 @@ class RemacConfig:
     # the held prefix at sampling), trained as modules_to_save (remac_ft/policies/act/prefix.py)
     prefix_conditioning: bool = False
     cache_self_cond: bool = True  # keep one base sample A~ per training example (the base is frozen)
+    # after a remac or ttrtc finetune, also train the A2C2 head on its chunks (RUN/a2c2/<method>;
+    # evaluated as remac+a2c2 / ttrtc+a2c2); the head's own keys are the a2c2 section
+    a2c2: bool = False
     # --- the authors' released code (SPEC section 11; remac.preset=official sets them all) ---
     # "mask": the delay-gated adapter y = W x + m_i s B(drop(A(x + mask_proj(m_i)))) on the
     # policy's per-row layers (remac_ft/remac/gate.py; lora_dropout then acts after A); "none"

@@ -105,6 +105,15 @@ def run_fit(cfg) -> dict:
         remac_dir, eval_method = run_vlash(cfg, base), "vlash"
     else:
         remac_dir, eval_method = run_finetune(cfg, base), str(cfg.remac.method)
+    eval_methods = ["naive", eval_method]
+    if bool(cfg.remac.get("a2c2", False)) and str(cfg.remac.method) in ("remac", "ttrtc"):
+        from remac_ft.a2c2.train import METHOD_OF, run_a2c2
+
+        hc = cfg.copy()
+        OmegaConf.set_struct(hc, False)
+        hc.a2c2.on = str(cfg.remac.method)  # the finetune's own role in the run
+        run_a2c2(hc)
+        eval_methods.append(METHOD_OF[hc.a2c2.on])
     result = {"run_dir": str(run_dir), "base": str(base), "remac": str(remac_dir)}
     if rank_zero_only.rank != 0:  # DDP: the other ranks re-run this script; only rank 0 evaluates
         return result
@@ -114,7 +123,7 @@ def run_fit(cfg) -> dict:
     ecfg = cfg.copy()
     OmegaConf.set_struct(ecfg, False)
     ecfg.ckpt = str(run_dir)
-    ecfg.eval.methods = ["naive", eval_method]  # the harness names the methods alike
+    ecfg.eval.methods = eval_methods  # the harness names the methods alike
     ecfg.out = str(run_dir / "eval_fit")
     res = run_eval(ecfg)
     result["eval"] = str(ecfg.out)
