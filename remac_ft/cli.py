@@ -82,6 +82,7 @@ commands:
   fit             pretrain if needed, REMAC-finetune, eval -> RUN/remac, RUN/eval_fit
   merge           fold the LoRA adapter into a plain checkpoint
   eval            evaluate execution methods under inference delay
+  score           judge the methods offline on held-out recorded episodes (no simulator)
   serve           serve a policy over gRPC for a robot client (loopback by default)
   robot           run the simulated robot on wall-clock time against a policy server
   kinetix         Kinetix levels, PPO experts, demonstrations (`remac-ft kinetix --help`)
@@ -292,13 +293,33 @@ examples:
   remac-ft eval ckpt=runs/act_transfer_cube smoke=true
 """,
 }
+HELP["score"] = f"""\
+usage: remac-ft score ckpt=RUN [key=value ...]
+
+The delay protocol without a simulator: along the held-out episodes of the run's dataset
+(the validation split), query every h steps with the recorded actions t..t+d-1 as the
+executed prefix and score each chunk's rows >= d against the recorded actions: l1 (in
+action-std units), the jump at the switch and the spread over sampling noise, for every
+(method, d, h). Writes results.json, results.md, results.png (default RUN/score).
+
+main keys:
+  ckpt=RUN                      run directory (base/, remac/, ttrtc/) or checkpoint
+  methods=naive,rtc,remac,te    (eval.methods: {', '.join(EVAL_METHODS)}; sync has no offline form)
+  delays=0,2,4  horizons=all|8  (eval.delays, eval.horizons)
+  samples=N                     samples per query for the spread (eval.offline_samples, default 4)
+  data.dir=DIR                  score on another recording of the same robot (same data.keys)
+  out=DIR                       results directory
+
+examples:
+  remac-ft score ckpt=runs/flow_dataset methods=naive,rtc,remac delays=0,2,4 horizons=8
+"""
 HELP["validate"] = HELP["validate"].replace("{sections}", _sections())
 from remac_ft.deploy.cli import ROBOT_HELP, SERVE_HELP  # noqa: E402  (text only: no grpc import)
 
 HELP["serve"], HELP["robot"] = SERVE_HELP, ROBOT_HELP
 
 COMMANDS = ("ls", "validate", "data generate", "data info", "data export", "pretrain", "fit", "merge", "eval",
-            "serve", "robot")
+            "score", "serve", "robot")
 
 
 # ----------------------------------------------------------------------------- commands
@@ -492,6 +513,7 @@ HANDLERS = {
     "fit": _run("remac_ft.remac.fit", "run_fit", "fit"),
     "merge": _run("remac_ft.remac.merge", "run_merge", "merge", require_ckpt=True),
     "eval": _run("remac_ft.execution.evaluate", "run_eval", "eval", require_ckpt=True),
+    "score": _run("remac_ft.execution.offline", "run_score", "score", require_ckpt=True),
     # networked inference: their own key=value keys (remac_ft.deploy.cli), not a recipe
     "serve": lambda args: _lazy("remac_ft.deploy.cli", "cmd_serve")(args),
     "robot": lambda args: _lazy("remac_ft.deploy.cli", "cmd_robot")(args),

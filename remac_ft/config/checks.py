@@ -26,7 +26,9 @@ from remac_ft.config.presets import PRESETS
 from remac_ft.envs.layouts import STATE_LAYOUTS
 from remac_ft.kinetix.levels import is_kinetix_task
 
-TASKS = ("transfer_cube", "insertion", "transfer_cube_moving")
+TASKS = ("transfer_cube", "insertion", "transfer_cube_moving", "dataset")  # remac_ft.tasks
+DATASET_TASK = "dataset"
+DATASET_OBS = ("state", "pixels")
 OBS_MODES = tuple(STATE_LAYOUTS)
 # a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)
 CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
@@ -93,15 +95,17 @@ def validate(cfg: DictConfig) -> None:
     """Semantic checks of a merged config; ConfigError with the key and the rule."""
     if is_kinetix_task(cfg.task.name):
         _check_kinetix(cfg)
+    elif cfg.task.name == DATASET_TASK:
+        _one_of("task.obs", cfg.task.obs, DATASET_OBS)
     else:
         _one_of("task.name", cfg.task.name, TASKS)
         _one_of("task.obs", cfg.task.obs, OBS_MODES)
         if cfg.task.obs == "symbolic":
             raise ConfigError(f"task.obs=symbolic is for Kinetix tasks (kinetix_<level>), not {cfg.task.name}; "
                               f"use state, state_noqvel or pixels")
-    if cfg.task.obs == "pixels" and not cfg.task.cameras:
+    if cfg.task.obs == "pixels" and not cfg.task.cameras and cfg.task.name != DATASET_TASK:
         raise ConfigError("task.cameras is empty; pixel observations need at least one camera")
-    for cam in cfg.task.cameras:
+    for cam in cfg.task.cameras if cfg.task.name != DATASET_TASK else ():  # a dataset's are its own
         _one_of("task.cameras", cam, CAMERAS)
     if len(cfg.task.image_size) != 2 or min(cfg.task.image_size) < 1:
         raise ConfigError(f"task.image_size expects [H, W] (or HxW), got {list(cfg.task.image_size)}")

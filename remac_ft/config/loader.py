@@ -126,6 +126,7 @@ COMMAND_ALIASES = {
     "data generate": {"episodes": "data.episodes", "seed": "data.seed", "workers": "data.workers",
                       "noise": "data.noise", "strategies": "data.strategies"},
     "eval": {"episodes": "eval.episodes", "seed": "eval.seed", "workers": "eval.workers"},
+    "score": {"seed": "eval.seed", "samples": "eval.offline_samples"},
     "data info": {"path": "data.dir", "format": "data.format"},
     "data export": {"path": "data.dir", "format": "data.format", "fps": "data.fps"},
 }
@@ -464,7 +465,7 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
     recipe_path = None
     if recipe:
         recipe_path = find_recipe(recipe)
-    elif command in ("eval", "merge"):
+    elif command in ("eval", "merge", "score"):
         ckpt = next((v for k, v in pairs if k == "ckpt"), None)
         if ckpt:
             recipe_path = _resolved_from_run(ckpt)
@@ -513,6 +514,9 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
     _resolve_ttrtc_time(cfg, {k for k, _ in pairs})
 
     suffix = "_smoke" if cfg.smoke else ""
+    if cfg.data.dir is None and cfg.task.name == "dataset" and command not in ("data info", "data export"):
+        raise ConfigError("task.name=dataset trains on your own dataset: set data.dir=PATH (a LeRobot v3 root "
+                          "with meta/info.json, or a folder of HDF5 episodes)")
     if cfg.data.dir is None:
         cfg.data.dir = f"data/{cfg.task.name}_{data_obs(cfg.task.obs)}{suffix}"
     if cfg.run_dir is None:

@@ -14,11 +14,25 @@ from typing import Any, List, Optional
 
 @dataclass
 class TaskConfig:
-    name: str = "transfer_cube"  # transfer_cube | insertion | transfer_cube_moving (remac_ft.variants) | kinetix_<level>
-    obs: str = "state"  # state | state_noqvel | pixels | symbolic (Kinetix) (remac_ft.envs.layouts.STATE_LAYOUTS)
+    # transfer_cube | insertion | transfer_cube_moving (remac_ft.variants) | kinetix_<level>
+    # | dataset (any LeRobot v3 / HDF5 dataset, no simulator: remac_ft.tasks)
+    name: str = "transfer_cube"
+    # state | state_noqvel | qpos | pixels | symbolic (Kinetix) (remac_ft.envs.layouts.STATE_LAYOUTS);
+    # task.name=dataset: state | pixels
+    obs: str = "state"
     cameras: List[str] = field(default_factory=lambda: ["top"])
     image_size: List[int] = field(default_factory=lambda: [120, 160])
     episode_len: int = 400
+
+
+@dataclass
+class DataKeysConfig:
+    """Which dataset features a policy reads (task.name=dataset; ALOHA tasks: one each for
+    state = qpos and action). Empty: the format's defaults (remac_ft.tasks.generic)."""
+
+    state: List[str] = field(default_factory=list)  # concatenated in order
+    action: List[str] = field(default_factory=list)
+    images: List[str] = field(default_factory=list)  # video features (task.obs=pixels)
 
 
 @dataclass
@@ -39,6 +53,7 @@ class DataConfig:
     # auto: a LeRobotDataset v3 root (meta/info.json) or HDF5 episode files; `data export`: the target
     format: str = "auto"  # auto | hdf5 | lerobot
     fps: Optional[int] = None  # `data export`: frames per second (default: the episodes' 1/dt)
+    keys: DataKeysConfig = field(default_factory=DataKeysConfig)
 
 
 @dataclass
@@ -148,6 +163,7 @@ class EvalConfig:
     bid_rho: float = 0.9  # backward-cost decay
     rtc_beta: float = 5.0
     video: bool = False
+    offline_samples: int = 4  # `remac-ft score`: samples per query for the spread over sampling noise
 
 
 @dataclass

@@ -9,6 +9,8 @@ statistics, which travel with every checkpoint.
 
 from __future__ import annotations
 
+import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,12 +61,14 @@ def dataset_format(directory: str | Path, fmt: str = "auto") -> str:
     return fmt
 
 
-def _episodes(directory, obs_mode: str, cameras: tuple[str, ...], fmt: str, image_size, task, load_images: bool):
+def _episodes(directory, obs_mode: str, cameras: tuple[str, ...], fmt: str, image_size, task, load_images: bool,
+              task_fps: float | None = None, features: dict | None = None):
     """(name, Episode) pairs of a dataset directory in either format."""
     if dataset_format(directory, fmt) == "lerobot":
         from remac_ft.data.lerobot.reader import read_lerobot
 
-        eps, names, _ = read_lerobot(directory, obs_mode, cameras, image_size, task, load_images)
+        eps, names, _ = read_lerobot(directory, obs_mode, cameras, image_size, task, load_images,
+                                     task_fps=task_fps, features=features)
         return [(Path(directory) / n.replace(" ", "_"), ep) for n, ep in zip(names, eps)]
     pix = obs_mode == "pixels" and load_images
     return ((f, read_episode(f, cameras=tuple(cameras) if pix else (), load_images=pix))
@@ -73,11 +77,13 @@ def _episodes(directory, obs_mode: str, cameras: tuple[str, ...], fmt: str, imag
 
 def load_episodes(directory: str | Path, obs_mode: str, cameras: tuple[str, ...] = (),
                   action_dim: int = 14, fmt: str = "auto", image_size=None, task: str | None = None,
-                  load_images: bool = True) -> LoadedEpisodes:
+                  load_images: bool = True, task_fps: float | None = None,
+                  features: dict | None = None) -> LoadedEpisodes:
     """Every episode of ``directory`` (HDF5 files or a LeRobot v3 root, see ``dataset_format``);
-    a LeRobot dataset's frames are resized to ``image_size``."""
+    a LeRobot dataset's frames are resized to ``image_size``, its fps must equal ``task_fps``
+    (when given) and ``features`` renames its features (``reader.read_lerobot``)."""
     out = LoadedEpisodes([], [], [], [], [])
-    for f, ep in _episodes(directory, obs_mode, cameras, fmt, image_size, task, load_images):
+    for f, ep in _episodes(directory, obs_mode, cameras, fmt, image_size, task, load_images, task_fps, features):
         if ep.action.ndim != 2 or ep.action.shape[1] != action_dim:
             raise DatasetError(
                 f"{f}: action array has shape {ep.action.shape}, expected (T, {action_dim}); "
@@ -111,6 +117,19 @@ def split_episodes(n: int, val_fraction: float, seed: int) -> tuple[list[int], l
     val = sorted(perm[:n_val].tolist())
     train = sorted(perm[n_val:].tolist())
     return train, val
+
+
+def warn_empty_validation(directory, n_episodes: int, val_fraction: float, val: list[int]) -> str | None:
+    """A validation split asked for (val_fraction > 0) but empty: say so, once, loudly."""
+    if val_fraction <= 0 or val:
+        return None
+    msg = (f"{directory}: {n_episodes} episode{'s' if n_episodes != 1 else ''} leave no validation episode "
+           f"(data.val_fraction={val_fraction:g} splits by episode): nothing will measure overfitting and the "
+           f"offline score has no held-out episode; record more episodes, or set data.val_fraction=0 to "
+           f"train without validation on purpose")
+    warnings.warn(msg, stacklevel=2)
+    print(f"[remac-ft] warning: {msg}", file=sys.stderr)
+    return msg
 
 
 class ChunkDataset(Dataset):
@@ -156,20 +175,23 @@ class ChunkDataModule(L.LightningDataModule):
                  cameras: tuple[str, ...] = (), image_size: tuple[int, int] = (120, 160),
                  val_fraction: float = 0.1, split_seed: int = 0, num_workers: int = 0,
                  seed: int = 0, stats: dict | None = None, action_dim: int = 14, fmt: str = "auto",
-                 task: str | None = None):
+                 task: str | None = None, episodes: LoadedEpisodes | None = None):
+        """``episodes``: already loaded (by the task's kind, ``remac_ft.tasks``); ``cameras`` are
+        then the ones they hold."""
         super().__init__()
         self.directory = Path(directory)
         self.obs_mode = obs_mode
-        self.cameras = tuple(cameras) if obs_mode == "pixels" else ()
+        self.cameras = tuple(cameras) if obs_mode == "pixels" or episodes is not None else ()
         self.image_size = tuple(image_size)
         self.chunk_size = chunk_size
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.seed = seed
         self.format = dataset_format(self.directory, fmt)
-        self.eps = load_episodes(self.directory, obs_mode, self.cameras, action_dim, fmt=self.format,
-                                 image_size=self.image_size, task=task)
+        self.eps = episodes if episodes is not None else load_episodes(
+            self.directory, obs_mode, self.cameras, action_dim, fmt=self.format, image_size=self.image_size, task=task)
         self.train_idx, self.val_idx = split_episodes(len(self.eps.actions), val_fraction, split_seed)
+        warn_empty_validation(self.directory, len(self.eps.actions), val_fraction, self.val_idx)
         if stats is None:
             stats = compute_stats(
                 np.concatenate([self.eps.states[i] for i in self.train_idx]),

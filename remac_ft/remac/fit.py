@@ -90,15 +90,20 @@ def run_fit(cfg) -> dict:
     result = {"run_dir": str(run_dir), "base": str(base), "remac": str(remac_dir)}
     if rank_zero_only.rank != 0:  # DDP: the other ranks re-run this script; only rank 0 evaluates
         return result
-    from remac_ft.execution.evaluate import run_eval
-    from remac_ft.execution.report import summary
+    from remac_ft.tasks import is_simulated
+
+    if is_simulated(cfg.task.name):
+        from remac_ft.execution.evaluate import run_eval as judge
+        from remac_ft.execution.report import summary
+    else:  # no simulator (task.name=dataset): the offline delay score on held-out episodes
+        from remac_ft.execution.offline import run_score as judge, summary
 
     ecfg = cfg.copy()
     OmegaConf.set_struct(ecfg, False)
     ecfg.ckpt = str(run_dir)
     ecfg.eval.methods = ["naive", str(cfg.remac.method)]  # the harness names the methods alike
-    ecfg.out = str(run_dir / "eval_fit")
-    res = run_eval(ecfg)
+    ecfg.out = str(run_dir / ("eval_fit" if is_simulated(cfg.task.name) else "score_fit"))
+    res = judge(ecfg)
     result["eval"] = str(ecfg.out)
     print("\n" + summary(res))
     print("written:\n" + "\n".join(f"  {k:6s} {result[k]}" for k in ("base", "remac", "eval")))

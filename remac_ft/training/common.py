@@ -25,14 +25,15 @@ def data_dir(cfg) -> Path:
 
 
 def ensure_dataset(cfg) -> Path:
-    """The recipe's dataset directory, generated first if it is missing or short (HDF5 only:
-    a LeRobot dataset is read as it is, all its episodes)."""
-    from remac_ft.kinetix.levels import is_kinetix_task
+    """The recipe's dataset directory, as its task kind provides it (``remac_ft.tasks``)."""
+    from remac_ft.tasks import task_kind
 
-    if is_kinetix_task(cfg.task.name):
-        from remac_ft.kinetix.pipeline import ensure_demos
+    return task_kind(cfg.task.name).ensure_dataset(cfg)
 
-        return ensure_demos(cfg, data_dir(cfg))
+
+def ensure_generated(cfg) -> Path:
+    """An ALOHA task's dataset directory, generated first if it is missing or short (HDF5
+    only: a LeRobot dataset is read as it is, all its episodes)."""
     from remac_ft.data.dataset import dataset_format
     from remac_ft.data.generate import GenerateSpec, generate
 

@@ -8,9 +8,9 @@ import lightning as L
 
 from remac_ft.checkpoint import save_policy
 from remac_ft.data.dataset import ChunkDataModule
-from remac_ft.envs.factory import action_dim
 from remac_ft.policies.registry import build_policy, policy_class
-from remac_ft.training.common import Stopwatch, ensure_dataset, make_trainer, resolved, resume_path
+from remac_ft.tasks import task_kind
+from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
 from remac_ft.training.module import PolicyTrainingModule
 
 
@@ -27,13 +27,16 @@ def chunk_size_of(cfg) -> int:
 
 
 def make_datamodule(cfg, train_cfg, stats=None, chunk_size: int | None = None) -> ChunkDataModule:
+    """The chunk batches of the recipe's dataset, read as its task kind reads it (``remac_ft.tasks``)."""
+    kind = task_kind(cfg.task.name)
+    directory = kind.ensure_dataset(cfg)
+    eps, cameras = kind.load(cfg, directory, tuple(cfg.task.cameras), tuple(cfg.task.image_size))
     return ChunkDataModule(
-        ensure_dataset(cfg), cfg.task.obs, chunk_size or chunk_size_of(cfg), int(train_cfg.batch_size),
-        cameras=tuple(cfg.task.cameras), image_size=tuple(cfg.task.image_size),
+        directory, cfg.task.obs, chunk_size or chunk_size_of(cfg), int(train_cfg.batch_size),
+        cameras=cameras, image_size=tuple(cfg.task.image_size),
         val_fraction=float(cfg.data.val_fraction), split_seed=int(cfg.data.split_seed),
         num_workers=int(train_cfg.num_workers), seed=int(cfg.seed), stats=stats,
-        fmt=str(cfg.data.format), task=str(cfg.task.name),
-        action_dim=action_dim(cfg.task.name),
+        fmt=str(cfg.data.format), task=str(cfg.task.name), episodes=eps,
     )
 
 
@@ -52,12 +55,14 @@ def run_pretrain(cfg) -> Path:
     with Stopwatch() as sw:
         trainer.fit(module, datamodule=dm, ckpt_path=resume_path(cfg, ckpt_dir), weights_only=True)
     out = run_dir / "base"
+    layout = task_kind(cfg.task.name).layout(cfg)  # what a served robot must send (task.name=dataset)
     if trainer.is_global_zero:
         steps = int(trainer.global_step)
         stats = {"wall_time_s": round(sw.seconds, 1), "steps": steps,
                  "samples_per_s": round(steps * int(cfg.pretrain.batch_size) / max(sw.seconds, 1e-9), 1),
                  "parameters": n_params}
         save_policy(out, policy, dm.stats, recipe=resolved(cfg), state_dict=module.final_state_dict(),
-                    extra={"data_seeds": dm.data_seeds, "data_dir": str(dm.directory), "train_stats": stats})
+                    extra={"data_seeds": dm.data_seeds, "data_dir": str(dm.directory), "train_stats": stats,
+                           **({"layout": layout} if layout is not None else {})})
         print(f"[remac-ft] base policy written to {out} ({stats})")
     return out

@@ -17,6 +17,14 @@ import numpy as np
 
 from remac_ft.data.episodes import DatasetError, Episode
 from remac_ft.data.lerobot import layout as L
+from remac_ft.data.lerobot.integrity import (
+    check_fps,
+    check_index_range,
+    check_row_lengths,
+    check_values,
+    check_videos,
+    read_stats,
+)
 from remac_ft.data.lerobot.video import VideoError, decode_frames
 from remac_ft.envs.layouts import STATE_LAYOUTS
 
@@ -66,19 +74,24 @@ def _shape(info: dict, key: str) -> tuple[int, ...]:
     return tuple(int(s) for s in info["features"][key].get("shape", ()))
 
 
-def check_layout(info: dict, root: Path, obs_mode: str, cameras: tuple[str, ...], task: str | None) -> None:
+def check_layout(info: dict, root: Path, obs_mode: str, cameras: tuple[str, ...], task: str | None,
+                 features: dict[str, str] | None = None) -> None:
     """The recipe's state layout and cameras against the dataset's features."""
     feats = info["features"]
+    fmap = features or L.FEATURES
     layout = STATE_LAYOUTS[obs_mode]
     env_dim = len(L.ENV_STATE_NAMES[task]) if task in L.ENV_STATE_NAMES else None
     want = {"action": ACTION_DIM, "qpos": QPOS_DIM, "qvel": QPOS_DIM, "env_state": env_dim}
     sizes = " + ".join(f"{k} {want[k] or '?'}" for k in layout)
     need = ["action", *layout]
     for field in need:
-        key = L.FEATURES[field]
+        key = fmap[field]
         if key not in feats:
             have = ", ".join(k for k in feats if k not in L.INDEX_FEATURES)
-            hint = " (set task.obs=state_noqvel, which has no velocities)" if field == "qvel" else ""
+            hint = (" (set task.obs=state_noqvel, which has no velocities)" if field == "qvel"
+                    and L.FEATURES["env_state"] in feats else
+                    " (set task.obs=qpos: joint positions only, LeRobot's ALOHA-sim layout)"
+                    if field in ("qvel", "env_state") and fmap["qpos"] in feats else "")
             raise DatasetError(f"{root}: the recipe's task.obs={obs_mode} state ({sizes}) needs the feature {key!r} "
                                f"({field}); this dataset has {have}{hint}")
         shape = _shape(info, key)
@@ -137,8 +150,9 @@ def _read_schema(pq, path: Path):
                            f"re-export or re-download it") from e
 
 
-def _vectors(col, path: Path, key: str) -> np.ndarray:
-    """A list/fixed-size-list column as an (N, D) float32 array."""
+def _vectors(col, path: Path, key: str, want: int | None = None) -> np.ndarray:
+    """A list/fixed-size-list column as an (N, D) float32 array, every row checked to hold D values."""
+    check_row_lengths(col, path, key, want)
     vals = col.combine_chunks() if hasattr(col, "combine_chunks") else col
     try:
         flat = np.asarray(vals.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
@@ -151,19 +165,30 @@ def _vectors(col, path: Path, key: str) -> np.ndarray:
     return flat.reshape(n, flat.size // n)
 
 
-def read_lerobot(root: str | Path, obs_mode: str, cameras: tuple[str, ...] = (), image_size=None,
-                 task: str | None = None, load_images: bool = True) -> tuple[list[Episode], list[str], dict]:
-    """The episodes of a v3 dataset, each with the arrays ``obs_mode`` needs; (episodes, names, info)."""
+def _feature_size(info: dict, key: str) -> int | None:
+    shape = _shape(info, key)
+    return int(np.prod(shape)) if shape else None
+
+
+def read_frames(root: str | Path, keys: list[str], cameras: tuple[str, ...] = (), image_size=None,
+                load_images: bool = True, info: dict | None = None):
+    """The frames of every episode of a v3 dataset, checked (``integrity``).
+
+    Returns (info, meta, arrays, images): ``meta`` the episodes table (columns, episode
+    order), ``arrays[k][key]`` the (T, D) values of feature ``key`` for episode row ``k``,
+    ``images[k][cam]`` its (T, H, W, 3) frames of ``observation.images.<cam>``."""
     pa, pq = _pq()
     root = Path(root)
-    info = read_info(root)
-    cameras = tuple(cameras) if obs_mode == "pixels" else ()
-    check_layout(info, root, obs_mode, cameras, task)
+    info = read_info(root) if info is None else info
     fps = float(info["fps"])
     feats = info["features"]
-    fields = [f for f in ("action", "qpos", "qvel", "env_state", "reward") if L.FEATURES[f] in feats]
+    for key in keys:
+        if key not in feats:
+            have = ", ".join(k for k in feats if k not in L.INDEX_FEATURES)
+            raise DatasetError(f"{root}: no feature {key!r} in meta/info.json; it has {have}")
     eps_meta = read_episode_table(root)
     data_tpl = str(info.get("data_path", L.DATA_PATH))
+    check_videos(root, info, eps_meta)
 
     # the data rows of each episode, file by file
     arrays: dict[int, dict[str, np.ndarray]] = {}
@@ -174,13 +199,13 @@ def read_lerobot(root: str | Path, obs_mode: str, cameras: tuple[str, ...] = (),
         path = root / data_tpl.format(chunk_index=chunk, file_index=fidx)
         if not path.is_file():
             raise DatasetError(f"{path}: missing data file (meta/episodes refers to it); the dataset is incomplete")
-        cols = ["episode_index", "frame_index"] + [L.FEATURES[f] for f in fields]
+        has_index = "index" in _read_schema(pq, path).names
+        cols = ["episode_index", "frame_index"] + (["index"] if has_index else []) + list(keys)
         t = _read_table(pq, path, cols)
         ep_col = t.column("episode_index").to_numpy()
         fr_col = t.column("frame_index").to_numpy()
-        data = {f: (_vectors(t.column(L.FEATURES[f]), path, L.FEATURES[f]) if f != "reward"
-                    else np.asarray(t.column(L.FEATURES[f]).to_numpy(zero_copy_only=False), np.float32).reshape(-1))
-                for f in fields}
+        ix_col = t.column("index").to_numpy() if has_index else None
+        data = {key: _vectors(t.column(key), path, key, _feature_size(info, key)) for key in keys}
         for k in rows:
             e = int(eps_meta["episode_index"][k])
             sel = np.flatnonzero(ep_col == e)
@@ -190,7 +215,11 @@ def read_lerobot(root: str | Path, obs_mode: str, cameras: tuple[str, ...] = (),
                 raise DatasetError(f"{path}: episode {e} has {len(sel)} frames (frame_index "
                                    f"{fr_col[sel][:1].tolist()}..) but meta/episodes says length {n}; the dataset "
                                    f"is incomplete or inconsistent")
-            arrays[k] = {f: data[f][sel] for f in fields}
+            check_index_range(path, e, n, eps_meta, k, ix_col[sel] if ix_col is not None else None)
+            arrays[k] = {key: data[key][sel] for key in keys}
+    stats = read_stats(root)
+    for key in keys:
+        check_values(root, key, [(int(eps_meta["episode_index"][k]), arrays[k][key]) for k in sorted(arrays)], stats)
 
     # camera frames, video file by video file
     images: dict[int, dict[str, np.ndarray]] = {k: {} for k in arrays}
@@ -220,6 +249,31 @@ def read_lerobot(root: str | Path, obs_mode: str, cameras: tuple[str, ...] = (),
                 off = np.concatenate([[0], np.cumsum(lens)])
                 for j, k in enumerate(rows):
                     images[k][cam] = frames[off[j]:off[j + 1]]
+    if not arrays:
+        raise DatasetError(f"{root}: meta/episodes lists no episodes")
+    return info, eps_meta, arrays, images
+
+
+def read_lerobot(root: str | Path, obs_mode: str, cameras: tuple[str, ...] = (), image_size=None,
+                 task: str | None = None, load_images: bool = True, task_fps: float | None = None,
+                 features: dict[str, str] | None = None) -> tuple[list[Episode], list[str], dict]:
+    """The episodes of a v3 dataset, each with the arrays ``obs_mode`` needs; (episodes, names, info).
+
+    ``task_fps``: the simulated task's control rate, which the dataset's fps must equal;
+    ``features``: remac-ft field -> v3 feature name where the dataset names one otherwise
+    (``data.keys.action=actions``), on top of ``layout.FEATURES``."""
+    root = Path(root)
+    info = read_info(root)
+    fmap = {**L.FEATURES, **(features or {})}
+    cameras = tuple(cameras) if obs_mode == "pixels" else ()
+    check_layout(info, root, obs_mode, cameras, task, fmap)
+    check_fps(root, float(info["fps"]), str(task), task_fps)
+    fps = float(info["fps"])
+    feats = info["features"]
+    fields = [f for f in ("action", "qpos", "qvel", "env_state", "reward") if fmap[f] in feats]
+    info, eps_meta, got, images = read_frames(root, [fmap[f] for f in fields], cameras, image_size, load_images, info)
+    arrays = {k: {f: (v[fmap[f]].reshape(-1) if f == "reward" else v[fmap[f]]) for f in fields}
+              for k, v in got.items()}
 
     tasks_text = eps_meta.get("tasks")
     seeds = eps_meta.get("seed")
@@ -239,6 +293,4 @@ def read_lerobot(root: str | Path, obs_mode: str, cameras: tuple[str, ...] = (),
                    "dt": 1.0 / fps, "episode_index": int(eps_meta["episode_index"][k])},
         ))
         names.append(f"episode {int(eps_meta['episode_index'][k])}")
-    if not out:
-        raise DatasetError(f"{root}: meta/episodes lists no episodes")
     return out, names, info
