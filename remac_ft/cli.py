@@ -381,26 +381,47 @@ def cmd_data_generate(args: list[str]) -> int:
     return 0
 
 
+def _asked_about_a_recipe(args: list[str]) -> bool:
+    """Whether `data info` was asked about a recipe or task (then a misfit is an error)."""
+    keys = ("recipe=", "task=", "obs=", "task.name=", "task.obs=", "data.keys.", "cameras=", "task.cameras=")
+    return any(a.startswith(keys) for a in args)
+
+
 def cmd_data_info(args: list[str]) -> int:
+    """Exit 0 when the dataset is sound and fits the recipe asked about; 1 when it is corrupt,
+    or does not fit the recipe or task named on the command line."""
     cfg = load_config(args, command="data info")
-    from remac_ft.data.dataset import dataset_format
+    from remac_ft.data.dataset import dataset_format, split_episodes, warn_empty_validation
 
     d = Path(cfg.data.dir)
     if dataset_format(d, str(cfg.data.format)) == "lerobot":
-        _info_lerobot(d)
+        _info_lerobot(d)  # also every numeric feature's integrity: a corrupt dataset raises (exit 1)
         attrs = {}
     else:
         attrs = _info_hdf5(d)
     from remac_ft.data.episodes import DatasetError
     from remac_ft.data.summary import format_statistics, split_statistics
+    from remac_ft.tasks import task_kind
 
     try:
+        eps, _ = task_kind(cfg.task.name).load(cfg, d, tuple(cfg.task.cameras), tuple(cfg.task.image_size),
+                                               load_images=False)
         s = split_statistics(d, cfg.task.obs, str(cfg.data.format), cfg.task.name, float(cfg.data.val_fraction),
-                             int(cfg.data.split_seed), tuple(cfg.task.cameras))
+                             int(cfg.data.split_seed), tuple(cfg.task.cameras), episodes=eps)
     except DatasetError as e:
-        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})" + _recorded_task_hint(attrs, cfg))
+        if _asked_about_a_recipe(args):
+            raise DatasetError(f"the dataset does not fit task={cfg.task.name} obs={cfg.task.obs} ({e})"
+                               + _recorded_task_hint(attrs, cfg)) from None
+        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})" + _recorded_task_hint(attrs, cfg)
+              + "; another robot's dataset: recipe=flow_dataset (task.name=dataset) reads any layout")
         return 0
     print(format_statistics(s, cfg.task.obs, float(cfg.data.val_fraction), int(cfg.data.split_seed)))
+    _, val = split_episodes(s["episodes"], float(cfg.data.val_fraction), int(cfg.data.split_seed))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        warn_empty_validation(d, s["episodes"], float(cfg.data.val_fraction), val)
     return 0
 
 
@@ -430,6 +451,11 @@ def _info_lerobot(d: Path) -> None:
     tasks = sorted({t for ts in eps.get("tasks", []) for t in (ts or [])})
     if tasks:
         print("tasks:     " + "; ".join(tasks))
+    from remac_ft.data.lerobot.reader import check_integrity
+
+    checked = check_integrity(d, info)
+    print(f"integrity: ok ({sum(lengths)} frames; finite, in range, fixed row lengths, indices and declared "
+          f"videos checked for {', '.join(checked) or 'no numeric feature'})")
 
 
 def _info_hdf5(d: Path) -> dict:

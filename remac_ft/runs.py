@@ -29,6 +29,7 @@ class LoadedRun:
     data_seeds: list[int] = field(default_factory=list)
     recipe: dict | None = None
     sampling: dict | None = None
+    layout: dict | None = None  # task.name=dataset: the dataset's features, names and fps (remac_ft.tasks.generic)
 
 
 def _recipe(d: Path) -> dict | None:
@@ -43,6 +44,7 @@ def _recipe(d: Path) -> dict | None:
 def _policy_entry(d: Path, run: LoadedRun) -> None:
     policy, stats, cfg = load_policy(d)
     run.data_seeds = run.data_seeds or list(cfg.get("data_seeds", []))
+    run.layout = run.layout or cfg.get("layout")
     run.recipe = run.recipe or _recipe(d)
     if "remac" in cfg:  # a merged REMAC (or training-time RTC) checkpoint
         _finetuned(run, cfg["remac"], (policy, stats), int(cfg.get("q_max", cfg["remac"].get("q_max"))))

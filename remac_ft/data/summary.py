@@ -18,11 +18,15 @@ from remac_ft.policies.normalize import KEYS, compute_stats
 
 
 def split_statistics(directory: str | Path, obs_mode: str, fmt: str = "auto", task: str | None = None,
-                     val_fraction: float = 0.1, split_seed: int = 0, cameras: tuple[str, ...] = ()) -> dict:
-    from remac_ft.envs.factory import action_dim, is_kinetix_task
+                     val_fraction: float = 0.1, split_seed: int = 0, cameras: tuple[str, ...] = (),
+                     episodes=None) -> dict:
+    """``episodes``: already loaded by the task's kind (``remac_ft.tasks``), as training reads them."""
+    if episodes is None:
+        from remac_ft.envs.factory import action_dim, is_kinetix_task
 
-    adim = action_dim(task) if task and is_kinetix_task(task) else 14  # Kinetix levels: their own size
-    eps = load_episodes(directory, obs_mode, cameras, adim, fmt=fmt, task=task, load_images=False)
+        adim = action_dim(task) if task and is_kinetix_task(task) else 14  # Kinetix levels: their own size
+        episodes = load_episodes(directory, obs_mode, cameras, adim, fmt=fmt, task=task, load_images=False)
+    eps = episodes
     train, val = split_episodes(len(eps.actions), val_fraction, split_seed)
     stats = compute_stats(np.concatenate([eps.states[i] for i in train]),
                           np.concatenate([eps.actions[i] for i in train]))

@@ -254,8 +254,7 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     """Load ``ckpt`` (anything ``remac_ft.runs.load_run`` accepts) and build ``method``'s strategy
     with the run's sampling settings, as ``remac-ft eval`` does."""
     from remac_ft.checkpoint import weights_fingerprint
-    from remac_ft.envs.aloha import DT
-    from remac_ft.deploy.wire import state_layout
+    from remac_ft.deploy.wire import served_layout
     from remac_ft.execution.strategies import make_strategy
     from remac_ft.policies.runner import PolicyRunner
     from remac_ft.runs import load_run
@@ -276,8 +275,8 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
         raise ValueError(f"method {method!r} cannot be served: the robot client executes the latest chunk "
                          "asynchronously (serve naive, rtc, remac, remac+rtc, bid, ...)")
     sm = strategy.runner.policy.shape_meta
-    task = run.task
-    return ServedPolicy(strategy, state_layout(task["name"], task["obs"]), float(DT),
+    layout, period = served_layout(run)  # task.name=dataset: the dataset's features and fps
+    return ServedPolicy(strategy, layout, period,
                         weights_fingerprint(strategy.runner.policy.state_dict()),
                         tuple(sm.cameras), tuple(sm.image_size) if sm.cameras else (),
                         {id(remac): run.q_max, id(ttrtc): getattr(run, "ttrtc_q_max", None)}.get(

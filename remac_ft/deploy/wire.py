@@ -59,6 +59,26 @@ def state_layout(task: str, obs_mode: str) -> str:
     return f"{task}:" + "+".join(f"{k}({sizes[k]})" for k in STATE_LAYOUTS[obs_mode])
 
 
+def dataset_state_layout(layout: dict) -> str:
+    """A task.name=dataset policy's state layout: its features in order with their sizes, e.g.
+    ``dataset:observation.state(6)+observation.velocity(6)``."""
+    return "dataset:" + "+".join(f"{k}({n})" for k, n in zip(layout["state_keys"], layout["state_sizes"]))
+
+
+def served_layout(run) -> tuple[str, float]:
+    """(state layout, control period in s) the handshake announces for a loaded run: the
+    simulator's for an ALOHA task, the dataset's (1 / fps) for task.name=dataset."""
+    layout = getattr(run, "layout", None)
+    if layout is not None:
+        if not layout.get("fps"):
+            raise ValueError("the run's dataset records no fps (an HDF5 dataset without a dt attribute), so "
+                             "the control period is unknown; record dt in the episode files")
+        return dataset_state_layout(layout), 1.0 / float(layout["fps"])
+    from remac_ft.envs.aloha import DT
+
+    return state_layout(run.task["name"], run.task["obs"]), float(DT)
+
+
 def spec_mismatches(server: pb.HelloReply, robot: pb.RobotSpec, server_cameras=(), server_image_size=()) -> list[str]:
     """Every way the robot's spec differs from the served policy's (empty: they match)."""
     out = []

@@ -67,7 +67,7 @@ def _lerobot_layout(root: Path, cfg) -> dict:
             and f.get("dtype") != "video"]
     out: dict = {"format": "lerobot", "fps": float(info["fps"]), "robot_type": info.get("robot_type")}
     for which in ("state", "action"):
-        keys, names = _keys(cfg, which, "lerobot"), []
+        keys, names, sizes = _keys(cfg, which, "lerobot"), [], []
         for k in keys:
             if k not in feats:
                 raise DatasetError(f"{root}: data.keys.{which} names {k!r}, which is not a feature of this dataset "
@@ -78,7 +78,8 @@ def _lerobot_layout(root: Path, cfg) -> dict:
                 raise DatasetError(f"{root}: feature {k!r} ({f.get('dtype')} {shape}) is not a vector; "
                                    f"data.keys.{which} takes numeric features of shape [D]")
             names += _names(f, k, shape[0])
-        out[f"{which}_keys"], out[f"{which}_names"] = keys, names
+            sizes.append(shape[0])
+        out[f"{which}_keys"], out[f"{which}_names"], out[f"{which}_sizes"] = keys, names, sizes
     videos = video_features(info)
     if str(cfg.task.obs) == "pixels":
         images = _keys(cfg, "images", "lerobot") or videos
@@ -106,13 +107,14 @@ def _hdf5_layout(root: Path, cfg) -> dict:
         dt = f.attrs.get("dt")
         out["fps"] = float(1.0 / float(dt)) if dt else None
         for which in ("state", "action"):
-            keys, names = _keys(cfg, which, "hdf5"), []
+            keys, names, sizes = _keys(cfg, which, "hdf5"), [], []
             for k in keys:
                 if k not in f or not isinstance(f[k], h5py.Dataset) or f[k].ndim != 2:
                     raise DatasetError(f"{files[0]}: data.keys.{which} names {k!r}, which is not a (T, D) array "
                                        f"of the episode file; {_mapping_hint(which)} (HDF5 dataset paths)")
                 names += [f"{k}[{i}]" for i in range(f[k].shape[1])]
-            out[f"{which}_keys"], out[f"{which}_names"] = keys, names
+                sizes.append(int(f[k].shape[1]))
+            out[f"{which}_keys"], out[f"{which}_names"], out[f"{which}_sizes"] = keys, names, sizes
         cams = []
         if str(cfg.task.obs) == "pixels":
             images = _keys(cfg, "images", "hdf5") or [HDF5_IMAGES + c for c in f.get("observations/images", {})]

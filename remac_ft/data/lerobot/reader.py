@@ -179,6 +179,7 @@ def read_frames(root: str | Path, keys: list[str], cameras: tuple[str, ...] = ()
     ``images[k][cam]`` its (T, H, W, 3) frames of ``observation.images.<cam>``."""
     pa, pq = _pq()
     root = Path(root)
+    keys = list(dict.fromkeys(keys))  # a feature named twice (state and action) is read once
     info = read_info(root) if info is None else info
     fps = float(info["fps"])
     feats = info["features"]
@@ -252,6 +253,16 @@ def read_frames(root: str | Path, keys: list[str], cameras: tuple[str, ...] = ()
     if not arrays:
         raise DatasetError(f"{root}: meta/episodes lists no episodes")
     return info, eps_meta, arrays, images
+
+
+def check_integrity(root: str | Path, info: dict | None = None) -> list[str]:
+    """Read every numeric vector feature of the dataset through ``read_frames``'s checks
+    (whatever a recipe would use); returns the features checked."""
+    info = read_info(root) if info is None else info
+    keys = [k for k, f in info["features"].items() if isinstance(f, dict) and k not in L.INDEX_FEATURES
+            and f.get("dtype") not in ("video", "image", "string") and len(f.get("shape", [])) == 1]
+    read_frames(root, keys, (), None, False, info)
+    return keys
 
 
 def read_lerobot(root: str | Path, obs_mode: str, cameras: tuple[str, ...] = (), image_size=None,

@@ -1,0 +1,262 @@
+"""Your robot, your data (issue 31): corrupt or unfit v3 datasets are refused, `data info`
+says so in its exit code, and task.name=dataset reads any robot's layout."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from robot_data import arm_episodes, write_v3  # noqa: E402
+
+from remac_ft.cli import main  # noqa: E402
+from remac_ft.config.loader import load_config  # noqa: E402
+from remac_ft.data.dataset import load_episodes  # noqa: E402
+from remac_ft.data.episodes import DatasetError  # noqa: E402
+from remac_ft.tasks import task_kind  # noqa: E402
+
+
+def aloha_episodes(n=4, length=40, seed=0, qpos_only=False):
+    """ALOHA-named features (14-D joints, a 7-D cube pose), smooth."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        t = np.arange(length + 1)[:, None] / 12.0
+        q = (0.5 * np.sin(t + rng.uniform(0, 6, 14))).astype(np.float32)
+        ep = {"observation.state": q[:-1], "action": q[1:]}
+        if not qpos_only:
+            ep["observation.velocity"] = np.diff(q, axis=0)
+            ep["observation.environment_state"] = np.tile(rng.normal(size=7).astype(np.float32), (length, 1))
+        out.append(ep)
+    return out
+
+
+@pytest.fixture(scope="module")
+def aloha_v3(tmp_path_factory):
+    return write_v3(tmp_path_factory.mktemp("aloha") / "v3", aloha_episodes(), fps=50, per_file=2,
+                    compression="none", robot_type="aloha")
+
+
+@pytest.fixture(scope="module")
+def arm_v3(tmp_path_factory):
+    return write_v3(tmp_path_factory.mktemp("arm") / "v3", arm_episodes(), fps=30, per_file=3)
+
+
+def _copy(src, tmp_path, name):
+    d = tmp_path / name
+    shutil.copytree(src, d)
+    return d
+
+
+def _load_aloha(d):
+    return load_episodes(d, "state", task="transfer_cube")
+
+
+def test_the_hand_written_aloha_dataset_reads(aloha_v3):
+    eps = _load_aloha(aloha_v3)
+    assert len(eps.states) == 4 and eps.states[0].shape == (40, 35) and eps.actions[0].shape == (40, 14)
+
+
+# ---------------------------------------------------------------------- refusals (each silent before)
+
+def test_garbage_inside_a_data_file_with_its_footer_intact_is_refused(aloha_v3, tmp_path):
+    d = _copy(aloha_v3, tmp_path, "garbage")
+    path = d / "data/chunk-000/file-000.parquet"
+    meta = pq.ParquetFile(path).metadata
+    col = next(meta.row_group(0).column(i) for i in range(meta.num_columns)
+               if meta.row_group(0).column(i).path_in_schema.startswith("action"))
+    start = col.data_page_offset + col.total_compressed_size // 2  # inside the action values
+    raw = bytearray(path.read_bytes())
+    raw[start:start + 1024] = np.random.default_rng(1).bytes(1024)
+    path.write_bytes(bytes(raw))
+    assert pq.read_table(path).num_rows == 80  # the file still reads: only the values are garbage
+    with pytest.raises(DatasetError, match=r"action of episode [01], frame \d+, dimension \d+ is .*(outside|not "
+                                           r"finite|corrupt)"):
+        _load_aloha(d)
+
+
+def test_ragged_rows_are_refused_not_shifted(aloha_v3, tmp_path):
+    d = _copy(aloha_v3, tmp_path, "ragged")
+    path = d / "data/chunk-000/file-000.parquet"
+    t = pq.read_table(path)
+    rows = t.column("action").to_pylist()
+    rows[0], rows[1] = rows[0][:13], rows[0][13:] + rows[1]  # 13 + 15 values where 14 + 14 belong
+    t = t.set_column(t.schema.get_field_index("action"), "action", pa.array(rows, pa.list_(pa.float32())))
+    pq.write_table(t, path)
+    with pytest.raises(DatasetError, match=r"column 'action' row 0 holds 13 values where the feature has 14"):
+        _load_aloha(d)
+
+
+def test_from_to_indices_that_disagree_with_the_frames_are_refused(aloha_v3, tmp_path):
+    d = _copy(aloha_v3, tmp_path, "fromto")
+    path = d / "meta/episodes/chunk-000/file-000.parquet"
+    m = pq.read_table(path).to_pydict()
+    m["dataset_from_index"][1] += 3
+    m["dataset_to_index"][1] += 3
+    pq.write_table(pa.table(m), path)
+    with pytest.raises(DatasetError, match=r"episode 1: its frames carry index 40..79 but meta/episodes says "
+                                           r"dataset_from_index 43"):
+        _load_aloha(d)
+    m["dataset_to_index"][1] += 1  # 41 frames where the episode has 40
+    pq.write_table(pa.table(m), path)
+    with pytest.raises(DatasetError, match=r"\(41 frames\) but length 40"):
+        _load_aloha(d)
+
+
+def test_a_declared_video_whose_mp4_is_missing_is_refused_in_state_mode(tmp_path):
+    d = write_v3(tmp_path / "novideo", aloha_episodes(n=2), fps=50, videos=("observation.images.top",))
+    with pytest.raises(DatasetError, match=r"missing video of the declared camera 'observation.images.top'"):
+        _load_aloha(d)
+
+
+def test_fps_is_checked_against_the_task_and_adopted_by_the_generic_task(tmp_path):
+    d = write_v3(tmp_path / "slow", aloha_episodes(n=3), fps=30)
+    cfg = load_config(["recipe=flow_transfer_cube", f"data.dir={d}"])
+    with pytest.raises(DatasetError, match=r"recorded at 30 fps but task transfer_cube runs at 50 Hz"):
+        task_kind(cfg.task.name).load(cfg, d, (), (120, 160))
+    assert main(["pretrain", "recipe=flow_transfer_cube", f"data.dir={d}", "smoke=true", "logger=none",
+                 f"run_dir={tmp_path / 'r'}"]) == 1
+    assert not (tmp_path / "r" / "base").exists()
+    gen = load_config(["recipe=flow_dataset", f"data.dir={d}"])
+    assert task_kind("dataset").layout(gen)["fps"] == 30.0
+
+
+def test_an_empty_validation_split_is_warned(tmp_path):
+    from remac_ft.training.pretrain import make_datamodule
+
+    d = write_v3(tmp_path / "one", arm_episodes(n_episodes=1), fps=30)
+    cfg = load_config(["recipe=flow_dataset", f"data.dir={d}", "data.keys.action=actions", "smoke=true"])
+    with pytest.warns(UserWarning, match=r"1 episode leave no validation episode .*data.val_fraction=0"):
+        dm = make_datamodule(cfg, cfg.pretrain)
+    assert dm.val_set is None
+    cfg0 = load_config(["recipe=flow_dataset", f"data.dir={d}", "data.keys.action=actions", "data.val_fraction=0"])
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # asked for no validation: no warning
+        make_datamodule(cfg0, cfg0.pretrain)
+
+
+def test_data_info_exit_codes(aloha_v3, arm_v3, tmp_path, capsys):
+    assert main(["data", "info", f"path={aloha_v3}", "recipe=flow_transfer_cube"]) == 0
+    assert "integrity: ok" in capsys.readouterr().out
+    # corrupt: exit 1 whatever was asked
+    d = _copy(aloha_v3, tmp_path, "bad")
+    m = pq.read_table(d / "meta/episodes/chunk-000/file-000.parquet").to_pydict()
+    m["dataset_from_index"][2] += 1
+    pq.write_table(pa.table(m), d / "meta/episodes/chunk-000/file-000.parquet")
+    assert main(["data", "info", f"path={d}"]) == 1
+    assert "dataset_from_index" in capsys.readouterr().err
+    # sound, but not of the recipe asked about: exit 1, naming the fix
+    assert main(["data", "info", f"path={arm_v3}", "recipe=flow_transfer_cube"]) == 1
+    assert "does not fit task=transfer_cube" in capsys.readouterr().err
+    assert main(["data", "info", f"path={arm_v3}", "recipe=flow_dataset"]) == 1  # its action key is `actions`
+    assert "data.keys.action" in capsys.readouterr().err
+    assert main(["data", "info", f"path={arm_v3}", "recipe=flow_dataset", "data.keys.action=actions"]) == 0
+    out = capsys.readouterr().out
+    assert "split         5 train / 1 val" in out or "train /" in out
+
+
+# ---------------------------------------------------------------------- task.name=dataset
+
+def test_generic_task_maps_and_concatenates_keys(arm_v3):
+    cfg = load_config(["recipe=flow_dataset", f"data.dir={arm_v3}", "data.keys.action=actions",
+                       "data.keys.state=observation.state,actions"])
+    eps, cams = task_kind("dataset").load(cfg, arm_v3, (), (120, 160))
+    src = arm_episodes()
+    assert cams == () and len(eps.states) == 6
+    assert np.array_equal(eps.states[4], np.concatenate([src[4]["observation.state"], src[4]["actions"]], 1))
+    assert np.array_equal(eps.actions[4], src[4]["actions"])
+    lay = task_kind("dataset").layout(cfg)
+    assert lay["state_dim"] == 12 and lay["action_dim"] == 6 and lay["fps"] == 30.0
+    assert lay["state_names"][:2] == ["joint_0", "joint_1"]
+
+
+def test_aloha_sim_layout_reads_with_task_obs_qpos(tmp_path):
+    d = write_v3(tmp_path / "sim", aloha_episodes(n=3, qpos_only=True), fps=50)
+    with pytest.raises(DatasetError, match=r"set task.obs=qpos"):
+        _load_aloha(d)
+    eps = load_episodes(d, "qpos", task="transfer_cube")
+    assert eps.states[0].shape == (40, 14)
+
+
+def test_fit_flow_dataset_on_a_six_dof_arm_trains_finetunes_scores_and_serves_its_layout(arm_v3, tmp_path):
+    run = tmp_path / "run"
+    rc = main(["fit", "recipe=flow_dataset", f"data.dir={arm_v3}", "data.keys.action=actions", "smoke=true",
+               f"run_dir={run}", "logger=none", "delays=0,2", "horizons=4", "eval.offline_samples=2"])
+    assert rc == 0
+    res = json.loads((run / "score_fit" / "results.json").read_text())
+    assert {(c["method"], c["delay"]) for c in res["cells"]} == {("naive", 0), ("naive", 2), ("remac", 0),
+                                                                  ("remac", 2)}
+    for c in res["cells"]:
+        assert c["l1_rows"][:c["delay"]] == [None] * c["delay"] and c["l1"] > 0 and c["queries"] > 0
+        # naive flow samples from noise; REMAC's A^0 = A_p (sampling.init=prefix) is deterministic
+        assert (c["spread"] > 0) if c["method"] == "naive" else (c["spread"] == 0)
+    cfg = json.loads((run / "base" / "config.json").read_text())
+    assert cfg["layout"]["fps"] == 30.0 and cfg["layout"]["action_keys"] == ["actions"]
+    assert cfg["shape_meta"]["state_dim"] == 6 and cfg["shape_meta"]["action_dim"] == 6
+    pytest.importorskip("grpc")
+    from remac_ft.deploy.server import load_served
+
+    served = load_served(str(run), "remac")
+    assert served.control_period_s == pytest.approx(1 / 30)
+    assert served.state_layout == "dataset:observation.state(6)"
+
+
+# ---------------------------------------------------------------------- the offline score itself
+
+class _Oracle:
+    """A strategy that answers from the recording itself (``lag`` steps late), and counts
+    the prefix rows >= d that hold the recorded action of their own step (a leak)."""
+
+    ensemble, method, schedule = False, "none", "async"
+
+    def __init__(self, states, actions, P, lag=0):
+        self.chunk_size, self.lag, self.actions = P, lag, actions
+        self.where = {s.tobytes(): (e, t) for e, st in enumerate(states) for t, s in enumerate(st)}
+        self.runner = type("R", (), {"device": "cpu"})()
+        self.generator = None
+        self.leaks = 0
+
+    def reset(self, seed):
+        pass
+
+    def propose(self, obs, prefix, delays, horizon):
+        out = []
+        for j, s in enumerate(obs["state"]):
+            e, t = self.where[s.tobytes()]
+            a = self.actions[e]
+            idx = np.clip(np.arange(t - self.lag, t - self.lag + self.chunk_size), 0, len(a) - 1)
+            if prefix is not None:
+                d = int(delays[j])
+                for i in range(d, self.chunk_size):
+                    if t + i < len(a) and np.array_equal(prefix[j, i], a[t + i]) and np.any(a[t + i]):
+                        self.leaks += 1
+            out.append(a[idx])
+        return np.stack(out)
+
+
+def test_score_cell_is_zero_for_the_recording_and_never_leaks_it():
+    from remac_ft.execution.offline import score_cell
+
+    src = arm_episodes(n_episodes=2, length=40)
+    states = [e["observation.state"] for e in src]
+    actions = [e["actions"] for e in src]
+    scale = np.ones(6, np.float32)
+    perfect = _Oracle(states, actions, P=8)
+    c = score_cell(perfect, states, actions, [None, None], 2, 4, scale=scale)
+    assert c["l1"] == 0 and c["l1_exec"] == 0
+    assert c["jump"] == pytest.approx(c["jump_recorded"]) and c["jump"] > 0
+    assert c["queries"] == 2 * 9  # queries at t = 4, 8, .., 36 in each episode
+    stale = _Oracle(states, actions, P=8, lag=3)  # a plan made 3 steps ago
+    s = score_cell(stale, states, actions, [None, None], 2, 4, scale=scale)
+    assert s["l1"] > 0.05 and s["jump"] > c["jump"]
+    # its own previous chunk fills A_p's rows d..P-h-1: never the recorded actions it is scored on
+    assert stale.leaks == 0
