@@ -20,7 +20,12 @@ from remac_ft.cli import main  # noqa: E402
 from remac_ft.config.loader import load_config  # noqa: E402
 from remac_ft.data.dataset import load_episodes  # noqa: E402
 from remac_ft.data.episodes import DatasetError  # noqa: E402
-from remac_ft.tasks import task_kind  # noqa: E402
+
+
+def task_kind(name):  # imported late, so the refusal tests also run (and fail) on a tree without it
+    from remac_ft.tasks import task_kind as kind
+
+    return kind(name)
 
 
 def aloha_episodes(n=4, length=40, seed=0, qpos_only=False):
@@ -179,12 +184,24 @@ def test_generic_task_maps_and_concatenates_keys(arm_v3):
     assert lay["state_names"][:2] == ["joint_0", "joint_1"]
 
 
-def test_aloha_sim_layout_reads_with_task_obs_qpos(tmp_path):
-    d = write_v3(tmp_path / "sim", aloha_episodes(n=3, qpos_only=True), fps=50)
+def test_aloha_sim_layout_trains_with_task_obs_qpos_evaluates_in_the_simulator_and_scores_offline(tmp_path, capsys):
+    """LeRobot's ALOHA-sim layout (observation.state + action only): the ALOHA recipe with
+    task.obs=qpos trains and runs in MuJoCo; flow_dataset trains and scores offline."""
+    d = write_v3(tmp_path / "sim", aloha_episodes(n=4, qpos_only=True), fps=50)
     with pytest.raises(DatasetError, match=r"set task.obs=qpos"):
         _load_aloha(d)
-    eps = load_episodes(d, "qpos", task="transfer_cube")
-    assert eps.states[0].shape == (40, 14)
+    assert load_episodes(d, "qpos", task="transfer_cube").states[0].shape == (40, 14)
+    small = ["smoke=true", "logger=none", "delays=0", "horizons=4", "eval.episodes=1", "eval.num_envs=1",
+             "task.episode_len=12", "pretrain.max_steps=10", "remac.train.max_steps=5"]
+    run = tmp_path / "sim_run"
+    assert main(["fit", "recipe=flow_transfer_cube", "task.obs=qpos", f"data.dir={d}", f"run_dir={run}", *small]) == 0
+    res = json.loads((run / "eval_fit" / "results.json").read_text())
+    assert res["task"]["obs"] == "qpos" and {c["method"] for c in res["cells"]} == {"naive", "remac"}
+    assert all(c["episodes"] == 1 for c in res["cells"])
+    off = tmp_path / "off_run"
+    assert main(["fit", "recipe=flow_dataset", f"data.dir={d}", f"run_dir={off}", *small]) == 0
+    assert json.loads((off / "base" / "config.json").read_text())["shape_meta"]["state_dim"] == 14
+    assert (off / "score_fit" / "results.json").exists()
 
 
 def test_fit_flow_dataset_on_a_six_dof_arm_trains_finetunes_scores_and_serves_its_layout(arm_v3, tmp_path):
@@ -202,6 +219,12 @@ def test_fit_flow_dataset_on_a_six_dof_arm_trains_finetunes_scores_and_serves_it
     cfg = json.loads((run / "base" / "config.json").read_text())
     assert cfg["layout"]["fps"] == 30.0 and cfg["layout"]["action_keys"] == ["actions"]
     assert cfg["shape_meta"]["state_dim"] == 6 and cfg["shape_meta"]["action_dim"] == 6
+    assert main(["eval", f"ckpt={run}"]) == 1  # no simulator: eval says to use score
+    assert main(["score", f"ckpt={run}", "methods=naive,te,rtc,sync", "delays=1", "horizons=4",
+                 f"out={tmp_path / 'sc'}", "samples=1"]) == 0
+    sc = json.loads((tmp_path / "sc" / "results.json").read_text())
+    assert [c["method"] for c in sc["cells"]] == ["naive", "te", "rtc"] and "sync" in sc["not_applicable"]
+    assert (tmp_path / "sc" / "results.png").stat().st_size > 0
     pytest.importorskip("grpc")
     from remac_ft.deploy.server import load_served
 

@@ -462,13 +462,14 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
     OmegaConf.set_struct(cfg, True)
     OmegaConf.set_struct(cfg.policy, False)
 
-    recipe_path = None
+    recipe_path, from_run = None, False
     if recipe:
         recipe_path = find_recipe(recipe)
     elif command in ("eval", "merge", "score"):
         ckpt = next((v for k, v in pairs if k == "ckpt"), None)
         if ckpt:
             recipe_path = _resolved_from_run(ckpt)
+            from_run = recipe_path is not None
 
     recipe_set: set[str] = set()
     data = read_recipe(recipe_path) if recipe_path is not None else None
@@ -500,8 +501,8 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
     for key, value in pairs:  # smoke: from the command line, else from the recipe
         if key == "smoke":
             _set(cfg, key, value, from_str=True)
-    if cfg.smoke:
-        _apply_smoke(cfg, recipe_set)
+    if cfg.smoke:  # a run's resolved recipe already holds its final (suffixed) paths
+        _apply_smoke(cfg, set() if from_run else recipe_set)
 
     for key, value in pairs:  # then everything else in order
         if key == "policy.type":

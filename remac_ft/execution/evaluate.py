@@ -144,6 +144,11 @@ def run_eval(cfg, run=None) -> dict:
     if cfg.task.name != task["name"]:
         msgs.append(f"task.name={cfg.task.name} differs from the run's task {task['name']}; "
                     f"evaluating on {task['name']}")
+    from remac_ft.tasks import is_simulated
+
+    if not is_simulated(task["name"]):
+        raise ValueError(f"the run's task is {task['name']} (a recorded dataset, no simulator): judge it offline "
+                         f"on its held-out episodes with `remac-ft score ckpt={ckpt or 'RUN'}`")
     want = state_dim(task["name"], task["obs"])
     for r in (base, remac, ttrtc):
         if r is not None and r.policy.shape_meta.state_dim != want:
