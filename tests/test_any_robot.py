@@ -231,6 +231,27 @@ def test_fit_flow_dataset_on_a_six_dof_arm_trains_finetunes_scores_and_serves_it
     served = load_served(str(run), "remac")
     assert served.control_period_s == pytest.approx(1 / 30)
     assert served.state_layout == "dataset:observation.state(6)"
+    # the runnable example: a fake 6-joint arm through RobotClient against the served run
+    sys.path.insert(0, str(Path(__file__).parents[1] / "examples"))
+    import own_robot
+
+    out = own_robot.main(["--ckpt", str(run), "--ticks", "20"])
+    assert out["commands"].shape == (20, 6) and np.isfinite(out["commands"]).all()
+    assert len(out["summary"]["measured_delays"]) >= 1
+    # a robot at another rate is refused at the handshake, naming the difference
+    from remac_ft.deploy.client import Refused, RobotClient
+    from remac_ft.deploy.server import PolicyServer
+
+    server = PolicyServer(served, "127.0.0.1", 0)
+    spec = own_robot.robot_spec()
+    spec.control_period_s = 0.02
+    client = RobotClient(server.address, spec, connect_timeout_s=10)
+    try:
+        with pytest.raises(Refused, match="control_period_s"):
+            client.run(own_robot.FakeArm(), 5)
+    finally:
+        client.close()
+        server.stop()
 
 
 # ---------------------------------------------------------------------- the offline score itself
