@@ -304,3 +304,35 @@ def test_score_cell_is_zero_for_the_recording_and_never_leaks_it():
     assert s["l1"] > 0.05 and s["jump"] > c["jump"]
     # its own previous chunk fills A_p's rows d..P-h-1: never the recorded actions it is scored on
     assert stale.leaks == 0
+
+
+def test_generic_task_reads_hdf5_episodes_and_cameras_of_a_v3_export(tmp_path):
+    from remac_ft.data.episodes import Episode, write_episode
+    from remac_ft.data.lerobot.writer import export_lerobot
+
+    src = tmp_path / "h5"
+    src.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        n = 12
+        img = np.broadcast_to((np.arange(48) * 5)[None, None, :, None], (n, 32, 48, 3)).astype(np.uint8)
+        write_episode(src / f"episode_{i}.hdf5", Episode(
+            action=rng.normal(size=(n, 14)).astype(np.float32), qpos=rng.normal(size=(n, 14)).astype(np.float32),
+            qvel=np.zeros((n, 14), np.float32), images={"top": img}, attrs={"dt": 0.02, "seed": i}))
+    cfg = load_config(["recipe=flow_dataset", f"data.dir={src}", "task.obs=pixels"])
+    eps, cams = task_kind("dataset").load(cfg, src, (), None)
+    assert cams == ("top",) and eps.states[0].shape == (12, 14) and eps.images[0].shape == (12, 1, 32, 48, 3)
+    assert task_kind("dataset").layout(cfg)["fps"] == 50.0
+    v3 = tmp_path / "v3"
+    export_lerobot(src, v3)
+    cfg = load_config(["recipe=flow_dataset", f"data.dir={v3}", "task.obs=pixels"])
+    eps3, cams3 = task_kind("dataset").load(cfg, v3, (), (32, 48))
+    assert cams3 == ("top",) and np.array_equal(eps3.actions[2], eps.actions[2])
+    assert np.abs(eps3.images[1].astype(int) - eps.images[1].astype(int)).mean() < 8  # AV1 round trip
+    # a non-finite value in an HDF5 episode is refused, naming episode and frame
+    import h5py
+
+    with h5py.File(src / "episode_1.hdf5", "r+") as f:
+        f["action"][5, 3] = np.nan
+    with pytest.raises(DatasetError, match=r"action of episode 1, frame 5, dimension 3 is nan"):
+        task_kind("dataset").load(load_config(["recipe=flow_dataset", f"data.dir={src}"]), src, (), None)

@@ -80,7 +80,7 @@ def test_validate_unknown_key_exits_2_subprocess():
 
 
 @pytest.mark.parametrize("args, code, msg", [
-    (["validate", "recipe=nope"], 2, "available recipes: act_insertion"),
+    (["validate", "recipe=nope"], 2, "available recipes: act_dataset, act_insertion"),
     (["validate", "recipe=act_transfer_cube", "pretrain.max_steps=abc"], 2, "pretrain.max_steps expects int"),
     (["validate", "recipe=act_transfer_cube", "delays=10"], 2, "h + d > P"),
     (["frobnicate"], 2, "unknown command 'frobnicate'"),

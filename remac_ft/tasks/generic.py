@@ -43,6 +43,11 @@ def _keys(cfg, which: str, fmt: str) -> list[str]:
     return list((LEROBOT_DEFAULTS if fmt == "lerobot" else HDF5_DEFAULTS)[which])
 
 
+def _keys_given(cfg, which: str) -> bool:
+    keys = cfg.data.get("keys") if hasattr(cfg.data, "get") else None
+    return bool(keys is not None and list(keys.get(which) or []))
+
+
 def _names(feat: dict, key: str, dim: int) -> list[str]:
     """A feature's per-dimension names: LeRobot writes a list, or a dict of lists (``motors``)."""
     names = feat.get("names")
@@ -70,7 +75,9 @@ def _lerobot_layout(root: Path, cfg) -> dict:
         keys, names, sizes = _keys(cfg, which, "lerobot"), [], []
         for k in keys:
             if k not in feats:
-                raise DatasetError(f"{root}: data.keys.{which} names {k!r}, which is not a feature of this dataset "
+                named = (f"data.keys.{which} names {k!r}" if _keys_given(cfg, which)
+                         else f"the default {which} feature {k!r} (data.keys.{which} unset)")
+                raise DatasetError(f"{root}: {named} is not a feature of this dataset "
                                    f"(it has {', '.join(have)}); {_mapping_hint(which)}")
             f = feats[k]
             shape = [int(s) for s in f.get("shape", [])]
