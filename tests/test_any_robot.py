@@ -231,6 +231,9 @@ def test_fit_flow_dataset_on_a_six_dof_arm_trains_finetunes_scores_and_serves_it
     served = load_served(str(run), "remac")
     assert served.control_period_s == pytest.approx(1 / 30)
     assert served.state_layout == "dataset:observation.state(6)"
+    assert main(["merge", f"ckpt={run}"]) == 0  # the merged checkpoint keeps the wire spec
+    merged = load_served(str(run / "merged"), "remac")
+    assert (merged.state_layout, merged.control_period_s) == (served.state_layout, served.control_period_s)
     # the runnable example: a fake 6-joint arm through RobotClient against the served run
     sys.path.insert(0, str(Path(__file__).parents[1] / "examples"))
     import own_robot

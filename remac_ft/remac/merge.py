@@ -75,6 +75,7 @@ def run_merge(cfg) -> Path:
         "merged_from": str(remac_dir), "remac": rcfg["remac"], "sampling": rcfg.get("sampling"),
         "q_max": int(rcfg["remac"]["q_max"]), "merge_max_abs_diff": diff,
         "data_seeds": base_cfg.get("data_seeds", []), "data_dir": base_cfg.get("data_dir"),
+        **({"layout": base_cfg["layout"]} if "layout" in base_cfg else {}),  # task.name=dataset: the wire spec
     }
     recipe = None
     rpath = remac_dir / "recipe.yaml"
