@@ -339,3 +339,17 @@ def test_generic_task_reads_hdf5_episodes_and_cameras_of_a_v3_export(tmp_path):
         f["action"][5, 3] = np.nan
     with pytest.raises(DatasetError, match=r"action of episode 1, frame 5, dimension 3 is nan"):
         task_kind("dataset").load(load_config(["recipe=flow_dataset", f"data.dir={src}"]), src, (), None)
+
+
+@pytest.mark.parametrize("policy, methods", [("act", "naive,te"), ("diffusion", "naive,bid")])
+def test_act_and_diffusion_train_on_a_dataset_and_score(arm_v3, tmp_path, policy, methods):
+    run = tmp_path / policy
+    assert main(["pretrain", f"recipe={policy}_dataset", f"data.dir={arm_v3}", "data.keys.action=actions",
+                 "smoke=true", "pretrain.max_steps=4", "logger=none", f"run_dir={run}"]) == 0
+    assert main(["score", f"ckpt={run}", f"methods={methods}", "delays=2", "horizons=4", "samples=2",
+                 f"out={run / 'sc'}"]) == 0
+    cells = json.loads((run / "sc" / "results.json").read_text())["cells"]
+    assert [c["method"] for c in cells] == methods.split(",")
+    assert all(c["l1"] > 0 and c["jump"] is not None for c in cells)
+    if policy == "act":  # deterministic (z = 0): no spread over samples
+        assert all(c["spread"] == 0 for c in cells)

@@ -68,7 +68,7 @@ and outages; writes everything to out= (JSON).
 
 keys:
   server=127.0.0.1:50051  the policy server
-  task=transfer_cube      transfer_cube | insertion;  obs=state|state_noqvel|pixels
+  task=transfer_cube      transfer_cube | insertion;  obs=state|state_noqvel|qpos|pixels
   episodes=1              episodes, on the evaluation seeds of seed= (never a training placement)
   seed=0                  evaluation seed block (remac_ft/seeds.py)
   h=N                     query every h ticks (default P/2)
@@ -254,8 +254,8 @@ def cmd_robot(args: list[str]) -> int:
         raise ConfigError("episodes= and episode_len= must be >= 1")
     if cfg["task"] not in ("transfer_cube", "insertion"):
         raise ConfigError(f"task={cfg['task']!r} is unknown; valid: transfer_cube, insertion")
-    if cfg["obs"] not in ("state", "state_noqvel", "pixels"):
-        raise ConfigError(f"obs={cfg['obs']!r} is unknown; valid: state, state_noqvel, pixels")
+    if cfg["obs"] not in ("state", "state_noqvel", "qpos", "pixels"):
+        raise ConfigError(f"obs={cfg['obs']!r} is unknown; valid: state, state_noqvel, qpos, pixels")
     if cfg["injected_latency"] < 0:
         raise ConfigError("injected_latency= must be >= 0 (seconds)")
     _need_grpc()

@@ -20,7 +20,8 @@ action past t+d-1 enters A_p, so no method sees what it is scored on. Per (metho
 * ``jump``: mean |a_hat_d - a_{t+d-1}| (std units), the step at the switch from the executed
   prefix to the new chunk; ``jump_recorded`` is the demonstrator's own step there;
 * ``spread``: the std over ``eval.offline_samples`` samples of the same query (sampling
-  noise), averaged over rows >= d; 0 for a deterministic policy.
+  noise, of the sampled chunk before te's blend), averaged over rows >= d; 0 for a
+  deterministic sampler (ACT; REMAC with ``sampling.init=prefix``).
 
 Every method of the harness that has an offline counterpart is scored (naive, rtc, remac,
 ttrtc, te's blend of the chunks covering each step, bid, remac+rtc, ...); ``sync`` pauses
@@ -100,7 +101,7 @@ def score_cell(strategy, states, actions, images, delay: int, horizon: int, *, s
                 extra.append(strategy.propose(obs, prefix, delays, h))
             strategy.generator = main_gen
         for j, e in enumerate(live):
-            c = chunks[j]
+            c = raw = chunks[j]
             hist[e] = [(o, ch) for o, ch in hist[e] if o + P > t] + [(t, c)]
             prev[e] = c
             if t == 0:
@@ -124,7 +125,7 @@ def score_cell(strategy, states, actions, images, delay: int, horizon: int, *, s
                 jumps.append(float((np.abs(c[d] - rec[t + d - 1]) / scale).mean()))
                 jumps_rec.append(float((np.abs(rec[t + d] - rec[t + d - 1]) / scale).mean()))
             if extra:
-                stack = np.stack([c] + [x[j] for x in extra])[:, rows]
+                stack = np.stack([raw] + [x[j] for x in extra])[:, rows]  # the sampled chunks (before te's blend)
                 spreads.append(float((stack.std(0) / scale).mean()))
     rows_l1 = [float(err_sum[i] / err_n[i]) if err_n[i] else None for i in range(P)]
     exec_rows = [i for i in range(d, min(P, h + d)) if err_n[i]]
