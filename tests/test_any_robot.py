@@ -353,3 +353,11 @@ def test_act_and_diffusion_train_on_a_dataset_and_score(arm_v3, tmp_path, policy
     assert all(c["l1"] > 0 and c["jump"] is not None for c in cells)
     if policy == "act":  # deterministic (z = 0): no spread over samples
         assert all(c["spread"] == 0 for c in cells)
+
+
+def test_the_aloha_rate_copy_matches_gym_aloha():
+    from gym_aloha.constants import DT
+
+    from remac_ft.tasks import ALOHA_FPS
+
+    assert ALOHA_FPS == pytest.approx(1.0 / DT)

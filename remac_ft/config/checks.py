@@ -25,9 +25,9 @@ from remac_ft.config.policy_section import (
 from remac_ft.config.presets import PRESETS
 from remac_ft.envs.layouts import STATE_LAYOUTS
 from remac_ft.kinetix.levels import is_kinetix_task
+from remac_ft.tasks import ALOHA_TASKS, DATASET_TASK
 
-TASKS = ("transfer_cube", "insertion", "transfer_cube_moving", "dataset")  # remac_ft.tasks
-DATASET_TASK = "dataset"
+TASKS = ALOHA_TASKS + (DATASET_TASK,)
 DATASET_OBS = ("state", "pixels")
 OBS_MODES = tuple(STATE_LAYOUTS)
 # a copy of remac_ft.envs.aloha.CAMERAS (that module imports MuJoCo; the loader stays light)

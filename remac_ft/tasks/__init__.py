@@ -1,5 +1,8 @@
 """Task kinds: what a ``task.name`` means for the data, the simulator and the wire.
 
+Importing this module is light (the config checks use its names); each kind imports what it
+reads or simulates only when asked.
+
 Three kinds are registered, and every caller asks ``task_kind(name)`` instead of testing
 names itself:
 
@@ -15,8 +18,6 @@ names itself:
 from __future__ import annotations
 
 from pathlib import Path
-
-from remac_ft.data.episodes import DatasetError
 
 ALOHA_TASKS = ("transfer_cube", "insertion", "transfer_cube_moving")
 DATASET_TASK = "dataset"
@@ -67,6 +68,8 @@ class AlohaTask(TaskKind):
 
 def aloha_feature_map(cfg) -> dict[str, str]:
     """``data.keys.*`` for an ALOHA task: one v3 feature for the actions and one for qpos."""
+    from remac_ft.data.episodes import DatasetError
+
     keys = cfg.data.get("keys") if hasattr(cfg.data, "get") else None
     if keys is None:
         return {}
@@ -115,6 +118,8 @@ class DatasetTask(TaskKind):
         return name == DATASET_TASK
 
     def ensure_dataset(self, cfg) -> Path:
+        from remac_ft.data.episodes import DatasetError
+
         d = Path(cfg.data.dir)
         if not d.exists():
             raise DatasetError(f"task.name=dataset reads an existing dataset, and data.dir={d} does not exist: "
