@@ -82,6 +82,7 @@ commands:
   fit             pretrain if needed, REMAC-finetune, eval -> RUN/remac, RUN/eval_fit
   merge           fold the LoRA adapter into a plain checkpoint
   eval            evaluate execution methods under inference delay
+  score           judge the methods offline on held-out recorded episodes (no simulator)
   serve           serve a policy over gRPC for a robot client (loopback by default)
   robot           run the simulated robot on wall-clock time against a policy server
   kinetix         Kinetix levels, PPO experts, demonstrations (`remac-ft kinetix --help`)
@@ -301,13 +302,33 @@ examples:
   remac-ft eval ckpt=runs/act_transfer_cube smoke=true
 """,
 }
+HELP["score"] = f"""\
+usage: remac-ft score ckpt=RUN [key=value ...]
+
+The delay protocol without a simulator: along the held-out episodes of the run's dataset
+(the validation split), query every h steps with the recorded actions t..t+d-1 as the
+executed prefix and score each chunk's rows >= d against the recorded actions: l1 (in
+action-std units), the jump at the switch and the spread over sampling noise, for every
+(method, d, h). Writes results.json, results.md, results.png (default RUN/score).
+
+main keys:
+  ckpt=RUN                      run directory (base/, remac/, ttrtc/) or checkpoint
+  methods=naive,rtc,remac,te    (eval.methods: {', '.join(EVAL_METHODS)}; sync has no offline form)
+  delays=0,2,4  horizons=all|8  (eval.delays, eval.horizons)
+  samples=N                     samples per query for the spread (eval.offline_samples, default 4)
+  data.dir=DIR                  score on another recording of the same robot (same data.keys)
+  out=DIR                       results directory
+
+examples:
+  remac-ft score ckpt=runs/flow_dataset methods=naive,rtc,remac delays=0,2,4 horizons=8
+"""
 HELP["validate"] = HELP["validate"].replace("{sections}", _sections())
 from remac_ft.deploy.cli import ROBOT_HELP, SERVE_HELP  # noqa: E402  (text only: no grpc import)
 
 HELP["serve"], HELP["robot"] = SERVE_HELP, ROBOT_HELP
 
 COMMANDS = ("ls", "validate", "data generate", "data info", "data export", "pretrain", "fit", "merge", "eval",
-            "serve", "robot")
+            "score", "serve", "robot")
 
 
 # ----------------------------------------------------------------------------- commands
@@ -369,26 +390,47 @@ def cmd_data_generate(args: list[str]) -> int:
     return 0
 
 
+def _asked_about_a_recipe(args: list[str]) -> bool:
+    """Whether `data info` was asked about a recipe or task (then a misfit is an error)."""
+    keys = ("recipe=", "task=", "obs=", "task.name=", "task.obs=", "data.keys.", "cameras=", "task.cameras=")
+    return any(a.startswith(keys) for a in args)
+
+
 def cmd_data_info(args: list[str]) -> int:
+    """Exit 0 when the dataset is sound and fits the recipe asked about; 1 when it is corrupt,
+    or does not fit the recipe or task named on the command line."""
     cfg = load_config(args, command="data info")
-    from remac_ft.data.dataset import dataset_format
+    from remac_ft.data.dataset import dataset_format, split_episodes, warn_empty_validation
 
     d = Path(cfg.data.dir)
     if dataset_format(d, str(cfg.data.format)) == "lerobot":
-        _info_lerobot(d)
+        _info_lerobot(d)  # also every numeric feature's integrity: a corrupt dataset raises (exit 1)
         attrs = {}
     else:
         attrs = _info_hdf5(d)
     from remac_ft.data.episodes import DatasetError
     from remac_ft.data.summary import format_statistics, split_statistics
+    from remac_ft.tasks import task_kind
 
     try:
+        eps, _ = task_kind(cfg.task.name).load(cfg, d, tuple(cfg.task.cameras), tuple(cfg.task.image_size),
+                                               load_images=False)
         s = split_statistics(d, cfg.task.obs, str(cfg.data.format), cfg.task.name, float(cfg.data.val_fraction),
-                             int(cfg.data.split_seed), tuple(cfg.task.cameras))
+                             int(cfg.data.split_seed), tuple(cfg.task.cameras), episodes=eps)
     except DatasetError as e:
-        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})" + _recorded_task_hint(attrs, cfg))
+        if _asked_about_a_recipe(args):
+            raise DatasetError(f"the dataset does not fit task={cfg.task.name} obs={cfg.task.obs} ({e})"
+                               + _recorded_task_hint(attrs, cfg)) from None
+        print(f"statistics: not available for task={cfg.task.name} obs={cfg.task.obs} ({e})" + _recorded_task_hint(attrs, cfg)
+              + "; another robot's dataset: recipe=flow_dataset (task.name=dataset) reads any layout")
         return 0
     print(format_statistics(s, cfg.task.obs, float(cfg.data.val_fraction), int(cfg.data.split_seed)))
+    _, val = split_episodes(s["episodes"], float(cfg.data.val_fraction), int(cfg.data.split_seed))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        warn_empty_validation(d, s["episodes"], float(cfg.data.val_fraction), val)
     return 0
 
 
@@ -418,6 +460,11 @@ def _info_lerobot(d: Path) -> None:
     tasks = sorted({t for ts in eps.get("tasks", []) for t in (ts or [])})
     if tasks:
         print("tasks:     " + "; ".join(tasks))
+    from remac_ft.data.lerobot.reader import check_integrity
+
+    checked = check_integrity(d, info)
+    print(f"integrity: ok ({sum(lengths)} frames; finite, in range, fixed row lengths, indices and declared "
+          f"videos checked for {', '.join(checked) or 'no numeric feature'})")
 
 
 def _info_hdf5(d: Path) -> dict:
@@ -501,6 +548,7 @@ HANDLERS = {
     "fit": _run("remac_ft.remac.fit", "run_fit", "fit"),
     "merge": _run("remac_ft.remac.merge", "run_merge", "merge", require_ckpt=True),
     "eval": _run("remac_ft.execution.evaluate", "run_eval", "eval", require_ckpt=True),
+    "score": _run("remac_ft.execution.offline", "run_score", "score", require_ckpt=True),
     # networked inference: their own key=value keys (remac_ft.deploy.cli), not a recipe
     "serve": lambda args: _lazy("remac_ft.deploy.cli", "cmd_serve")(args),
     "robot": lambda args: _lazy("remac_ft.deploy.cli", "cmd_robot")(args),

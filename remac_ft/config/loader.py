@@ -128,6 +128,7 @@ COMMAND_ALIASES = {
     "data generate": {"episodes": "data.episodes", "seed": "data.seed", "workers": "data.workers",
                       "noise": "data.noise", "strategies": "data.strategies"},
     "eval": {"episodes": "eval.episodes", "seed": "eval.seed", "workers": "eval.workers", "trace": "eval.trace"},
+    "score": {"seed": "eval.seed", "samples": "eval.offline_samples"},
     "data info": {"path": "data.dir", "format": "data.format"},
     "data export": {"path": "data.dir", "format": "data.format", "fps": "data.fps"},
 }
@@ -468,13 +469,14 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
     OmegaConf.set_struct(cfg, True)
     OmegaConf.set_struct(cfg.policy, False)
 
-    recipe_path = None
+    recipe_path, from_run = None, False
     if recipe:
         recipe_path = find_recipe(recipe)
-    elif command in ("eval", "merge"):
+    elif command in ("eval", "merge", "score"):
         ckpt = next((v for k, v in pairs if k == "ckpt"), None)
         if ckpt:
             recipe_path = _resolved_from_run(ckpt)
+            from_run = recipe_path is not None
 
     recipe_set: set[str] = set()
     data = read_recipe(recipe_path) if recipe_path is not None else None
@@ -506,8 +508,8 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
     for key, value in pairs:  # smoke: from the command line, else from the recipe
         if key == "smoke":
             _set(cfg, key, value, from_str=True)
-    if cfg.smoke:
-        _apply_smoke(cfg, recipe_set)
+    if cfg.smoke:  # a run's resolved recipe already holds its final (suffixed) paths
+        _apply_smoke(cfg, set() if from_run else recipe_set)
 
     for key, value in pairs:  # then everything else in order
         if key == "policy.type":
@@ -520,6 +522,9 @@ def load_config(args: list[str] | tuple[str, ...] = (), command: str | None = No
     _resolve_ttrtc_time(cfg, {k for k, _ in pairs})
 
     suffix = "_smoke" if cfg.smoke else ""
+    if cfg.data.dir is None and cfg.task.name == "dataset" and command not in ("data info", "data export"):
+        raise ConfigError("task.name=dataset trains on your own dataset: set data.dir=PATH (a LeRobot v3 root "
+                          "with meta/info.json, or a folder of HDF5 episodes)")
     if cfg.data.dir is None:
         cfg.data.dir = f"data/{cfg.task.name}_{data_obs(cfg.task.obs)}{suffix}"
     if cfg.run_dir is None:

@@ -84,7 +84,7 @@ after the current tick and writes what was done (exit 130); a second Ctrl-C abor
 
 keys:
   server=127.0.0.1:50051  the policy server
-  task=transfer_cube      transfer_cube | insertion | transfer_cube_moving;  obs=state|state_noqvel|pixels
+  task=transfer_cube      transfer_cube | insertion | transfer_cube_moving;  obs=state|state_noqvel|qpos|pixels
   episodes=1              episodes, on the evaluation seeds of seed= (never a training placement)
   seed=0                  evaluation seed block (remac_ft/seeds.py)
   h=N                     query every h ticks (default P/2)
@@ -315,8 +315,8 @@ def cmd_robot(args: list[str]) -> int:
         raise ConfigError(f"task={cfg['task']!r} is unknown; valid: {', '.join(TASKS)}")
     if cfg["action_noise_std"] < 0:
         raise ConfigError("action_noise_std= must be >= 0")
-    if cfg["obs"] not in ("state", "state_noqvel", "pixels"):
-        raise ConfigError(f"obs={cfg['obs']!r} is unknown; valid: state, state_noqvel, pixels")
+    if cfg["obs"] not in ("state", "state_noqvel", "qpos", "pixels"):
+        raise ConfigError(f"obs={cfg['obs']!r} is unknown; valid: state, state_noqvel, qpos, pixels")
     if cfg["injected_latency"] < 0:
         raise ConfigError("injected_latency= must be >= 0 (seconds)")
     if cfg["margin"] < 0:
