@@ -46,24 +46,39 @@ class CrashAfter(L.Callback):
             raise Crash(f"simulated crash after step {self.step}")
 
 
-def _crashing(monkeypatch, module):
+class StartStep(L.Callback):
+    """Records the global step a run's training starts from (0 unless it resumed)."""
+
+    def __init__(self):
+        self.steps = []
+
+    def on_train_start(self, trainer, module):
+        self.steps.append(trainer.global_step)
+
+
+def _with_callback(monkeypatch, module, callback):
     real = module.make_trainer
 
     def make_trainer(*a, callbacks=(), **kw):
-        return real(*a, callbacks=[*callbacks, CrashAfter(CRASH)], **kw)
+        return real(*a, callbacks=[*callbacks, callback], **kw)
 
     monkeypatch.setattr(module, "make_trainer", make_trainer)
 
 
 def _interrupted_then_resumed(monkeypatch, module, run_fn, demos, run_dir):
     with monkeypatch.context() as m:
-        _crashing(m, module)
+        _with_callback(m, module, CrashAfter(CRASH))
         with pytest.raises(Crash):
             run_fn(cfg_for(demos, run_dir))
-    with warnings.catch_warnings(record=True) as caught:
+    start = StartStep()
+    with warnings.catch_warnings(record=True) as caught, monkeypatch.context() as m:
         warnings.simplefilter("always")
+        _with_callback(m, module, start)
         run_fn(cfg_for(demos, run_dir, "resume=true"))
     assert not [w for w in caught if "not resumable" in str(w.message)]
+    # fixed seeds make a restart from step 0 end with the same weights: the step the
+    # resumed run started from is what shows it resumed (last.ckpt is step CRASH's)
+    assert start.steps == [CRASH]
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +107,28 @@ def test_remac_resume_mid_epoch_is_exact(straight, demos, tmp_path, monkeypatch)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     ckpt = torch.load(tmp_path / "lightning_remac" / "last.ckpt", weights_only=True, map_location="cpu")
     assert ckpt["remac_self_cond_cache"]["cached"].any()  # the A~ drawn before the crash were kept
+
+
+def test_remac_resume_reads_last_ckpt(straight, demos, tmp_path, monkeypatch):
+    """The resumed REMAC run continues from what last.ckpt holds: a LoRA weight and the A~
+    cache tampered in it change the finished adapter (a run that ignored the checkpoint, or
+    redrew A~, would end equal to the straight run)."""
+    shutil.copytree(straight / "base", tmp_path / "base")
+    with monkeypatch.context() as m:
+        _with_callback(m, fit_mod, CrashAfter(CRASH))
+        with pytest.raises(Crash):
+            fit_mod.run_finetune(cfg_for(demos, tmp_path))
+    path = tmp_path / "lightning_remac" / "last.ckpt"
+    ckpt = torch.load(path, weights_only=True, map_location="cpu")
+    assert ckpt["global_step"] == CRASH and ckpt["remac_self_cond_cache"]["cached"].any()
+    key = next(k for k in ckpt["state_dict"] if "lora_B" in k)
+    ckpt["state_dict"][key] = ckpt["state_dict"][key] + 0.05
+    ckpt["remac_self_cond_cache"]["cache"] += 1.0
+    torch.save(ckpt, path)
+    fit_mod.run_finetune(cfg_for(demos, tmp_path, "resume=true"))
+    name = "remac/adapter/adapter_model.safetensors"
+    a, b = load_file(str(straight / name)), load_file(str(tmp_path / name))
+    assert any(not torch.equal(a[k], b[k]) for k in a)
 
 
 def test_resumable_loader_keeps_the_shuffled_order_of_a_plain_loader():

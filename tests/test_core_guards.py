@@ -1,0 +1,273 @@
+"""Guards of REMAC's core that a plausible wrong implementation cannot pass (issue 33).
+
+Each test here fails under one deliberately broken version of the product
+(``benchmarks/core_breaks.py``; ``benchmarks/check_breaks.py`` runs them all):
+prefix-held sampling (eq. 7) conditions the generated rows on the prefix, annealing
+reaches the module's q and sigma draws, the A~ cache is keyed by dataset index, the
+frozen base of the Delta term runs with the adapter off on the same input x, and BID
+measures coherence in normalized units.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+from torch import nn
+
+from remac_ft.config.schema import RemacConfig
+from remac_ft.execution.strategies import make_strategy
+from remac_ft.execution.toy import identity_stats
+from remac_ft.policies import DiffusionConfig, DiffusionPolicy, FlowConfig, FlowPolicy, ShapeMeta
+from remac_ft.policies.base import ChunkPolicy, PolicyConfig
+from remac_ft.policies.runner import PolicyRunner
+from remac_ft.remac.module import RemacModule
+from remac_ft.remac.schedules import delay_interval, sigma_at
+
+S, D, P, B = 5, 3, 8, 6
+SM = ShapeMeta(state_dim=S, action_dim=D)
+
+
+def open_gates(policy: nn.Module) -> nn.Module:
+    """adaLN-Zero starts every block as the identity (rows would not see each other)."""
+    with torch.no_grad():
+        for name, mod in policy.named_modules():
+            if "adaLN_modulation" in name and isinstance(mod, nn.Linear):
+                mod.weight.normal_(0, 0.2)
+                mod.bias.normal_(0, 0.2)
+    return policy
+
+
+def denoiser(kind: str, **kw):
+    torch.manual_seed(0)
+    cfg = dict(chunk_size=P, dim=32, num_heads=4, num_layers=1, num_steps=4, **kw)
+    pol = FlowPolicy(FlowConfig(**cfg), SM) if kind == "flow" else DiffusionPolicy(DiffusionConfig(**cfg), SM)
+    return open_gates(pol).eval()
+
+
+def rcfg(**kw):
+    c = OmegaConf.structured(RemacConfig)
+    c.train.optim.warmup_steps = 0
+    for k, v in kw.items():
+        OmegaConf.update(c, k, v)
+    return c
+
+
+def batch_for(index, seed=0):
+    """A batch whose example i is always the same observation and chunk (a dataset)."""
+    index = torch.as_tensor(index)
+    g = torch.Generator().manual_seed(seed)
+    states, acts = torch.randn(64, S, generator=g), torch.randn(64, P, D, generator=g)
+    return {"state": states[index], "actions": acts[index], "is_pad": torch.zeros(len(index), P, dtype=torch.bool),
+            "index": index}
+
+
+# ---------------------------------------------------------------- eq. 7: prefix-held sampling
+
+@pytest.mark.parametrize("kind", ["flow", "diffusion"])
+@pytest.mark.parametrize("init", ["prefix", "noise"])
+def test_held_prefix_conditions_the_generated_rows(kind, init):
+    """Rows >= d come out of a sampler that saw the held rows: they change with the prefix
+    and differ from the unconditioned sample from the same noise (pasting the prefix into
+    a plain sample would pass an 'rows < d equal the prefix' check, not this one)."""
+    pol, d = denoiser(kind), 3
+    obs = {"state": torch.randn(2, S)}
+    prefix = torch.randn(2, P, D)
+    other = prefix.clone()
+    other[:, :d] += 1.0  # differs only in the held rows
+    gen = lambda: torch.Generator().manual_seed(5)  # noqa: E731
+    with torch.no_grad():
+        held = pol.predict_chunk(obs, prefix, d, method="hold", init=init, generator=gen())
+        held_other = pol.predict_chunk(obs, other, d, method="hold", init=init, generator=gen())
+        plain = pol.predict_chunk(obs, None, 0, method="none", generator=gen())
+    assert torch.equal(held[:, :d], prefix[:, :d])
+    assert (held[:, d:] - plain[:, d:]).abs().max() > 1e-3
+    assert (held[:, d:] - held_other[:, d:]).abs().max() > 1e-3
+
+
+# ---------------------------------------------------------------- annealing inside the module
+
+class _Batches(torch.utils.data.Dataset):
+    def __init__(self, n):
+        self.n = n
+        g = torch.Generator().manual_seed(0)
+        self.state, self.actions = torch.randn(n, S, generator=g), torch.randn(n, P, D, generator=g)
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        return {"state": self.state[i], "actions": self.actions[i], "is_pad": torch.zeros(P, dtype=torch.bool),
+                "index": torch.tensor(i)}
+
+
+class _Record(L.Callback):
+    def __init__(self):
+        self.rows = []
+
+    def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
+        m = trainer.callback_metrics
+        self.rows.append((trainer.global_step - 1, float(m["train/q"]), float(m["train/sigma"]),
+                          float(m["train/self_cond_frac"])))
+
+
+def test_annealing_reaches_the_module_draws():
+    """A real Trainer past progress 0.5: the logged q follows delay_interval, every drawn
+    delay lies in [q, q_max] (and the low ones do appear), sigma follows its schedule and
+    self-conditioning appears once sigma < 1."""
+    total, q_max, q_min = 10, 6, 0
+    pol = denoiser("flow").train()
+    cfg = rcfg(q_min=q_min, q_max=q_max, sigma_warmup=0.2, sigma_end=0.6)
+    module = RemacModule(pol, cfg, num_steps=2, total_steps=total, dataset_size=32)
+    drawn = []
+    real = module.policy.training_terms
+
+    def spy(obs, actions, *, delay=None, **kw):
+        if torch.is_grad_enabled():  # the adapted pass (the frozen one repeats the same d)
+            drawn.append((module.global_step, delay.clone()))
+        return real(obs, actions, delay=delay, **kw)
+
+    module.policy.training_terms = spy
+    rec = _Record()
+    loader = torch.utils.data.DataLoader(_Batches(32), batch_size=16, shuffle=False)
+    trainer = L.Trainer(max_steps=total, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, callbacks=[rec], accelerator="cpu", limit_val_batches=0)
+    trainer.fit(module, loader)
+    assert [r[0] for r in rec.rows] == list(range(total))
+    for step, q, sigma, frac in rec.rows:
+        p = step / total
+        assert q == delay_interval(p, q_min, q_max)[0], step
+        assert sigma == pytest.approx(sigma_at(p, "piecewise_linear", 0.2, 0.6)), step
+        if sigma == 1.0:
+            assert frac == 0.0
+    assert rec.rows[-1][1] < q_max / 2 and rec.rows[-1][2] == 0.0 and rec.rows[-1][3] == 1.0
+    for step, d in drawn:
+        lo = delay_interval(step / total, q_min, q_max)[0]
+        assert int(d.min()) >= lo and int(d.max()) <= q_max, step
+    late = torch.cat([d for step, d in drawn if step / total > 0.5])
+    assert int(late.min()) < q_max // 2  # the widened interval is actually sampled
+
+
+# ---------------------------------------------------------------- the A~ cache
+
+def test_cache_is_keyed_by_dataset_index():
+    """dataset_size > B and a shuffled index: cache[i] is the base's sample for example i,
+    and a later batch that holds example i at another position reads that same A~."""
+    pol = denoiser("flow").train()
+    module = RemacModule(pol, rcfg(sigma_schedule="constant", sigma_value=0.0), num_steps=2,
+                         total_steps=10, dataset_size=40)
+    samples, clean_seen = [], []
+    real_predict, real_terms = pol.predict_chunk, module.policy.training_terms
+
+    def predict_spy(obs, *a, **k):
+        out = real_predict(obs, *a, **k)
+        samples.append((obs["state"].clone(), out.clone()))
+        return out
+
+    def terms_spy(obs, actions, *, clean=None, **k):
+        if torch.is_grad_enabled():
+            clean_seen.append(clean.detach().clone())
+        return real_terms(obs, actions, clean=clean, **k)
+
+    pol.predict_chunk, module.policy.training_terms = predict_spy, terms_spy
+    first = [31, 4, 17, 9, 26, 12]
+    b1 = batch_for(first)
+    module.compute_losses(b1)
+    assert len(samples) == 1
+    states, a_tilde = samples[0]
+    assert torch.equal(states, b1["state"])  # every sample self-conditions (sigma = 0)
+    for row, i in enumerate(first):
+        assert bool(module.cached[i]) and torch.equal(module.cache[i], a_tilde[row]), i
+    assert int(module.cached.sum()) == len(first)
+    # A^mix of the first batch took each example's own A~ (self_cond_rows=all)
+    assert torch.equal(clean_seen[0], a_tilde)
+    # a reshuffled batch: seen examples at new positions plus two unseen ones
+    second = [9, 35, 31, 12, 2, 4]
+    b2 = batch_for(second)
+    module.compute_losses(b2)
+    assert len(samples) == 2 and torch.equal(samples[1][0], b2["state"][[1, 4]])  # only 35 and 2 sampled
+    for row, i in enumerate(second):
+        assert torch.equal(clean_seen[1][row], module.cache[i]), i
+    for row, i in enumerate(first):
+        if i in second:
+            assert torch.equal(clean_seen[1][second.index(i)], a_tilde[row]), i
+
+
+# ---------------------------------------------------------------- the frozen base of the Delta term
+
+def test_delta_base_pass_is_the_base_without_adapter_on_the_same_noise():
+    """The Delta term's u~ is the frozen base's prediction at the adapted pass's input x:
+    same noise and time, adapter off. (L_delta equals L_m whatever u~ is, so the loss
+    value cannot tell; the pass itself is checked against a copy of the base.)"""
+    pol = denoiser("flow").train()
+    reference = copy.deepcopy(pol).eval()
+    module = RemacModule(pol, rcfg(sigma_schedule="constant", sigma_value=1.0), num_steps=2,
+                         total_steps=10, dataset_size=40)
+    with torch.no_grad():  # a trained adapter: B != 0, so adapter-on and adapter-off differ
+        for name, p in module.peft.named_parameters():
+            if "lora_B" in name:
+                p.normal_(0, 0.3)
+    calls = []
+    real = module.policy.training_terms
+
+    def spy(obs, actions, **kw):
+        out = real(obs, actions, **kw)
+        calls.append({"obs": obs, "actions": actions, "kw": dict(kw), "out": out, "grad": torch.is_grad_enabled()})
+        return out
+
+    module.policy.training_terms = spy
+    module.compute_losses(batch_for([3, 1, 4, 15, 9, 2]))
+    assert [c["grad"] for c in calls] == [True, False]
+    adapted, base = calls
+    assert base["out"].noise["eps"] is not None
+    assert torch.equal(base["out"].noise["eps"], adapted["out"].noise["eps"])
+    assert torch.equal(base["out"].noise["t"], adapted["out"].noise["t"])
+    kw = {k: base["kw"][k] for k in ("clean", "delay", "prefix_input")}
+    with torch.no_grad():
+        expected = reference.training_terms(base["obs"], base["actions"], noise=adapted["out"].noise, **kw).pred
+        adapted_ref = reference.training_terms(adapted["obs"], adapted["actions"], noise=adapted["out"].noise,
+                                               **{k: adapted["kw"][k] for k in kw}).pred
+    assert torch.allclose(base["out"].pred, expected, atol=1e-6)
+    assert (adapted["out"].pred.detach() - adapted_ref).abs().max() > 1e-3  # the adapter was on there
+
+
+# ---------------------------------------------------------------- BID in normalized units
+
+class _Planted(ChunkPolicy):
+    """Returns planted candidates (normalized units), the same ones at every call."""
+
+    policy_type = "planted"
+    supported_methods = ("none", "hold")
+
+    def __init__(self, cands):
+        super().__init__(PolicyConfig(chunk_size=cands.shape[1]), ShapeMeta(1, cands.shape[2]))
+        self.cands = cands
+
+    def predict_chunk(self, obs, prefix=None, delay=0, **kw):
+        n = len(self.cands)
+        return self.cands.repeat(obs["state"].shape[0] // n, 1, 1)
+
+
+def test_bid_choice_flips_between_raw_and_normalized_units():
+    """Joint 1's range is 100x joint 0's. Candidate 0 is off by 0.5 std on joint 1 (50 raw
+    units), candidate 1 by 5 std on joint 0 (5 raw units): raw units would keep candidate 1,
+    BID keeps candidate 0."""
+    p, h = 4, 2
+    std = torch.tensor([1.0, 100.0])
+    cands = torch.zeros(2, p, 2)
+    cands[0, :, 1] = 0.5
+    cands[1, :, 0] = 5.0
+    r = PolicyRunner(_Planted(cands), {**identity_stats(1, 2), "action_std": std})
+    strat = make_strategy("bid", r, bid_samples=2, bid_rho=0.9)
+    strat.reset(0)
+    prefix = np.zeros((1, p, 2), dtype=np.float32)  # the previous chunk: the action mean
+    out = strat.propose({"state": np.zeros((1, 1), np.float32)}, prefix, np.array([1]), h)
+    np.testing.assert_allclose(out[0], (cands[0] * std).numpy())
+    assert strat.last_costs.argmin(1).tolist() == [0]
+    raw = np.linalg.norm((cands * std).numpy()[:, : p - h], axis=-1) @ (0.9 ** np.arange(p - h))
+    assert raw.argmin() == 1  # the planted pair does flip with the units
+    np.testing.assert_allclose(strat.last_costs[0], [0.5 * 1.9, 5.0 * 1.9], rtol=1e-6)
