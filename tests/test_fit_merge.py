@@ -59,6 +59,20 @@ def test_fit_outputs_and_merge_matches(flow_run, tmp_path):
     assert any(not torch.equal(weights[k], base_weights[k]) for k in weights)  # LoRA folded in
     merged_cfg = json.loads((out / "config.json").read_text())
     assert merged_cfg["policy_type"] == "flow" and merged_cfg["merge_max_abs_diff"] <= 1e-5
+    # both reloaded from disk, not the difference merge computed in memory: the written
+    # checkpoint samples and predicts what the written adapter does, and not what the base does
+    from remac_ft.remac.lora import adapted_policy
+    from remac_ft.remac.merge import policy_outputs, probe_batch
+
+    merged_p, _, _ = load_policy(out)
+    adapted = adapted_policy(load_remac(run / "remac")[0])
+    base_p, _, _ = load_policy(run / "base")
+    probe = probe_batch(merged_p, seed=5)
+    chunk_a, pred_a, noise = policy_outputs(adapted, probe)
+    chunk_m, pred_m, _ = policy_outputs(merged_p, probe, noise)
+    chunk_b, pred_b, _ = policy_outputs(base_p, probe, noise)
+    assert (chunk_a - chunk_m).abs().max() <= 1e-5 and (pred_a - pred_m).abs().max() <= 1e-5
+    assert (pred_b - pred_m).abs().max() > 1e-4
     # loads with peft unavailable
     code = ("import sys; sys.modules['peft'] = None\n"
             "from remac_ft.checkpoint import load_policy\n"

@@ -30,11 +30,20 @@ def test_chunks_switch_at_measured_delay_with_injected_latency():
     assert log.queries[0]["estimate"] == 0
     assert all(q["estimate"] >= 5 for q in log.queries[1:])  # window max of measured delays
     used = {q["tick"]: q["used"] for q in log.queries}
+    held = 0
     for t, a in enumerate(robot.sent):
-        if log.starved:
-            break
-        tq = (a[0] - t) / 99  # ClockPolicy: entry t - tq of the chunk queried at tick tq = 100 tq + t - tq
-        assert tq == int(tq) and int(tq) in used and used[int(tq)] <= t
+        # ClockPolicy: entry t - tq of the chunk queried at tick tq is 100 tq + t - tq, so
+        # (a - t) / 99 names the query; a tick the chunk ran out on (starved) repeats the
+        # previous action instead, whose (a - t) / 99 is tq - 1/99, never an integer
+        tq = (a[0] - t) / 99
+        if tq == int(tq):
+            tq = int(tq)
+            assert tq in used and used[tq] <= t and t - tq < 16, t
+            assert tq == max(k for k, u in used.items() if u <= t), t  # the latest arrived chunk
+        else:
+            assert t > 0 and np.array_equal(a, robot.sent[t - 1]), t
+            held += 1
+    assert held == log.starved  # every starved tick held the last action, and only those
     # the prefix sent with a query is the current chunk's remaining actions
     call = pol.calls[1]
     tq, s = int(call["t"][0]), int(call["t"][0])  # second query, current chunk is the first (offset 0)

@@ -77,7 +77,10 @@ def test_bid_one_batched_call_keeps_most_coherent_candidate():
     costs = bid_costs(cand, prefix, P - 2, 0.9)
     np.testing.assert_allclose(strat.last_costs, costs, rtol=1e-5)
     best = costs.argmin(1)
-    assert np.all(costs[[0, 1], best] < costs.mean(1))
+    # the kept candidate is the strictly cheapest one (no tie)
+    for b in range(2):
+        others = np.delete(costs[b], best[b])
+        assert np.all(costs[b, best[b]] < others)
     # t = 3 = t_1 + d executes the kept candidate's entry d = 1
     np.testing.assert_allclose(env.actions[3], cand[[0, 1], best, 1], rtol=1e-6)
 
