@@ -271,3 +271,34 @@ def test_bid_choice_flips_between_raw_and_normalized_units():
     raw = np.linalg.norm((cands * std).numpy()[:, : p - h], axis=-1) @ (0.9 ** np.arange(p - h))
     assert raw.argmin() == 1  # the planted pair does flip with the units
     np.testing.assert_allclose(strat.last_costs[0], [0.5 * 1.9, 5.0 * 1.9], rtol=1e-6)
+
+
+# ---------------------------------------------------------------- RTC's guidance weight
+
+def test_rtc_guidance_weight_known_values():
+    """c(tau) = min(beta, (1 - tau) / (tau r^2)), r^2 = (1 - tau)^2 / (tau^2 + (1 - tau)^2)."""
+    c = FlowPolicy._rtc_guidance_weight
+    assert c(0.0, 5.0) == 5.0 and c(1.0, 5.0) == 0.0
+    assert c(0.5, 5.0) == pytest.approx(2.0)  # r^2 = 1/2
+    assert c(0.75, 5.0) == pytest.approx(0.25 / (0.75 * (0.0625 / 0.625)))
+    assert c(0.1, 5.0) == 5.0 and c(0.1, 20.0) == pytest.approx(0.9 / (0.1 * 0.81 / 0.82))
+
+
+def test_flow_rtc_step_is_the_guided_euler_step():
+    """Two Euler steps of RTC computed by hand (tau = 0: c = beta; tau = 1/2: c = 2)."""
+    pol, beta = denoiser("flow"), 5.0
+    obs = {"state": torch.randn(2, S)}
+    prefix = torch.randn(2, P, D)
+    w = torch.linspace(1.0, 0.0, P)
+    out = pol.predict_chunk(obs, prefix, 0, method="rtc", rtc_weights=w, rtc_beta=beta, num_steps=2,
+                            generator=torch.Generator().manual_seed(2))
+    x = torch.randn((2, P, D), generator=torch.Generator().manual_seed(2))
+    tokens = pol.net.obs_encoder(obs).detach()
+    for i, c in enumerate([beta, 2.0]):
+        tau = i / 2
+        xg = x.detach().requires_grad_(True)
+        v = pol.net(xg, tokens, torch.full((2,), tau))
+        x1 = xg + (1 - tau) * v
+        (g,) = torch.autograd.grad(x1, xg, w[None, :, None] * (prefix - x1.detach()))
+        x = (xg + (v + c * g) / 2).detach()
+    assert torch.allclose(out, x, atol=1e-5)
