@@ -1,0 +1,174 @@
+"""Mutation testing of REMAC's core with mutmut (issue 33; a script, not CI: too slow).
+
+Tool: mutmut==3.8.1 (pinned here, not a product dependency). It is installed beside the
+project, not into its environment:
+
+    pip install --target /tmp/mutmut_pkgs mutmut==3.8.1   # then drop the copies of pytest,
+    # click, rich, ... the project's environment already has (the script only needs
+    # mutmut, libcst, textual, setproctitle and coverage from there)
+    python benchmarks/mutation.py --mutmut /tmp/mutmut_pkgs --cap-s 2400 \
+        --out benchmarks/results/mutation.json
+
+Each group mutates some product modules and runs only the test files that claim them
+(mutmut 3 then runs, per mutant, only the tests that execute the mutated function). A
+group runs in a scratch copy of the tree (``--work``), so the project's own setup.cfg
+never carries a [mutmut] section. One core (``--max-children 1``), ``nice 10``, and a hard
+wall cap over all groups (``--cap-s``; a group cut short reports its mutants as ``not
+checked``). The JSON holds killed / survived / timeout / no tests / not checked per module
+and every survivor with its diff; ``EQUIVALENT`` below names the survivors that no test can
+kill, each with a one-line reason, and the report counts them apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# group -> (modules mutated, test files run). Slow end-to-end files (test_fit_merge,
+# test_resume, test_deploy's subprocess tests) are left out: they would dominate the time.
+GROUPS = {
+    "remac": (["remac_ft/remac/module.py", "remac_ft/remac/schedules.py", "remac_ft/remac/losses.py",
+               "remac_ft/remac/ttrtc.py", "remac_ft/remac/lora.py"],
+              ["tests/test_remac_pieces.py", "tests/test_core_guards.py", "tests/test_remac_module.py",
+               "tests/test_ttrtc.py"]),
+    "execution": (["remac_ft/execution/executor.py", "remac_ft/execution/strategies.py"],
+                  ["tests/test_executor.py", "tests/test_execution_core.py", "tests/test_strategies.py",
+                   "tests/test_core_guards.py"]),
+    "policies": (["remac_ft/policies/base.py", "remac_ft/policies/flow/model.py", "remac_ft/policies/flow/config.py"],
+                 ["tests/test_policies.py", "tests/test_core_guards.py", "tests/test_fixed_time.py",
+                  "tests/test_remac_pieces.py"]),
+    "server": (["remac_ft/deploy/server.py"],
+               ["tests/test_serve_core.py", "tests/test_deploy.py", "-m", "not slow"]),
+}
+
+STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped",
+          36: "timeout", 24: "timeout", -24: "timeout", 152: "timeout", 255: "timeout", None: "not checked"}
+
+# survivors no test can kill: mutant name -> one-line reason (filled from the runs' survivors)
+EQUIVALENT: dict[str, str] = {}
+
+
+# what the tests read besides the package (recipes, docs/design.md, benchmark helpers)
+ALSO_COPY = ("remac_ft", "tests", "recipes", "docs", "benchmarks")
+
+# groups whose tests start gRPC threads: fork the mutants from a clean fork server
+FORKSERVER = {"server"}
+
+
+def _mutmut_cfg(modules: list[str], tests: list[str], forkserver: bool = False) -> str:
+    lines = ["", "[mutmut]", "source_paths = remac_ft", "only_mutate ="]
+    lines += [f"    {m}" for m in modules]
+    lines += ["also_copy ="] + [f"    {d}/" for d in ALSO_COPY[2:]]
+    lines += ["pytest_add_cli_args_test_selection ="] + [f"    {t}" for t in tests]
+    lines += ["pytest_add_cli_args = -p no:cacheprovider", "use_git_change_detection = false",
+              "timeout_multiplier = 10.0"]
+    if forkserver:
+        lines.append("process_isolation = forkserver")
+    return "\n".join(lines + [""])
+
+
+def prepare(work: Path, modules: list[str], tests: list[str], forkserver: bool = False) -> None:
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for name in ALSO_COPY:
+        shutil.copytree(ROOT / name, work / name, ignore=ignore)
+    for name in ("setup.cfg", "pyproject.toml"):
+        shutil.copy(ROOT / name, work / name)
+    with open(work / "setup.cfg", "a") as f:
+        f.write(_mutmut_cfg(modules, tests, forkserver))
+
+
+def _env(mutmut_path: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.update(PYTHONPATH=mutmut_path, OMP_NUM_THREADS="1", MUJOCO_GL="egl", TERM="dumb")
+    return env
+
+
+def collect(work: Path, modules: list[str], mutmut_path: str) -> tuple[dict, list[dict]]:
+    per_module, survivors = {}, []
+    for mod in modules:
+        meta = work / "mutants" / (mod + ".meta")
+        counts: Counter = Counter()
+        if meta.exists():
+            codes = json.loads(meta.read_text())["exit_code_by_key"]
+            for name, code in codes.items():
+                status = STATUS.get(code, "suspicious")
+                counts[status] += 1
+                if status == "survived":
+                    diff = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=work,
+                                          env=_env(mutmut_path), capture_output=True, text=True).stdout
+                    survivors.append({"module": mod, "mutant": name, "diff": _short(diff),
+                                      "equivalent": EQUIVALENT.get(name)})
+        per_module[mod] = dict(counts)
+    return per_module, survivors
+
+
+def _short(diff: str) -> list[str]:
+    return [ln for ln in diff.splitlines() if re.match(r"^[-+](?![-+])", ln)]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--groups", nargs="*", default=list(GROUPS), choices=list(GROUPS))
+    ap.add_argument("--mutmut", default="/tmp/mutmut_pkgs", help="where mutmut==3.8.1 was pip-installed (--target)")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/remac_mutation"))
+    ap.add_argument("--cap-s", type=float, default=2400.0, help="wall-clock cap over all groups")
+    ap.add_argument("--collect-only", action="store_true",
+                    help="re-read the finished runs under --work (after editing EQUIVALENT) without running")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "mutation.json")
+    args = ap.parse_args(argv)
+    t_end = time.time() + args.cap_s
+    old = json.loads(args.out.read_text()) if args.out.exists() else {}
+    results = dict(old.get("groups", {}))
+    for g in args.groups:
+        modules, tests = GROUPS[g]
+        left = int(t_end - time.time())
+        if left < 60:
+            results[g] = {"modules": {m: {"not reached": True} for m in modules}, "note": "wall cap reached first"}
+            continue
+        work = args.work / g
+        if args.collect_only:
+            per_module, survivors = collect(work, modules, args.mutmut)
+            results[g].update(modules=per_module, survivors=survivors)
+            continue
+        prepare(work, modules, tests, g in FORKSERVER)
+        t0 = time.time()
+        log = open(args.work / f"{g}.log", "w")
+        rc = subprocess.run(["nice", "-n", "10", "timeout", str(left), sys.executable, "-m", "mutmut", "run",
+                             "--max-children", "1"], cwd=work, env=_env(args.mutmut), stdout=log,
+                            stderr=subprocess.STDOUT).returncode
+        log.close()
+        per_module, survivors = collect(work, modules, args.mutmut)
+        results[g] = {"tests": tests, "modules": per_module, "survivors": survivors, "wall_s": round(time.time() - t0),
+                      "cut_by_cap": rc == 124, "mutmut_rc": rc}
+        print(f"[{g}] {per_module} in {time.time() - t0:.0f} s (rc {rc})", flush=True)
+    total: Counter = Counter()
+    for r in results.values():
+        for c in r["modules"].values():
+            total.update({k: v for k, v in c.items() if isinstance(v, int)})
+    eq = sum(1 for r in results.values() for s in r.get("survivors", []) if s.get("equivalent"))
+    tested = total["killed"] + total["survived"] + total["timeout"]
+    summary = {"tool": "mutmut==3.8.1", "totals": dict(total), "equivalent_survivors": eq,
+               "score": round((total["killed"] + total["timeout"]) / tested, 4) if tested else None,
+               "unexplained_survivor_fraction": round((total["survived"] - eq) / tested, 4) if tested else None}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"command": "python benchmarks/mutation.py " + " ".join(argv or sys.argv[1:]),
+                                    "summary": summary, "groups": results}, indent=1) + "\n")
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
