@@ -134,10 +134,17 @@ def test_annealing_reaches_the_module_draws():
     module.policy.training_terms = spy
     rec = _Record()
     loader = torch.utils.data.DataLoader(_Batches(32), batch_size=16, shuffle=False)
+    val = torch.utils.data.DataLoader(_Batches(8), batch_size=8)
     trainer = L.Trainer(max_steps=total, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                        enable_model_summary=False, callbacks=[rec], accelerator="cpu", limit_val_batches=0)
-    trainer.fit(module, loader)
+                        enable_model_summary=False, callbacks=[rec], accelerator="cpu", val_check_interval=total // 2,
+                        check_val_every_n_epoch=None, num_sanity_val_steps=0)
+    trainer.fit(module, loader, val)
     assert [r[0] for r in rec.rows] == list(range(total))
+    # the metric names the recipes, loggers and the progress bar read
+    assert {f"train/{k}" for k in ("loss", "L_m", "L_delta", "q", "sigma", "d_mean", "self_cond_frac")} | {
+        "val/loss", "val/L_m"} <= set(trainer.logged_metrics)
+    assert {"train/loss", "train/L_m", "train/sigma", "val/loss"} <= set(trainer.progress_bar_metrics)
+    assert not {"train/q", "train/d_mean", "val/L_m"} & set(trainer.progress_bar_metrics)
     for step, q, sigma, frac in rec.rows:
         p = step / total
         assert q == delay_interval(p, q_min, q_max)[0], step
@@ -164,6 +171,7 @@ def test_cache_is_keyed_by_dataset_index():
     real_predict, real_terms = pol.predict_chunk, module.policy.training_terms
 
     def predict_spy(obs, *a, **k):
+        assert k.get("num_steps") == module.num_steps and k.get("method") == "none"  # the module's n, no prefix
         out = real_predict(obs, *a, **k)
         samples.append((obs["state"].clone(), out.clone()))
         return out
@@ -302,3 +310,22 @@ def test_flow_rtc_step_is_the_guided_euler_step():
         (g,) = torch.autograd.grad(x1, xg, w[None, :, None] * (prefix - x1.detach()))
         x = (xg + (v + c * g) / 2).detach()
     assert torch.allclose(out, x, atol=1e-5)
+
+
+# ---------------------------------------------------------------- training-time RTC's loss
+
+def test_ttrtc_loss_default_weight_and_seeded_delays():
+    from remac_ft.remac.ttrtc import ttrtc_delays, ttrtc_loss
+
+    a = ttrtc_delays(50, 1, 5, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(a, ttrtc_delays(50, 1, 5, generator=torch.Generator().manual_seed(3)))
+    assert int(a.min()) == 1 and int(a.max()) == 5  # the whole interval from the first step
+    pol = denoiser("flow")
+    pol.enable_prefix_time()
+    batch = batch_for([0, 1, 2])
+    torch.manual_seed(0)
+    loss, logs = ttrtc_loss(pol, batch, 0, 4, delays=torch.tensor([0, 2, 4]))
+    assert torch.equal(loss, logs["L_m"])  # weight 1 by default, no extra term for flow
+    torch.manual_seed(0)
+    loss3, _ = ttrtc_loss(pol, batch, 0, 4, weight=3.0, delays=torch.tensor([0, 2, 4]))
+    assert torch.allclose(loss3, 3 * loss)

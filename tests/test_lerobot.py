@@ -286,3 +286,40 @@ def test_reads_episodes_spread_over_several_data_files(state_export, tmp_path):
     pq.write_table(pa.table(eps), d / "meta/episodes/chunk-000/file-000.parquet")
     with pytest.raises(DatasetError, match="episode 2 has 0 frames"):
         load_episodes(d, "state", task="transfer_cube")
+
+
+def test_statistics_values_match_the_data_tables(state_export, pixel_export):
+    """stats.json and the per-episode stats/ columns hold the values of the frames the data
+    parquet holds (recomputed here with numpy from the table, not from our writer's inputs);
+    the index features and a camera's pooled statistics too."""
+    _, v3, _ = state_export
+    data = pq.read_table(v3 / "data/chunk-000/file-000.parquet")
+    stats = json.loads((v3 / "meta/stats.json").read_text())
+    eps = pq.read_table(v3 / "meta/episodes/chunk-000/file-000.parquet")
+    bounds = list(zip(eps.column("dataset_from_index").to_pylist(), eps.column("dataset_to_index").to_pylist()))
+    for key in ("action", "observation.state", "observation.environment_state"):
+        x = np.asarray(data.column(key).to_pylist(), dtype=np.float64)
+        s = stats[key]
+        for name, ref in (("min", x.min(0)), ("max", x.max(0)), ("mean", x.mean(0)), ("std", x.std(0))):
+            np.testing.assert_allclose(s[name], ref, rtol=1e-6, atol=1e-7, err_msg=f"{key}/{name}")
+        for q in (1, 10, 50, 90, 99):
+            np.testing.assert_allclose(s[f"q{q:02d}"], np.quantile(x, q / 100, axis=0), rtol=1e-6, atol=1e-7)
+        assert s["count"] == [len(x)]
+        for i, (a, b) in enumerate(bounds):  # per-episode columns: that episode's frames only
+            np.testing.assert_allclose(eps.column(f"stats/{key}/mean")[i].as_py(), x[a:b].mean(0), rtol=1e-6,
+                                       atol=1e-7)
+            np.testing.assert_allclose(eps.column(f"stats/{key}/max")[i].as_py(), x[a:b].max(0), rtol=1e-6)
+    ts = data.column("timestamp").to_numpy().astype(np.float64)
+    np.testing.assert_allclose(stats["timestamp"]["max"], [ts.max()], rtol=1e-6)
+    np.testing.assert_allclose(stats["index"]["mean"], [np.arange(len(ts)).mean()])
+    # a camera: count-weighted pooling of per-episode statistics equals the pooled moments
+    src, pv3 = pixel_export
+    cam = json.loads((pv3 / "meta/stats.json").read_text())["observation.images.top"]
+    frames = [read_episode(p).images["top"] for p in episode_files(src)]
+    px = [f.reshape(-1, 3).astype(np.float64) / 255.0 for f in frames]
+    n = np.array([len(f) for f in frames], dtype=np.float64)
+    means = np.stack([p.mean(0) for p in px])
+    mean = (n[:, None] * means).sum(0) / n.sum()
+    np.testing.assert_allclose(np.asarray(cam["mean"]).ravel(), mean, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(cam["max"]).ravel(), np.max([p.max(0) for p in px], 0), rtol=1e-6)
+    assert cam["count"] == [int(n.sum())]
