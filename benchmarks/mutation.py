@@ -54,8 +54,41 @@ GROUPS = {
 STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped",
           36: "timeout", 24: "timeout", -24: "timeout", 152: "timeout", 255: "timeout", None: "not checked"}
 
-# survivors no test can kill: mutant name -> one-line reason (filled from the runs' survivors)
+# survivors no test can kill: mutant name -> one-line reason (reviewed by hand)
 EQUIVALENT: dict[str, str] = {}
+
+DEVICE = "equivalent on CPU: device placement is a no-op where every tensor is on the CPU (CI); a GPU run kills it"
+SYNC = "equivalent in one process: sync_dist only reduces across DDP ranks"
+MESSAGE = ("message text only: the tests match an error message's key phrase, not every word "
+           "(not equivalent; listed apart)")
+
+
+def explain(name: str, diff: list[str]) -> tuple[str | None, str | None]:
+    """(kind, one-line reason) of a survivor: kind "equivalent" (no test can tell), "message"
+    (only an error message's wording changes) or None (unexplained: a test should kill it)."""
+    if name in EQUIVALENT:
+        return "equivalent", EQUIVALENT[name]
+    minus = [ln[1:] for ln in diff if ln.startswith("-")]
+    plus = [ln[1:] for ln in diff if ln.startswith("+")]
+    a, b = (re.sub(r"\s+", "", " ".join(x)).replace(",)", ")") for x in (minus, plus))
+    nodev = lambda x: re.sub(r",?device=[^,)]+", "", x)  # noqa: E731
+    if "device=" in a and (nodev(a) == nodev(b) or re.sub(r"device=[^,)]+", "device=None", a) == b):
+        return "equivalent", DEVICE
+    if ".to(None)" in b and re.sub(r"\.to\((?:[^()]|\([^()]*\))*\)", ".to(None)", a) == b:
+        return "equivalent", DEVICE
+    nosync = lambda x: re.sub(r",?sync_dist=\w+", "", x)  # noqa: E731
+    if "sync_dist" in a and nosync(a) == nosync(b):
+        return "equivalent", SYNC
+    lit = r"f?\"(?:[^\"\\]|\\.)*\""
+    la, lb = re.findall(lit, " ".join(minus)), re.findall(lit, " ".join(plus))
+    if len(minus) == len(plus) == 1:
+        if re.search(r"raise\w*[\w.]*\(None\)", b) or (re.search(r"raise", a) and b.endswith("(None)")):
+            return "message", MESSAGE
+        if len(la) == len(lb) and re.sub(lit, "S", minus[0]) == re.sub(lit, "S", plus[0]):
+            changed = [x for x, y in zip(la, lb) if x != y]
+            if changed and all(" " in x for x in changed):
+                return "message", MESSAGE
+    return None, None
 
 
 # what the tests read besides the package (recipes, docs/design.md, benchmark helpers)
@@ -109,8 +142,9 @@ def collect(work: Path, modules: list[str], mutmut_path: str) -> tuple[dict, lis
                 if status == "survived":
                     diff = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=work,
                                           env=_env(mutmut_path), capture_output=True, text=True).stdout
-                    survivors.append({"module": mod, "mutant": name, "diff": _short(diff),
-                                      "equivalent": EQUIVALENT.get(name)})
+                    lines = _short(diff)
+                    kind, reason = explain(name, lines)
+                    survivors.append({"module": mod, "mutant": name, "diff": lines, "kind": kind, "reason": reason})
         per_module[mod] = dict(counts)
     return per_module, survivors
 
@@ -125,6 +159,10 @@ def main(argv=None) -> int:
     ap.add_argument("--mutmut", default="/tmp/mutmut_pkgs", help="where mutmut==3.8.1 was pip-installed (--target)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/remac_mutation"))
     ap.add_argument("--cap-s", type=float, default=2400.0, help="wall-clock cap over all groups")
+    ap.add_argument("--slice-s", type=float, default=None,
+                    help="at most this long per group (default: what is left of --cap-s)")
+    ap.add_argument("--keep", action="store_true",
+                    help="continue a group's earlier run under --work (mutmut skips the mutants it already checked)")
     ap.add_argument("--collect-only", action="store_true",
                     help="re-read the finished runs under --work (after editing EQUIVALENT) without running")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "mutation.json")
@@ -134,7 +172,7 @@ def main(argv=None) -> int:
     results = dict(old.get("groups", {}))
     for g in args.groups:
         modules, tests = GROUPS[g]
-        left = int(t_end - time.time())
+        left = int(min(t_end - time.time(), args.slice_s or float("inf")))
         if left < 60:
             results[g] = {"modules": {m: {"not reached": True} for m in modules}, "note": "wall cap reached first"}
             continue
@@ -143,9 +181,10 @@ def main(argv=None) -> int:
             per_module, survivors = collect(work, modules, args.mutmut)
             results[g].update(modules=per_module, survivors=survivors)
             continue
-        prepare(work, modules, tests, g in FORKSERVER)
+        if not (args.keep and (work / "mutants").exists()):
+            prepare(work, modules, tests, g in FORKSERVER)
         t0 = time.time()
-        log = open(args.work / f"{g}.log", "w")
+        log = open(args.work / f"{g}.log", "a")
         rc = subprocess.run(["nice", "-n", "10", "timeout", str(left), sys.executable, "-m", "mutmut", "run",
                              "--max-children", "1"], cwd=work, env=_env(args.mutmut), stdout=log,
                             stderr=subprocess.STDOUT).returncode
@@ -158,11 +197,14 @@ def main(argv=None) -> int:
     for r in results.values():
         for c in r["modules"].values():
             total.update({k: v for k, v in c.items() if isinstance(v, int)})
-    eq = sum(1 for r in results.values() for s in r.get("survivors", []) if s.get("equivalent"))
+    kinds = Counter(s.get("kind") or "unexplained" for r in results.values() for s in r.get("survivors", []))
     tested = total["killed"] + total["survived"] + total["timeout"]
-    summary = {"tool": "mutmut==3.8.1", "totals": dict(total), "equivalent_survivors": eq,
+    summary = {"tool": "mutmut==3.8.1", "totals": dict(total), "survivors_by_kind": dict(kinds),
                "score": round((total["killed"] + total["timeout"]) / tested, 4) if tested else None,
-               "unexplained_survivor_fraction": round((total["survived"] - eq) / tested, 4) if tested else None}
+               "survived_fraction": round(total["survived"] / tested, 4) if tested else None,
+               "survived_fraction_without_equivalent": round((total["survived"] - kinds["equivalent"])
+                                                             / max(1, tested - kinds["equivalent"]), 4)
+               if tested else None}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"command": "python benchmarks/mutation.py " + " ".join(argv or sys.argv[1:]),
                                     "summary": summary, "groups": results}, indent=1) + "\n")

@@ -329,3 +329,62 @@ def test_ttrtc_loss_default_weight_and_seeded_delays():
     torch.manual_seed(0)
     loss3, _ = ttrtc_loss(pol, batch, 0, 4, weight=3.0, delays=torch.tensor([0, 2, 4]))
     assert torch.allclose(loss3, 3 * loss)
+
+
+class _FlowWithExtra(FlowPolicy):
+    """A flow policy with an unmasked per-sample term (as ACT's KL), to reach that branch."""
+
+    def training_terms(self, obs, actions, **kw):
+        t = super().training_terms(obs, actions, **kw)
+        return t._replace(extra=torch.full((actions.shape[0],), 2.0))
+
+
+def test_ttrtc_loss_adds_the_weighted_extra_term():
+    from remac_ft.remac.ttrtc import ttrtc_loss
+
+    torch.manual_seed(0)
+    pol = open_gates(_FlowWithExtra(FlowConfig(chunk_size=P, dim=32, num_heads=4, num_layers=1), SM))
+    pol.enable_prefix_time()
+    batch, d = batch_for([5, 6]), torch.tensor([1, 3])
+    torch.manual_seed(1)
+    loss, logs = ttrtc_loss(pol, batch, 0, 4, weight=3.0, delays=d)
+    assert torch.allclose(loss, 3.0 * (logs["L_m"] + 2.0))
+
+
+# ---------------------------------------------------------------- adapter files
+
+def test_adapter_saves_as_safetensors_and_loads_only_onto_its_policy(tmp_path):
+    import json
+
+    from remac_ft.checkpoint import CheckpointError
+    from remac_ft.remac.lora import adapted_policy, load_adapter, save_adapter, wrap_lora
+
+    base = denoiser("flow")
+    fresh = copy.deepcopy(base)
+    model = wrap_lora(base, 2, 4.0)
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if "lora_B" in name:
+                p.normal_(0, 0.3)
+    save_adapter(model, tmp_path / "a")
+    files = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert "adapter_model.safetensors" in files and not [f for f in files if f.endswith(".bin")]
+    loaded = adapted_policy(load_adapter(fresh, tmp_path / "a")).eval()
+    obs, prefix = {"state": torch.randn(2, S)}, torch.randn(2, P, D)
+    with torch.no_grad():
+        a = adapted_policy(model).eval().predict_chunk(obs, prefix, 2, generator=torch.Generator().manual_seed(0))
+        b = loaded.predict_chunk(obs, prefix, 2, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, b)
+    with pytest.raises(CheckpointError, match="adapter_config.json missing"):
+        load_adapter(copy.deepcopy(fresh), tmp_path / "nothing")
+    other = FlowPolicy(FlowConfig(chunk_size=P, dim=32, num_heads=4, num_layers=1), SM)
+    cfg_path = tmp_path / "a" / "adapter_config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["target_modules"] = ["net.blocks.0.attn.q_proj", "no_such_layer"]
+    cfg_path.write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match=r"adapter targets \['no_such_layer'\] do not exist"):
+        load_adapter(other, tmp_path / "a")
+    cfg["target_modules"] = r"net\.nothing\..*"  # peft also stores a regex
+    cfg_path.write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="do not exist"):
+        load_adapter(other, tmp_path / "a")
