@@ -153,6 +153,37 @@ def _short(diff: str) -> list[str]:
     return [ln for ln in diff.splitlines() if re.match(r"^[-+](?![-+])", ln)]
 
 
+def markdown(data: dict) -> str:
+    """docs/results/mutation.md from the JSON: the table per module and the survivors."""
+    out = ["# Mutation testing of the core (issue 33)", "",
+           f"`{data['command']}` with {data['summary']['tool']} (one core, nice 10, wall cap). "
+           "Score = (killed + timeout) / (killed + survived + timeout); *no tests*: no selected test "
+           "executes the function; *not checked*: the wall cap ended the group first.", "",
+           "| module | killed | survived | timeout | no tests | not checked | score |",
+           "|---|---:|---:|---:|---:|---:|---:|"]
+    for g, r in data["groups"].items():
+        for mod, c in r["modules"].items():
+            if c.get("not reached"):
+                out.append(f"| {mod} | – | – | – | – | all | not reached |")
+                continue
+            k, s, t = c.get("killed", 0), c.get("survived", 0), c.get("timeout", 0)
+            score = f"{(k + t) / (k + s + t):.0%}" if k + s + t else "–"
+            out.append(f"| {mod} | {k} | {s} | {t} | {c.get('no tests', 0)} | {c.get('not checked', 0)} | {score} |")
+    sm = data["summary"]
+    out += ["", f"Totals: {sm['totals']}; score {sm['score']}; survived {sm['survived_fraction']} of the "
+            f"checked mutants, {sm['survived_fraction_without_equivalent']} once the equivalent ones are "
+            f"set aside. Survivors by kind: {sm['survivors_by_kind']}.", "", "## Survivors", ""]
+    for g, r in data["groups"].items():
+        for sv in r.get("survivors", []):
+            change = " / ".join(x.strip() for x in sv["diff"])[:220].replace("|", "\\|")
+            out.append(f"- `{sv['mutant']}` ({sv['kind'] or 'unexplained'}): `{change}`"
+                       + (f" — {sv['reason']}" if sv.get("reason") and sv["kind"] == "equivalent"
+                          and sv["reason"] not in (DEVICE, SYNC) else ""))
+    out += ["", "Reasons: *equivalent (device)*: " + DEVICE + "; *equivalent (sync_dist)*: " + SYNC
+            + "; *message*: " + MESSAGE + ".", ""]
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--groups", nargs="*", default=list(GROUPS), choices=list(GROUPS))
@@ -165,6 +196,7 @@ def main(argv=None) -> int:
                     help="continue a group's earlier run under --work (mutmut skips the mutants it already checked)")
     ap.add_argument("--collect-only", action="store_true",
                     help="re-read the finished runs under --work (after editing EQUIVALENT) without running")
+    ap.add_argument("--md", type=Path, help="also write the markdown report here (docs/results/mutation.md)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "mutation.json")
     args = ap.parse_args(argv)
     t_end = time.time() + args.cap_s
@@ -179,7 +211,7 @@ def main(argv=None) -> int:
         work = args.work / g
         if args.collect_only:
             per_module, survivors = collect(work, modules, args.mutmut)
-            results[g].update(modules=per_module, survivors=survivors)
+            results.setdefault(g, {"tests": tests}).update(modules=per_module, survivors=survivors)
             continue
         if not (args.keep and (work / "mutants").exists()):
             prepare(work, modules, tests, g in FORKSERVER)
@@ -208,6 +240,8 @@ def main(argv=None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"command": "python benchmarks/mutation.py " + " ".join(argv or sys.argv[1:]),
                                     "summary": summary, "groups": results}, indent=1) + "\n")
+    if args.md:
+        args.md.write_text(markdown(json.loads(args.out.read_text())))
     print(json.dumps(summary))
     return 0
 

@@ -388,3 +388,45 @@ def test_adapter_saves_as_safetensors_and_loads_only_onto_its_policy(tmp_path):
     cfg_path.write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match="do not exist"):
         load_adapter(other, tmp_path / "a")
+
+
+# ---------------------------------------------------------------- strategies: arguments reach the sampler
+
+def test_rtc_weights_refuse_a_delay_past_the_prefix():
+    from remac_ft.execution.strategies import rtc_weights
+
+    w = rtc_weights(8, 3, 5)
+    assert w.dtype == np.float32 and w.tolist() == [1, 1, 1, 1, 1, 0, 0, 0]
+    for d in (6, -1):
+        with pytest.raises(ValueError, match=f"RTC needs 0 <= d <= P - h, got d={d}, P=8, h=3"):
+            rtc_weights(8, 3, d)
+
+
+def test_bid_cost_measures_the_distance_to_a_nonzero_prefix():
+    from remac_ft.execution.strategies import bid_costs
+
+    prefix = np.random.default_rng(0).normal(size=(1, 4, 2))
+    samples = np.repeat(prefix[:, None], 2, axis=1).copy()
+    samples[0, 1, 0, 1] += 3.0
+    np.testing.assert_allclose(bid_costs(samples, prefix, 2, 0.5), [[0.0, 3.0]], atol=1e-12)
+
+
+def test_bid_strategies_keep_their_name_method_and_sampling_settings():
+    from remac_ft.execution.strategies import BidirectionalDecoding, NotApplicable
+    from remac_ft.execution.toy import ClockPolicy
+
+    pol = ClockPolicy(P, noise=1.0)
+    r = PolicyRunner(pol, identity_stats(1, 2))
+    plain = BidirectionalDecoding("bid", r)
+    assert (plain.name, plain.method, plain.samples, plain.rho) == ("bid", "none", 16, 0.9)
+    strat = make_strategy("remac+bid", remac=r, num_steps=3, init="noise", bid_samples=4, bid_rho=0.5)
+    assert (strat.name, strat.method, strat.num_steps, strat.init, strat.samples, strat.rho) == (
+        "remac+bid", "hold", 3, "noise", 4, 0.5)
+    strat.reset(0)
+    prefix = np.ones((2, P, 2), np.float32)
+    strat.propose({"state": np.zeros((2, 1), np.float32)}, prefix, np.array([2, 2]), 3)
+    call = pol.calls[-1]
+    assert call["method"] == "hold" and call["prefix"] is not None and call["prefix"].shape == (8, P, 2)
+    assert call["delay"] == 2 and call["num_steps"] == 3 and call["init"] == "noise"
+    with pytest.raises(NotApplicable, match="bid is not applicable to the toy_clock policy: it is deterministic"):
+        BidirectionalDecoding("bid", PolicyRunner(ClockPolicy(P), identity_stats(1, 2)))
