@@ -55,7 +55,31 @@ STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests"
           36: "timeout", 24: "timeout", -24: "timeout", 152: "timeout", 255: "timeout", None: "not checked"}
 
 # survivors no test can kill: mutant name -> one-line reason (reviewed by hand)
-EQUIVALENT: dict[str, str] = {}
+_M, _S, _E = "remac_ft.remac.module.xǁRemacModuleǁ", "remac_ft.execution.strategies.", "remac_ft.execution.executor."
+_NO_PREFIX = "equivalent: with prefix=None predict_chunk reads neither the delay nor the method's hold"
+_PRUNE = ("equivalent: pruning expired chunks only bounds memory; every read filters chunks by arrival and "
+          "coverage, and under a valid (d, h) the newest chunk never expires")
+EQUIVALENT: dict[str, str] = {
+    **{f"{_M}base_samples__mutmut_{i}": _NO_PREFIX for i in (9, 13, 14, 15, 24)},
+    **{f"{_M}on_after_backward__mutmut_{i}": "equivalent in outcome: the gradient check runs every step instead "
+       "of once and passes wherever the first one did" for i in (1, 2)},
+    f"{_M}validation_step__mutmut_3": "equivalent: use_cache=None is as falsy as False",
+    "remac_ft.remac.ttrtc.x_ttrtc_delays__mutmut_15": "equivalent: delay_interval ignores progress when anneal=False",
+    **{f"remac_ft.remac.ttrtc.x_ttrtc_loss__mutmut_{i}": "equivalent: any getattr default other than 'clean' "
+       "refuses the same policies" for i in (4, 7, 10, 11)},
+    "remac_ft.remac.ttrtc.x_ttrtc_loss__mutmut_47": "equivalent: training_terms' prefix_input defaults to 'clean'",
+    "remac_ft.remac.lora.x_save_adapter__mutmut_4": "equivalent: peft's save_pretrained defaults to "
+    "safe_serialization=True",
+    f"{_E}xǁ_Trackǁ__init____mutmut_4": "equivalent: tr.last is written at every step before sync's hold reads it",
+    **{f"{_E}x__action__mutmut_{i}": _PRUNE for i in (4, 5, 6, 7, 12)},
+    f"{_S}xǁStrategyǁ_delay_arg__mutmut_7": "equivalent: an int64 array converts to torch.long anyway",
+    **{f"{_S}xǁBidirectionalDecodingǁ__init____mutmut_{i}": "equivalent: ChunkPolicy defines stochastic, so "
+       "getattr's default is never read" for i in (15, 18, 21)},
+    **{f"{_S}xǁBidirectionalDecodingǁpropose__mutmut_{i}": "equivalent: without a prefix _sample reads neither "
+       "delays nor horizon" for i in (3, 4)},
+    f"{_S}xǁTemporalEnsembleǁ__init____mutmut_9": "equivalent: method defaults to 'none', temporal ensembling's "
+    "only method",
+}
 
 DEVICE = "equivalent on CPU: device placement is a no-op where every tensor is on the CPU (CI); a GPU run kills it"
 SYNC = "equivalent in one process: sync_dist only reduces across DDP ranks"
@@ -194,6 +218,8 @@ def main(argv=None) -> int:
                     help="at most this long per group (default: what is left of --cap-s)")
     ap.add_argument("--keep", action="store_true",
                     help="continue a group's earlier run under --work (mutmut skips the mutants it already checked)")
+    ap.add_argument("--rerun-survivors", action="store_true",
+                    help="copy the current tests into each group's earlier run and check its survivors again")
     ap.add_argument("--collect-only", action="store_true",
                     help="re-read the finished runs under --work (after editing EQUIVALENT) without running")
     ap.add_argument("--md", type=Path, help="also write the markdown report here (docs/results/mutation.md)")
@@ -213,12 +239,24 @@ def main(argv=None) -> int:
             per_module, survivors = collect(work, modules, args.mutmut)
             results.setdefault(g, {"tests": tests}).update(modules=per_module, survivors=survivors)
             continue
-        if not (args.keep and (work / "mutants").exists()):
+        names = []
+        if args.rerun_survivors and (work / "mutants").exists():
+            # the tests written since: fresh copies, then only the earlier survivors run again
+            for name in ALSO_COPY[1:]:
+                shutil.rmtree(work / name, ignore_errors=True)
+                shutil.copytree(ROOT / name, work / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            for mod in modules:
+                meta = work / "mutants" / (mod + ".meta")
+                if meta.exists():
+                    names += [k for k, v in json.loads(meta.read_text())["exit_code_by_key"].items() if v == 0]
+            if not names:
+                continue
+        elif not (args.keep and (work / "mutants").exists()):
             prepare(work, modules, tests, g in FORKSERVER)
         t0 = time.time()
         log = open(args.work / f"{g}.log", "a")
         rc = subprocess.run(["nice", "-n", "10", "timeout", str(left), sys.executable, "-m", "mutmut", "run",
-                             "--max-children", "1"], cwd=work, env=_env(args.mutmut), stdout=log,
+                             "--max-children", "1", *names], cwd=work, env=_env(args.mutmut), stdout=log,
                             stderr=subprocess.STDOUT).returncode
         log.close()
         per_module, survivors = collect(work, modules, args.mutmut)

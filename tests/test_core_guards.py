@@ -430,3 +430,25 @@ def test_bid_strategies_keep_their_name_method_and_sampling_settings():
     assert call["delay"] == 2 and call["num_steps"] == 3 and call["init"] == "noise"
     with pytest.raises(NotApplicable, match="bid is not applicable to the toy_clock policy: it is deterministic"):
         BidirectionalDecoding("bid", PolicyRunner(ClockPolicy(P), identity_stats(1, 2)))
+
+
+def test_temporal_ensemble_and_delay_argument_reach_the_policy():
+    from remac_ft.execution.executor import run_episodes
+    from remac_ft.execution.strategies import TemporalEnsemble
+    from remac_ft.execution.toy import ClockEnv, ClockPolicy
+
+    pol = ClockPolicy(P)
+    r = PolicyRunner(pol, identity_stats(1, 2))
+    te = TemporalEnsemble("te", r)
+    assert (te.name, te.method, te.te_m) == ("te", "none", 0.01)
+    te = make_strategy("te", r, num_steps=3, te_m=0.2)
+    assert (te.name, te.num_steps, te.te_m) == ("te", 3, 0.2)
+    # prefix held with one delay for the whole batch: a plain int; differing delays: a (B,) tensor
+    hold = make_strategy("remac", remac=r)
+    logs = run_episodes(ClockEnv(), hold, [7, 8], horizon=3, delay=2, episode_len=6)
+    assert [log.seed for log in logs] == [7, 8]
+    assert type(pol.calls[-1]["delay"]) is int and pol.calls[-1]["delay"] == 2
+    hold.reset(0)
+    hold.propose({"state": np.zeros((2, 1), np.float32)}, np.zeros((2, P, 2), np.float32), np.array([1, 3]), 3)
+    d = pol.calls[-1]["delay"]
+    assert torch.is_tensor(d) and d.dtype == torch.long and d.tolist() == [1, 3]
