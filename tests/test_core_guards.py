@@ -452,3 +452,11 @@ def test_temporal_ensemble_and_delay_argument_reach_the_policy():
     hold.propose({"state": np.zeros((2, 1), np.float32)}, np.zeros((2, P, 2), np.float32), np.array([1, 3]), 3)
     d = pol.calls[-1]["delay"]
     assert torch.is_tensor(d) and d.dtype == torch.long and d.tolist() == [1, 3]
+
+
+def test_shape_meta_round_trips_cameras_and_image_size():
+    sm = ShapeMeta(state_dim=7, action_dim=4, cameras=("top", "wrist"), image_size=(32, 48))
+    d = sm.to_dict()
+    assert d == {"state_dim": 7, "action_dim": 4, "cameras": ["top", "wrist"], "image_size": [32, 48]}
+    assert ShapeMeta.from_dict(d) == sm
+    assert ShapeMeta.from_dict({"state_dim": 3, "action_dim": 2}) == ShapeMeta(3, 2, (), (120, 160))
