@@ -460,3 +460,32 @@ def test_shape_meta_round_trips_cameras_and_image_size():
     assert d == {"state_dim": 7, "action_dim": 4, "cameras": ["top", "wrist"], "image_size": [32, 48]}
     assert ShapeMeta.from_dict(d) == sm
     assert ShapeMeta.from_dict({"state_dim": 3, "action_dim": 2}) == ShapeMeta(3, 2, (), (120, 160))
+
+
+def test_policy_config_refuses_unknown_keys_with_a_suggestion_and_types_tuples():
+    with pytest.raises(ValueError) as ex:
+        FlowConfig.from_dict({"chunk_size": 8, "num_layer": 2, "dimm": 3})
+    msg = str(ex.value)
+    assert msg.startswith("unknown key policy.num_layer for FlowConfig; did you mean num_layers?")
+    assert "(valid keys: chunk_size, dim, dropout," in msg
+    with pytest.raises(ValueError, match=r"unknown key policy\.zzz for FlowConfig \(valid keys: chunk_size, "):
+        FlowConfig.from_dict({"zzz": 1})  # nothing close: no suggestion
+    cfg = FlowConfig.from_dict({"image_channels": [8, 16], "image_grid": [2, 2], "dim": 64})
+    assert cfg.image_channels == (8, 16) and cfg.image_grid == (2, 2) and cfg.dim == 64
+
+
+def test_flow_training_reads_the_delay_through_the_mask_embedding():
+    from remac_ft.training.module import base_loss
+
+    pol = denoiser("flow", mask_embedding=True)
+    with torch.no_grad():
+        pol.net.mask_embed.weight.normal_(0, 1.0)
+    b = batch_for([1, 2])
+    actions = b["actions"]
+    t = pol.training_terms(b, actions)
+    with torch.no_grad():
+        held = pol.training_terms(b, actions, delay=torch.tensor([3, 3]), prefix_input="noisy", noise=t.noise).pred
+        free = pol.training_terms(b, actions, delay=torch.tensor([0, 0]), prefix_input="noisy", noise=t.noise).pred
+    assert (held - free).abs().max() > 1e-3  # the same input x; only the token mask differs
+    loss, logs = base_loss(pol, b)  # the base trainer reads terms.logs
+    assert torch.isfinite(loss) and "rec" in logs
