@@ -72,7 +72,12 @@ EQUIVALENT: dict[str, str] = {
     "safe_serialization=True",
     f"{_E}xǁ_Trackǁ__init____mutmut_4": "equivalent: tr.last is written at every step before sync's hold reads it",
     **{f"{_E}x__action__mutmut_{i}": _PRUNE for i in (4, 5, 6, 7, 12)},
-    f"{_S}xǁStrategyǁ_delay_arg__mutmut_7": "equivalent: an int64 array converts to torch.long anyway",
+    **{f"{_S}xǁStrategyǁ_delay_arg__mutmut_{i}": "equivalent: an int64 array converts to torch.long anyway"
+       for i in (7, 10)},
+    **{f"remac_ft.deploy.server.xǁPolicyServerǁstop__mutmut_{i}": "equivalent in outcome: the grace period only "
+       "bounds how long in-flight calls may finish before the stop" for i in (1, 2)},
+    "remac_ft.policies.flow.model.xǁFlowPolicyǁtraining_terms__mutmut_80": "equivalent: TrainTerms.logs "
+    "defaults to {}",
     **{f"{_S}xǁBidirectionalDecodingǁ__init____mutmut_{i}": "equivalent: ChunkPolicy defines stochastic, so "
        "getattr's default is never read" for i in (15, 18, 21)},
     **{f"{_S}xǁBidirectionalDecodingǁpropose__mutmut_{i}": "equivalent: without a prefix _sample reads neither "

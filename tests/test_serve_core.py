@@ -134,3 +134,18 @@ def test_the_server_serves_on_after_an_inference_error(server):
     np.testing.assert_allclose(_chunk(reply)[:, 0], 600 + np.arange(P))
     assert srv.servicer.sessions[sid].served == 1
     c.close()
+
+
+def test_bye_closes_the_session_and_tolerates_an_unknown_one(server):
+    srv, _ = server(token="s3cret")
+    said = []
+    srv.servicer.log = said.append
+    c = client(srv, token="s3cret")
+    sid = c.connect().session_id
+    c.stub.Predict(_req(sid), timeout=5, metadata=c.metadata)
+    c.stub.Bye(pb.ByeRequest(session_id=sid), timeout=5, metadata=c.metadata)
+    assert srv.servicer.sessions == {} and f"session {sid[:8]} closed after 1 chunks" in said
+    c.stub.Bye(pb.ByeRequest(session_id="never-opened"), timeout=5, metadata=c.metadata)  # no error
+    code, _ = _refused(c.stub.Bye, pb.ByeRequest(session_id=sid))  # no token
+    assert code == grpc.StatusCode.UNAUTHENTICATED
+    c.channel.close()
