@@ -61,6 +61,12 @@ _PRUNE = ("equivalent: pruning expired chunks only bounds memory; every read fil
           "coverage, and under a valid (d, h) the newest chunk never expires")
 EQUIVALENT: dict[str, str] = {
     **{f"{_M}base_samples__mutmut_{i}": _NO_PREFIX for i in (9, 13, 14, 15, 24)},
+    **{f"{_M}base_samples__mutmut_{i}": _NO_PREFIX for i in (34, 38, 39, 40, 42)},
+    **{f"remac_ft.remac.ttrtc.x_ttrtc_delays__mutmut_{i}": "equivalent: with anneal false delay_interval returns "
+       "[q_min, q_max] without reading progress (and None is as falsy as False)" for i in (2, 7)},
+    **{f"remac_ft.remac.lora.x_load_adapter__mutmut_{i}": "equivalent: is_trainable defaults to False, and None "
+       "is as falsy" for i in (40, 43)},
+    "remac_ft.policies.base.xǁPolicyConfigǁfrom_dict__mutmut_16": "equivalent: difflib's default n is 3",
     **{f"{_M}on_after_backward__mutmut_{i}": "equivalent in outcome: the gradient check runs every step instead "
        "of once and passes wherever the first one did" for i in (1, 2)},
     f"{_M}validation_step__mutmut_3": "equivalent: use_cache=None is as falsy as False",
@@ -92,11 +98,20 @@ MESSAGE = ("message text only: the tests match an error message's key phrase, no
            "(not equivalent; listed apart)")
 
 
+# survivors that change only what a message says, found by hand (the pattern rules miss them)
+MESSAGE_ONLY = {
+    "remac_ft.policies.base.xǁPolicyConfigǁfrom_dict__mutmut_18",  # one more "did you mean" suggestion
+    "remac_ft.execution.strategies.xǁBidirectionalDecodingǁ__init____mutmut_24",  # the kind of a policy_type-less policy
+}
+
+
 def explain(name: str, diff: list[str]) -> tuple[str | None, str | None]:
     """(kind, one-line reason) of a survivor: kind "equivalent" (no test can tell), "message"
     (only an error message's wording changes) or None (unexplained: a test should kill it)."""
     if name in EQUIVALENT:
         return "equivalent", EQUIVALENT[name]
+    if name in MESSAGE_ONLY:
+        return "message", MESSAGE
     minus = [ln[1:] for ln in diff if ln.startswith("-")]
     plus = [ln[1:] for ln in diff if ln.startswith("+")]
     a, b = (re.sub(r"\s+", "", " ".join(x)).replace(",)", ")") for x in (minus, plus))
@@ -198,6 +213,11 @@ def markdown(data: dict) -> str:
             k, s, t = c.get("killed", 0), c.get("survived", 0), c.get("timeout", 0)
             score = f"{(k + t) / (k + s + t):.0%}" if k + s + t else "–"
             out.append(f"| {mod} | {k} | {s} | {t} | {c.get('no tests', 0)} | {c.get('not checked', 0)} | {score} |")
+    out += ["", "Not reached: `remac/fit.py`, `merge.py` and `export.py` are not in any group (only the "
+            "slow end-to-end files test them); `deploy/server.py`'s `load_served` shows as *no tests* for the "
+            "same reason (only the CLI subprocess tests load a run). The *not checked* mutants are the ones "
+            "the wall cap cut off: the groups ran in slices on a 2-core machine shared with other jobs, so "
+            "the score covers the mutants that were checked, in mutmut's order, not the whole module."]
     sm = data["summary"]
     out += ["", f"Totals: {sm['totals']}; score {sm['score']}; survived {sm['survived_fraction']} of the "
             f"checked mutants, {sm['survived_fraction_without_equivalent']} once the equivalent ones are "

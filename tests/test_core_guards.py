@@ -369,25 +369,41 @@ def test_adapter_saves_as_safetensors_and_loads_only_onto_its_policy(tmp_path):
     save_adapter(model, tmp_path / "a")
     files = sorted(p.name for p in (tmp_path / "a").iterdir())
     assert "adapter_model.safetensors" in files and not [f for f in files if f.endswith(".bin")]
-    loaded = adapted_policy(load_adapter(fresh, tmp_path / "a")).eval()
+    loaded = adapted_policy(load_adapter(copy.deepcopy(fresh), tmp_path / "a")).eval()
     obs, prefix = {"state": torch.randn(2, S)}, torch.randn(2, P, D)
     with torch.no_grad():
         a = adapted_policy(model).eval().predict_chunk(obs, prefix, 2, generator=torch.Generator().manual_seed(0))
         b = loaded.predict_chunk(obs, prefix, 2, generator=torch.Generator().manual_seed(0))
     assert torch.equal(a, b)
+    # loaded for inference: nothing trainable
+    assert not any(p.requires_grad for p in load_adapter(copy.deepcopy(fresh), tmp_path / "a").parameters())
     with pytest.raises(CheckpointError, match="adapter_config.json missing"):
         load_adapter(copy.deepcopy(fresh), tmp_path / "nothing")
-    other = FlowPolicy(FlowConfig(chunk_size=P, dim=32, num_heads=4, num_layers=1), SM)
     cfg_path = tmp_path / "a" / "adapter_config.json"
     cfg = json.loads(cfg_path.read_text())
+    names = list(cfg["target_modules"])
+    # peft may store a regex or name suffixes instead of the full names: both load
+    cfg["target_modules"] = "|".join(n.replace(".", r"\.") for n in names)
+    cfg_path.write_text(json.dumps(cfg))
+    assert torch.equal(adapted_policy(load_adapter(copy.deepcopy(fresh), tmp_path / "a")).eval().predict_chunk(
+        obs, prefix, 2, generator=torch.Generator().manual_seed(0)), a)
+    cfg["target_modules"] = sorted({n.split(".", 1)[1] for n in names})  # "obs_encoder.state.mlp.fc1", ...
+    cfg_path.write_text(json.dumps(cfg))
+    load_adapter(copy.deepcopy(fresh), tmp_path / "a")
+    other = FlowPolicy(FlowConfig(chunk_size=P, dim=32, num_heads=4, num_layers=1), SM)
     cfg["target_modules"] = ["net.blocks.0.attn.q_proj", "no_such_layer"]
     cfg_path.write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match=r"adapter targets \['no_such_layer'\] do not exist"):
         load_adapter(other, tmp_path / "a")
-    cfg["target_modules"] = r"net\.nothing\..*"  # peft also stores a regex
+    cfg["target_modules"] = r"net\.nothing\..*"
     cfg_path.write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match="do not exist"):
         load_adapter(other, tmp_path / "a")
+
+
+def test_sigma_schedule_defaults():
+    assert sigma_at(0.1) == 1.0 and sigma_at(0.5) == pytest.approx(0.5) and sigma_at(0.8) == 0.0
+    assert sigma_at(0.3, "constant") == 1.0
 
 
 # ---------------------------------------------------------------- strategies: arguments reach the sampler
@@ -489,3 +505,14 @@ def test_flow_training_reads_the_delay_through_the_mask_embedding():
     assert (held - free).abs().max() > 1e-3  # the same input x; only the token mask differs
     loss, logs = base_loss(pol, b)  # the base trainer reads terms.logs
     assert torch.isfinite(loss) and "rec" in logs
+
+
+def test_uncached_base_samples_use_the_module_steps():
+    pol = denoiser("flow").train()
+    module = RemacModule(pol, rcfg(sigma_schedule="constant", sigma_value=0.0), num_steps=2, total_steps=10)
+    assert module.cache is None  # no dataset_size: nothing to key a cache by
+    seen = []
+    real = pol.predict_chunk
+    pol.predict_chunk = lambda obs, *a, **k: seen.append(k) or real(obs, *a, **k)
+    module.compute_losses(batch_for([0, 1]))
+    assert [(k.get("num_steps"), k.get("method")) for k in seen] == [(2, "none")]
