@@ -393,7 +393,7 @@ def test_adapter_saves_as_safetensors_and_loads_only_onto_its_policy(tmp_path):
     other = FlowPolicy(FlowConfig(chunk_size=P, dim=32, num_heads=4, num_layers=1), SM)
     cfg["target_modules"] = ["net.blocks.0.attn.q_proj", "no_such_layer"]
     cfg_path.write_text(json.dumps(cfg))
-    with pytest.raises(CheckpointError, match=r"adapter targets \['no_such_layer'\] do not exist"):
+    with pytest.raises(CheckpointError, match=r"adapter targets \[.no_such_layer.\] do not exist in this FlowPolicy; "):
         load_adapter(other, tmp_path / "a")
     cfg["target_modules"] = r"net\.nothing\..*"
     cfg_path.write_text(json.dumps(cfg))
@@ -516,3 +516,20 @@ def test_uncached_base_samples_use_the_module_steps():
     pol.predict_chunk = lambda obs, *a, **k: seen.append(k) or real(obs, *a, **k)
     module.compute_losses(batch_for([0, 1]))
     assert [(k.get("num_steps"), k.get("method")) for k in seen] == [(2, "none")]
+
+
+def test_tuple_typed_config_fields_become_tuples_and_ttrtc_refuses_chunk_time():
+    from dataclasses import dataclass, field
+
+    from remac_ft.remac.ttrtc import ttrtc_loss
+
+    @dataclass
+    class _Cfg(PolicyConfig):
+        sizes: tuple[int, ...] = field(default_factory=lambda: (1, 2))
+        names: tuple[str, ...] = field(default_factory=tuple)
+
+    cfg = _Cfg.from_dict({"sizes": [3, 4], "names": ["a"]})
+    assert cfg.sizes == (3, 4) and cfg.names == ("a",)
+    with pytest.raises(ValueError, match=r"^training-time RTC needs per-token time: call "
+                                         r"policy\.enable_prefix_time\(\) first$"):
+        ttrtc_loss(denoiser("flow"), batch_for([0]), 0, 2)
