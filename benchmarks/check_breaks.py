@@ -71,8 +71,8 @@ def main(argv=None) -> int:
                      "broken_output": out.splitlines()})
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"command": " ".join(["python", "benchmarks/check_breaks.py", *(argv or sys.argv[1:])]),
-                                        "rows": rows}, indent=1) + "\n")
+        command = " ".join(["python", "benchmarks/check_breaks.py", *(argv or sys.argv[1:])])
+        args.out.write_text(json.dumps({"command": command, "rows": rows}, indent=1) + "\n")
     return 1 if bad else 0
 
 

@@ -101,7 +101,8 @@ MESSAGE = ("message text only: the tests match an error message's key phrase, no
 # survivors that change only what a message says, found by hand (the pattern rules miss them)
 MESSAGE_ONLY = {
     "remac_ft.policies.base.xǁPolicyConfigǁfrom_dict__mutmut_18",  # one more "did you mean" suggestion
-    "remac_ft.execution.strategies.xǁBidirectionalDecodingǁ__init____mutmut_24",  # the kind of a policy_type-less policy
+    # the kind named for a policy without a policy_type
+    "remac_ft.execution.strategies.xǁBidirectionalDecodingǁ__init____mutmut_24",
 }
 
 
