@@ -481,11 +481,13 @@ def test_shape_meta_round_trips_cameras_and_image_size():
 def test_policy_config_refuses_unknown_keys_with_a_suggestion_and_types_tuples():
     with pytest.raises(ValueError) as ex:
         FlowConfig.from_dict({"chunk_size": 8, "num_layer": 2, "dimm": 3})
-    msg = str(ex.value)
-    assert msg.startswith("unknown key policy.num_layer for FlowConfig; did you mean num_layers?")
-    assert "(valid keys: chunk_size, dim, dropout," in msg
-    with pytest.raises(ValueError, match=r"unknown key policy\.zzz for FlowConfig \(valid keys: chunk_size, "):
+    import dataclasses
+
+    valid = f"(valid keys: {', '.join(sorted(f.name for f in dataclasses.fields(FlowConfig)))})"
+    assert str(ex.value) == f"unknown key policy.num_layer for FlowConfig; did you mean num_layers? {valid}"
+    with pytest.raises(ValueError) as ex:
         FlowConfig.from_dict({"zzz": 1})  # nothing close: no suggestion
+    assert str(ex.value) == f"unknown key policy.zzz for FlowConfig {valid}"
     cfg = FlowConfig.from_dict({"image_channels": [8, 16], "image_grid": [2, 2], "dim": 64})
     assert cfg.image_channels == (8, 16) and cfg.image_grid == (2, 2) and cfg.dim == 64
 

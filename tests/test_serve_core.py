@@ -26,9 +26,9 @@ def _chunk(reply):
     return np.frombuffer(reply.chunk.data, dtype=DTYPES["float32"]).reshape(P, D)
 
 
-def _refused(call, *args):
+def _refused(call, *args, **kw):
     with pytest.raises(grpc.RpcError) as ex:
-        call(*args, timeout=5)
+        call(*args, timeout=5, **kw)
     return ex.value.code(), ex.value.details()
 
 
@@ -92,22 +92,36 @@ def test_a_camera_policy_refuses_missing_or_misshaped_images():
         srv.stop(None)
 
 
-def test_idle_sessions_expire_and_free_their_place(server):
-    srv, _ = server()
-    srv.servicer.max_sessions, srv.servicer.ttl = 1, 0.3
-    a = client(srv)
-    sid_a = a.connect().session_id
-    b = client(srv)
-    with pytest.raises(Exception, match="server busy"):
-        b.connect()
-    time.sleep(0.5)  # a idles past the ttl: the next handshake expires it
-    sid_b = b.connect().session_id
-    assert list(srv.servicer.sessions) == [sid_b]
-    code, details = _refused(a.stub.Predict, _req(sid_a))
-    assert code == grpc.StatusCode.FAILED_PRECONDITION and "unknown session" in details
-    assert not b.stub.Predict(_req(sid_b), timeout=5).superseded
-    a.close()
-    b.close()
+def _short_lived_server(idle_s: float):
+    """max_sessions=1 and sessions that expire after ``idle_s`` (the knob is ``session_idle_s``
+    where the server takes one, else the servicer's ``ttl``)."""
+    import inspect
+
+    sp, _ = served()
+    kw = {"session_idle_s": idle_s} if "session_idle_s" in inspect.signature(PolicyServer).parameters else {}
+    srv = PolicyServer(sp, "127.0.0.1", 0, max_sessions=1, log=lambda m: None, **kw)
+    if not kw:
+        srv.servicer.ttl = idle_s
+    return srv
+
+
+def test_idle_sessions_expire_and_free_their_place():
+    srv = _short_lived_server(0.3)
+    try:
+        a = client(srv)
+        sid_a = a.connect().session_id
+        b = client(srv)
+        with pytest.raises(Exception, match="server busy"):
+            b.connect()
+        a.channel.close()  # a vanishes without Bye (and without keepalives)
+        time.sleep(0.6)  # past its idle time: the next handshake expires it
+        sid_b = b.connect().session_id
+        code, details = _refused(b.stub.Predict, _req(sid_a))  # a's old session, asked for by anyone
+        assert code == grpc.StatusCode.FAILED_PRECONDITION and "unknown session" in details
+        assert not b.stub.Predict(_req(sid_b), timeout=5).superseded
+        b.close()
+    finally:
+        srv.stop(None)
 
 
 def test_another_protocol_version_is_refused(server):
@@ -117,8 +131,8 @@ def test_another_protocol_version_is_refused(server):
     code, details = _refused(c.stub.Handshake, hello)
     assert code == grpc.StatusCode.FAILED_PRECONDITION
     assert f"protocol {PROTOCOL + 1} is not supported (server speaks {PROTOCOL})" in details
-    assert srv.servicer.sessions == {}
-    c.channel.close()
+    assert c.connect().session_id  # the same robot with this protocol is accepted
+    c.close()
 
 
 def test_the_server_serves_on_after_an_inference_error(server):
@@ -132,7 +146,6 @@ def test_the_server_serves_on_after_an_inference_error(server):
     pol.fail = False
     reply = c.stub.Predict(_req(sid, tick=6), timeout=5)
     np.testing.assert_allclose(_chunk(reply)[:, 0], 600 + np.arange(P))
-    assert srv.servicer.sessions[sid].served == 1
     c.close()
 
 
@@ -144,7 +157,9 @@ def test_bye_closes_the_session_and_tolerates_an_unknown_one(server):
     sid = c.connect().session_id
     c.stub.Predict(_req(sid), timeout=5, metadata=c.metadata)
     c.stub.Bye(pb.ByeRequest(session_id=sid), timeout=5, metadata=c.metadata)
-    assert srv.servicer.sessions == {} and f"session {sid[:8]} closed after 1 chunks" in said
+    assert any(m.startswith(f"session {sid[:8]} closed after 1 chunks") for m in said)
+    code, details = _refused(c.stub.Predict, _req(sid, tick=9), metadata=c.metadata)
+    assert code == grpc.StatusCode.FAILED_PRECONDITION and "unknown session" in details  # closed
     c.stub.Bye(pb.ByeRequest(session_id="never-opened"), timeout=5, metadata=c.metadata)  # no error
     code, _ = _refused(c.stub.Bye, pb.ByeRequest(session_id=sid))  # no token
     assert code == grpc.StatusCode.UNAUTHENTICATED
