@@ -14,8 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
-import time
 
 import torch
 from omegaconf import OmegaConf
@@ -28,16 +26,11 @@ from remac_ft.policies.registry import build_policy
 from remac_ft.remac.gate import merge_ungated
 from remac_ft.remac.module import RemacModule
 
+from policy_speed import median_time  # noqa: E402  (benchmarks/, the script's own folder)
+
 
 def median_ms(fn, repeats: int = 30) -> float:
-    for _ in range(3):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1000 * statistics.median(times)
+    return 1000 * median_time(fn, repeats, warmup=3)
 
 
 @torch.no_grad()

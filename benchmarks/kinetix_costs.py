@@ -16,8 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
-import time
 
 import torch
 from omegaconf import OmegaConf
@@ -29,21 +27,13 @@ from remac_ft.policies import FlowConfig, FlowPolicy, ShapeMeta
 from remac_ft.remac.module import RemacModule
 from remac_ft.training.module import base_loss
 
+from policy_speed import median_time  # noqa: E402  (benchmarks/, the script's own folder)
+
 RELEASED = {"experts": 8, "ppo_steps": 65_536_000, "base_steps": 63_000, "finetune_steps": 63_000, "batch": 512}
 POLICIES = {
     "mixer (released)": dict(backbone="mixer", dim=256, num_layers=4, mixer_channel_hidden=512, mixer_token_hidden=64),
     "transformer (pilot)": dict(dim=64, num_layers=2, num_heads=4),
 }
-
-
-def seconds_per_step(step, repeats: int) -> float:
-    step()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def measure(state_dim: int, action_dim: int, repeats: int) -> list[dict]:
@@ -61,7 +51,7 @@ def measure(state_dim: int, action_dim: int, repeats: int) -> list[dict]:
             base_loss(policy, batch)[0].backward()
             opt.step()
 
-        t_base = seconds_per_step(base_step, repeats)
+        t_base = median_time(base_step, repeats, warmup=1)
         rcfg = OmegaConf.structured(RemacConfig)
         for k, v in preset_keys("official", "flow").items():
             if k.startswith("remac."):
@@ -74,7 +64,7 @@ def measure(state_dim: int, action_dim: int, repeats: int) -> list[dict]:
             module.compute_losses(batch)[0].backward()
             fopt.step()
 
-        t_ft = seconds_per_step(ft_step, repeats)
+        t_ft = median_time(ft_step, repeats, warmup=1)
         rows.append({"policy": name, "parameters": sum(p.numel() for p in policy.parameters()),
                      "base_step_s": round(t_base, 4), "finetune_step_s": round(t_ft, 4),
                      "base_cpu_h": round(t_base * RELEASED["base_steps"] / 3600, 1),
