@@ -29,7 +29,7 @@ from tqdm import tqdm
 from remac_ft.envs.factory import make_vector_env, state_dim
 from remac_ft.execution.delays import DELAY_MODELS, pair_error, valid_horizons
 from remac_ft.execution.executor import run_episodes
-from remac_ft.execution.metrics import aggregate, episode_metrics, mean_over_horizons
+from remac_ft.execution.metrics import aggregate, episode_metrics, per_delay
 from remac_ft.execution.report import atomic_write, markdown, plot, write_json
 from remac_ft.execution.strategies import MissingPolicy, NotApplicable, make_strategy, strategy_policy
 from remac_ft.execution.traces import load_trace
@@ -267,13 +267,7 @@ def run_eval(cfg, run=None) -> dict:
                 env.close()
             torch.set_num_threads(prev_threads)
 
-    by_delay = []
-    for m in strategies:
-        for d in delays:
-            group = [c for c in cells if c["method"] == m and c["delay"] == d]
-            if group:
-                by_delay.append({"method": m, "delay": d, "horizons": [c["horizon"] for c in group],
-                                 **mean_over_horizons(group)})
+    by_delay = per_delay(cells, strategies, delays)
     res = {
         "ckpt": ckpt, "task": task, "chunk_size": chunk_size, "q_max": q_max,
         "policies": {k: (None if r is None else r.policy.policy_type or type(r.policy).__name__)

@@ -132,3 +132,15 @@ def mean_over_horizons(cells: list[dict]) -> dict:
                 "mean_true_delay", "mean_est_delay"):
         out[key] = _mean(c.get(key) for c in cells)
     return out
+
+
+def per_delay(cells: list[dict], methods, delays, mean=mean_over_horizons) -> list[dict]:
+    """One summary per (method, d) that has cells: ``mean`` over its h (the harness's pooling
+    by default; the offline score passes its own)."""
+    out = []
+    for m in methods:
+        for d in delays:
+            group = [c for c in cells if c["method"] == m and c["delay"] == d]
+            if group:
+                out.append({"method": m, "delay": d, "horizons": [c["horizon"] for c in group], **mean(group)})
+    return out

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from remac_ft.data.dataset import split_episodes
+from remac_ft.execution.metrics import per_delay
 from remac_ft.execution.report import atomic_write, write_json
 from remac_ft.execution.strategies import MissingPolicy, NotApplicable, make_strategy, strategy_policy
 
@@ -255,13 +256,7 @@ def run_score(cfg, run=None) -> dict:
                 cells.append({"method": m, "delay": d, "horizon": h, **c})
     finally:
         torch.set_num_threads(prev_threads)
-    by_delay = []
-    for m in strategies:
-        for d in delays:
-            group = [c for c in cells if c["method"] == m and c["delay"] == d]
-            if group:
-                by_delay.append({"method": m, "delay": d, "horizons": [c["horizon"] for c in group],
-                                 **_mean_over_h(group)})
+    by_delay = per_delay(cells, strategies, delays, _mean_over_h)
     out_dir = Path(_get(cfg, "out", None) or (Path(ckpt) / "score" if ckpt else Path(cfg.run_dir) / "score"))
     res = {"ckpt": ckpt, "data_dir": str(cfg.data.dir), "task": str(cfg.task.name), "chunk_size": chunk_size,
            "episodes": len(val), "held_out": val, "methods": list(strategies), "delays": delays,
