@@ -105,22 +105,30 @@ def _out_dir(cfg, ckpt: str) -> Path:
     return Path(ckpt or ".") / "eval"
 
 
+def plan_inputs(cfg, run, command: str):
+    """What ``eval`` and ``score`` both read first: (methods, delays, horizons, ckpt, run),
+    the run loaded from ``ckpt=`` (or ``run_dir``) unless given."""
+    e = cfg.eval
+    methods = _as_list(e.methods, str)
+    delays = _as_list(e.delays, int)
+    horizons = e.horizons if isinstance(e.horizons, str) and e.horizons == "all" else _as_list(e.horizons, int)
+    ckpt = str(_get(cfg, "ckpt", None) or _get(cfg, "run_dir", None) or "")
+    if run is None:
+        if not ckpt:
+            raise ValueError(f"{command} needs ckpt=RUN (a run directory or a policy checkpoint)")
+        run = _load(ckpt)
+    return methods, delays, horizons, ckpt, run
+
+
 def run_eval(cfg, run=None) -> dict:
     """Evaluate the methods of ``cfg.eval`` on the run at ``cfg.ckpt``; returns the results
     dict that ``results.json`` holds. ``run`` (an object like ``remac_ft.runs.LoadedRun``)
     skips loading, for tests and notebooks."""
     e = cfg.eval
-    methods = _as_list(e.methods, str)
-    delays = _as_list(e.delays, int)
-    horizons = e.horizons if isinstance(e.horizons, str) and e.horizons == "all" else _as_list(e.horizons, int)
+    methods, delays, horizons, ckpt, run = plan_inputs(cfg, run, "eval")
     delay_model = str(e.delay_model)
     if delay_model not in DELAY_MODELS:
         raise ValueError(f"eval.delay_model must be one of {', '.join(DELAY_MODELS)}; got {delay_model!r}")
-    ckpt = str(_get(cfg, "ckpt", None) or _get(cfg, "run_dir", None) or "")
-    if run is None:
-        if not ckpt:
-            raise ValueError("eval needs ckpt=RUN (a run directory or a policy checkpoint)")
-        run = _load(ckpt)
     base, remac, ttrtc = _runners(run, str(_get(cfg, "device", "cpu")))
     heads = _heads(run, str(_get(cfg, "device", "cpu")))
     vlash = _vlash_runner(run, str(_get(cfg, "device", "cpu")))

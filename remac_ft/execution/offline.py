@@ -199,17 +199,10 @@ def plot(res: dict, path: Path) -> None:
 
 def run_score(cfg, run=None) -> dict:
     """Score the methods of ``cfg.eval`` on the held-out episodes of the run's dataset."""
-    from remac_ft.execution.evaluate import _as_list, _get, _load, _runners, plan_cells
+    from remac_ft.execution.evaluate import _get, _runners, plan_cells, plan_inputs
 
     e = cfg.eval
-    methods = _as_list(e.methods, str)
-    delays = _as_list(e.delays, int)
-    horizons = e.horizons if isinstance(e.horizons, str) and e.horizons == "all" else _as_list(e.horizons, int)
-    ckpt = str(_get(cfg, "ckpt", None) or _get(cfg, "run_dir", None) or "")
-    if run is None:
-        if not ckpt:
-            raise ValueError("score needs ckpt=RUN (a run directory or a policy checkpoint)")
-        run = _load(ckpt)
+    methods, delays, horizons, ckpt, run = plan_inputs(cfg, run, "score")
     base, remac, ttrtc = _runners(run, str(_get(cfg, "device", "cpu")))
     some = base or remac or ttrtc
     sizes = {r.chunk_size for r in (base, remac, ttrtc) if r is not None}
