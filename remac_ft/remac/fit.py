@@ -10,11 +10,11 @@ import torch
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import OmegaConf
 
-from remac_ft.checkpoint import CONFIG_FILE, load_policy, weights_fingerprint
+from remac_ft.checkpoint import CONFIG_FILE
 from remac_ft.remac.export import finetune_dir, save_remac
 from remac_ft.remac.lora import trainable_fraction
 from remac_ft.remac.module import RemacModule
-from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
+from remac_ft.training.common import Stopwatch, finetune_start, make_trainer, resolved, resume_path
 from remac_ft.training.ema import EMA
 from remac_ft.training.pretrain import make_datamodule, run_pretrain
 
@@ -40,12 +40,7 @@ def base_dir_of(cfg) -> Path:
 def run_finetune(cfg, base_dir: Path | None = None) -> Path:
     """REMAC-finetune the base at ``base_dir`` (default <run_dir>/base); writes <run_dir>/remac
     (``remac.method=ttrtc``: training-time RTC, <run_dir>/ttrtc)."""
-    run_dir = Path(cfg.run_dir)
-    base_dir = Path(base_dir or base_dir_of(cfg))
-    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    policy, stats, _ = load_policy(base_dir)
-    fingerprint = weights_fingerprint(policy.state_dict())
-    policy.train()
+    run_dir, base_dir, policy, stats, fingerprint = finetune_start(cfg, base_dir or base_dir_of(cfg))
     train_cfg = cfg.remac.train
     dm = make_datamodule(cfg, train_cfg, stats=stats, chunk_size=policy.chunk_size)
     module = RemacModule(policy, cfg.remac, num_steps=int(cfg.sampling.num_steps),

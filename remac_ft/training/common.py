@@ -115,3 +115,19 @@ class Stopwatch:
 
     def __exit__(self, *exc):
         self.seconds = time.time() - self.t0
+
+
+def finetune_start(cfg, base_dir=None):
+    """What every finetune of a base does first: seed, load the base (default RUN/base) in
+    train mode and fingerprint it; (run_dir, base_dir, policy, stats, fingerprint)."""
+    import lightning as L
+
+    from remac_ft.checkpoint import load_policy, weights_fingerprint
+
+    run_dir = Path(cfg.run_dir)
+    base_dir = Path(base_dir or run_dir / "base")
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    policy, stats, _ = load_policy(base_dir)
+    fingerprint = weights_fingerprint(policy.state_dict())
+    policy.train()
+    return run_dir, base_dir, policy, stats, fingerprint

@@ -12,11 +12,10 @@ import lightning as L
 import torch
 from omegaconf import OmegaConf
 
-from remac_ft.checkpoint import load_policy, weights_fingerprint
 from remac_ft.data.dataset import ChunkDataset, extend_splits
 from remac_ft.remac.export import VLASH_DIR, save_remac
 from remac_ft.remac.lora import adapted_policy, trainable_fraction, wrap_lora
-from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
+from remac_ft.training.common import Stopwatch, finetune_start, make_trainer, resolved, resume_path
 from remac_ft.training.module import base_loss
 from remac_ft.training.optim import build_optimizer
 from remac_ft.vlash.offsets import offset_batch, proprio_dims
@@ -79,12 +78,7 @@ def run_vlash(cfg, base_dir: Path | None = None) -> Path:
     """VLASH-finetune the base at ``base_dir`` (default RUN/base); writes RUN/vlash."""
     from remac_ft.training.pretrain import make_datamodule
 
-    run_dir = Path(cfg.run_dir)
-    base_dir = Path(base_dir or run_dir / "base")
-    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    policy, stats, _ = load_policy(base_dir)
-    fingerprint = weights_fingerprint(policy.state_dict())
-    policy.train()
+    run_dir, base_dir, policy, stats, fingerprint = finetune_start(cfg, base_dir)
     tc = cfg.remac.train
     dm = make_datamodule(cfg, tc, stats=stats, chunk_size=policy.chunk_size)
     extend_splits(dm, VlashDataset, o_max=int(cfg.remac.q_max))
