@@ -1,0 +1,84 @@
+# Issue 26, ACT's part: ACT's own REMAC preset chosen on the validation seeds among the paper's,
+# `remac.anneal_delays=false`, the official (gated adapter), and `remac.prefix_conditioning=true`
+# with each, on the main job's base (runs/act_transfer_cube/base); the chosen one reported on the
+# test seeds beside naive. benchmarks/results/act_preset.json.
+#
+#   remac-ft study run act_preset stage=select jobs=2     # the finetunes + validation cells
+#   remac-ft study run act_preset stage=test              # naive and the chosen preset, test seeds
+#   remac-ft study report act_preset
+#
+# Cells: the recipe's (h = 12, d = 0, 2, 4, 6, 8) and h = 4 (d = 0, 2, 4), where naive breaks.
+# Validation: the recipe's 50 episodes a cell; test: 100.
+note: "issue 26: ACT's REMAC preset chosen on validation seeds (paper, no annealing, official; each with and without prefix conditioning)"
+runs: runs/abl
+episodes: 50
+num_envs: 25
+bases:
+  act: {recipe: act_transfer_cube, seed: 0, run_dir: runs/act_transfer_cube}
+  paper: {recipe: act_transfer_cube, seed: 0, run_dir: runs/act_transfer_cube, base_from: act}  # the main job's own finetune (the paper's preset)
+  no_anneal: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_no_anneal, base_from: act, finetune: [remac.preset=paper, remac.anneal_delays=false]}
+  official: {recipe: act_transfer_cube, seed: 0, run_dir: runs/act_transfer_cube_official, base_from: act, finetune: [remac.preset=official]}
+  paper_prefix: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_paper_prefix, base_from: act, finetune: [remac.preset=paper, remac.prefix_conditioning=true]}
+  no_anneal_prefix: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_no_anneal_prefix, base_from: act, finetune: [remac.preset=paper, remac.anneal_delays=false, remac.prefix_conditioning=true]}
+  official_prefix: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_official_prefix, base_from: act, finetune: [remac.preset=official, remac.prefix_conditioning=true]}
+stages:
+  select:
+    note: "every candidate and naive at the recipe's cells and at h = 4, validation seeds, 50 episodes"
+    eval_seed: validation
+    evals:
+      - {run: act, method: naive, delay: 0, horizons: [12]}
+      - {run: act, method: naive, delay: 2, horizons: [12]}
+      - {run: act, method: naive, delay: 4, horizons: [12]}
+      - {run: act, method: naive, delay: 6, horizons: [12]}
+      - {run: act, method: naive, delay: 8, horizons: [12]}
+      - {run: act, method: naive, delay: 0, horizons: [4]}
+      - {run: act, method: naive, delay: 2, horizons: [4]}
+      - {run: act, method: naive, delay: 4, horizons: [4]}
+      - {run: paper, method: remac, delay: 0, horizons: [12]}
+      - {run: paper, method: remac, delay: 2, horizons: [12]}
+      - {run: paper, method: remac, delay: 4, horizons: [12]}
+      - {run: paper, method: remac, delay: 6, horizons: [12]}
+      - {run: paper, method: remac, delay: 8, horizons: [12]}
+      - {run: paper, method: remac, delay: 0, horizons: [4]}
+      - {run: paper, method: remac, delay: 2, horizons: [4]}
+      - {run: paper, method: remac, delay: 4, horizons: [4]}
+      - {run: no_anneal, method: remac, delay: 0, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 2, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 4, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 6, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 8, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 0, horizons: [4]}
+      - {run: no_anneal, method: remac, delay: 2, horizons: [4]}
+      - {run: no_anneal, method: remac, delay: 4, horizons: [4]}
+      - {run: official, method: remac, delay: 0, horizons: [12]}
+      - {run: official, method: remac, delay: 2, horizons: [12]}
+      - {run: official, method: remac, delay: 4, horizons: [12]}
+      - {run: official, method: remac, delay: 6, horizons: [12]}
+      - {run: official, method: remac, delay: 8, horizons: [12]}
+      - {run: official, method: remac, delay: 0, horizons: [4]}
+      - {run: official, method: remac, delay: 2, horizons: [4]}
+      - {run: official, method: remac, delay: 4, horizons: [4]}
+      - {run: paper_prefix, method: remac, delay: 0, horizons: [12]}
+      - {run: paper_prefix, method: remac, delay: 2, horizons: [12]}
+      - {run: paper_prefix, method: remac, delay: 4, horizons: [12]}
+      - {run: paper_prefix, method: remac, delay: 6, horizons: [12]}
+      - {run: paper_prefix, method: remac, delay: 8, horizons: [12]}
+      - {run: paper_prefix, method: remac, delay: 0, horizons: [4]}
+      - {run: paper_prefix, method: remac, delay: 2, horizons: [4]}
+      - {run: paper_prefix, method: remac, delay: 4, horizons: [4]}
+      - {run: no_anneal_prefix, method: remac, delay: 0, horizons: [12]}
+      - {run: no_anneal_prefix, method: remac, delay: 2, horizons: [12]}
+      - {run: no_anneal_prefix, method: remac, delay: 4, horizons: [12]}
+      - {run: no_anneal_prefix, method: remac, delay: 6, horizons: [12]}
+      - {run: no_anneal_prefix, method: remac, delay: 8, horizons: [12]}
+      - {run: no_anneal_prefix, method: remac, delay: 0, horizons: [4]}
+      - {run: no_anneal_prefix, method: remac, delay: 2, horizons: [4]}
+      - {run: no_anneal_prefix, method: remac, delay: 4, horizons: [4]}
+      - {run: official_prefix, method: remac, delay: 0, horizons: [12]}
+      - {run: official_prefix, method: remac, delay: 2, horizons: [12]}
+      - {run: official_prefix, method: remac, delay: 4, horizons: [12]}
+      - {run: official_prefix, method: remac, delay: 6, horizons: [12]}
+      - {run: official_prefix, method: remac, delay: 8, horizons: [12]}
+      - {run: official_prefix, method: remac, delay: 0, horizons: [4]}
+      - {run: official_prefix, method: remac, delay: 2, horizons: [4]}
+      - {run: official_prefix, method: remac, delay: 4, horizons: [4]}
