@@ -146,7 +146,7 @@ def test_serve_refuses_a2c2_and_says_where_the_head_runs(tmp_path, capsys):
 
     assert main(["serve", f"ckpt={tmp_path}", "method=remac+a2c2"]) == 2
     err = capsys.readouterr().err
-    assert "beside the control loop" in err and "method=remac" in err
+    assert "beside the control loop" in err and "method=remac" in err and "remac-ft robot method=remac+a2c2" in err
 
 
 def test_policy_chunks_travel_with_the_checkpoint():

@@ -7,5 +7,7 @@ corrects every executed action of a frozen chunking policy from the *latest* obs
 * ``train``: its Lightning training against a frozen policy's chunks (``remac-ft fit
   remac.method=a2c2``), written to ``RUN/a2c2/<policy>``;
 * ``store``: saving and loading a head, checked against the policy it was trained on;
-* ``strategy``: the execution strategy that applies it per executed action.
+* ``runner``: the head in the robot's units (``execution.strategies.CorrectedStrategy``
+  applies it per executed action in the simulator and the real-time runner);
+* ``robot``: the head in ``remac-ft robot``, bound to the served policy's fingerprint.
 """

@@ -31,7 +31,7 @@ ROBOT_KEYS = {
     "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
-    "action_noise_std": (float, 0.0),
+    "action_noise_std": (float, 0.0), "method": (str, None), "ckpt": (str, None),
 }
 
 SERVE_HELP = """\
@@ -49,6 +49,7 @@ sends no traffic for session_idle_s (what it refuses: docs/results/deploy.md).
 keys:
   ckpt=RUN              run directory (base/, remac/), REMAC output dir, or a (merged) checkpoint
   method=NAME           naive | rtc | remac | remac+rtc | remac+naive | bid | remac+bid | ttrtc
+                        (A2C2's a2c2 | remac+a2c2 | ttrtc+a2c2 run their head in `remac-ft robot`)
   host=127.0.0.1        address to bind (0.0.0.0: every interface, an explicit choice)
   port=50051            TCP port (0: pick a free one, printed at start)
   token=SECRET          shared token every call must carry; prefer $REMAC_FT_TOKEN: a token=
@@ -101,9 +102,13 @@ keys:
   out=FILE.json           results file (default runs/robot/robot_<time>.json)
   cameras=top image_size=120x160   pixel policies only
   action_noise_std=0.0    Gaussian noise on executed actions (the eval's stream for the same seed)
+  method=a2c2 ckpt=RUN    A2C2 (a2c2 | remac+a2c2 | ttrtc+a2c2): correct every tick's action in this loop
+                          with the head RUN/a2c2/<policy>; the server must serve the policy it was
+                          trained on (fingerprint) with method naive | remac | ttrtc
 
 examples:
   remac-ft robot server=127.0.0.1:50051 task=transfer_cube episodes=20
+  remac-ft robot server=127.0.0.1:50051 method=a2c2 ckpt=runs/flow_transfer_cube episodes=20
   remac-ft robot server=127.0.0.1:50051 task=transfer_cube episodes=20 injected_latency=0.075 h=8 out=robot.json
 """
 
@@ -174,9 +179,9 @@ def cmd_serve(args: list[str]) -> int:
     if cfg["method"] in A2C2_METHODS:
         raise ConfigError(
             f"method={cfg['method']} is not served: A2C2's head corrects every tick's action from that tick's "
-            f"observation, so it runs beside the control loop (as in the real-time runner), not behind a network "
-            f"round trip per tick; running it in `remac-ft robot` is not built yet. Serve its chunks with "
-            f"method={A2C2_METHODS[cfg['method']]}")
+            f"observation, so it runs beside the control loop, not behind a network round trip per tick: serve "
+            f"its chunks with `remac-ft serve ckpt={cfg['ckpt']} method={A2C2_METHODS[cfg['method']]}` and run the "
+            f"head in `remac-ft robot method={cfg['method']} ckpt={cfg['ckpt']} ...`")
     if cfg["method"] not in STRATEGIES:
         raise ConfigError(f"method={cfg['method']!r} is unknown; valid: {', '.join(STRATEGIES)}")
     torch.set_num_threads(max(1, cfg["threads"]))
@@ -215,6 +220,33 @@ def cmd_serve(args: list[str]) -> int:
     return 0
 
 
+def _robot_head(cfg: dict):
+    """A2C2's head for ``method=`` (None without one); the checks that need no server."""
+    if cfg["method"] is None:
+        if cfg["ckpt"] is not None:
+            raise ConfigError("ckpt= is the run holding the A2C2 head of method=a2c2|remac+a2c2|ttrtc+a2c2; "
+                              "give the method too (without one the server's method runs unchanged)")
+        return None
+    from remac_ft.checkpoint import CheckpointError
+    from remac_ft.execution.strategies import A2C2_METHODS
+
+    if cfg["method"] not in A2C2_METHODS:
+        raise ConfigError(f"method={cfg['method']!r}: `remac-ft robot` runs only A2C2's head ({', '.join(A2C2_METHODS)}); "
+                          f"every other method is the server's (`remac-ft serve ckpt=RUN method={cfg['method']}`)")
+    if not cfg["ckpt"]:
+        raise ConfigError(f"method={cfg['method']} needs ckpt=RUN, the run holding its head (RUN/a2c2/<policy>)")
+    from remac_ft.a2c2.robot import load_robot_head
+
+    try:
+        head = load_robot_head(cfg["ckpt"], cfg["method"])
+    except CheckpointError as ex:
+        raise DeployError(str(ex)) from None
+    if cfg["fingerprint"] and cfg["fingerprint"] != head.fingerprint:
+        raise ConfigError(f"fingerprint={cfg['fingerprint']} pins another policy than the one the head {head.path} was "
+                          f"trained on ({head.fingerprint}); drop fingerprint= (the head pins its own)")
+    return head
+
+
 def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threading.Event | None = None) -> dict:
     """Run ``cfg["episodes"]`` simulated episodes through a server; returns the results dict
     (also written to ``cfg["out"]``). ``stop`` set (Ctrl-C): the running episode ends at its
@@ -232,13 +264,14 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
         raise ConfigError(f"image_size={cfg['image_size']!r}: expected HxW, e.g. 120x160") from None
     cams = [c for c in cfg["cameras"].split(",") if c]
     spec = robot_spec(cfg["task"], cfg["obs"], cams, size, fingerprint=cfg["fingerprint"])
+    head = _robot_head(cfg)
     out = Path(cfg["out"] or f"runs/robot/robot_{time.strftime('%Y%m%d_%H%M%S')}.json")
     try:
         client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"],
                              window=cfg["window"], quantile=cfg["quantile"], cold_start=cfg["cold_start"],
                              adaptive=cfg["adaptive"], margin=cfg["margin"],
                              injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
-                             deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"])
+                             deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"], head=head)
     except ValueError as ex:  # the estimator's settings
         raise ConfigError(f"{ex} (see `remac-ft robot --help`)") from None
     seeds = eval_seeds(cfg["seed"], cfg["episodes"])
@@ -250,8 +283,13 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
         lo, hi = wilson_interval(k, n)
         delays = [d for e in episodes for d in e["measured_delays"]]
         hello = client.hello
+        head_ms = [v for e in episodes for v in e.get("head_ms", ())]
         row = {"task": cfg["task"], "variant": "serve+robot", "policy": hello.policy_type if hello else None,
-               "method": hello.method if hello else None,
+               "method": head.method if head is not None else (hello.method if hello else None),
+               "served_method": hello.method if hello else None,
+               "head": str(head.path) if head is not None else None,
+               "head_ms_p50": float(sorted(head_ms)[len(head_ms) // 2]) if head_ms else None,
+               "head_fallbacks": sum(e.get("head_fallbacks", 0) for e in episodes) if head is not None else None,
                "d": int(round(float(sorted(delays)[len(delays) // 2]))) if delays else None,
                "d_mean": sum(delays) / len(delays) if delays else None, "h": client._horizon or
                (client.horizon if hello else None), "injected_latency_s": cfg["injected_latency"],
@@ -288,7 +326,8 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
                 f"[{min(md) if md else '-'}..{max(md) if md else '-'}] latency p50 {s['latency_ms_p50']:.1f} ms "
                 f"(server compute {s['compute_ms_p50']:.1f} ms) underestimates {s['underestimates']}/{s['queries']} "
                 f"starved {s['starved']} late {s['late']} "
-                f"overruns {s['overruns']} outages {len(s['faults'])}")
+                f"overruns {s['overruns']} outages {len(s['faults'])}"
+                + (f" head p50 {s['head_ms_p50']:.3f} ms fallbacks {s['head_fallbacks']}" if "head_ms" in s else ""))
     except KeyboardInterrupt:
         interrupted = True
         log(f"interrupted after {len(episodes)} episodes")
@@ -333,5 +372,9 @@ def cmd_robot(args: list[str]) -> int:
     # ignored, and Ctrl-C (kill -INT) would otherwise do nothing (as for `remac-ft serve`)
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    if cfg["method"] is not None:
+        import torch
+
+        torch.set_num_threads(1)  # the head: batch 1 in the control loop, beside the simulator
     res = run_robot(cfg, args, stop=stop)
     return 130 if res["interrupted"] else 0

@@ -25,6 +25,11 @@ plugs in unchanged.
 * While a session is open a background thread sends ``Keepalive`` every
   ``session_idle_s / 4`` (the server closes a session without traffic after
   ``session_idle_s``), so a robot that is holding or paused keeps its slot.
+* ``head`` (A2C2, ``remac_ft.a2c2.robot.RobotHead``): every tick's action is corrected in
+  this loop from that tick's observation (``run_ticks``'s ``correct``); the prefix sent
+  with the next query stays the planned rows. A server whose handshake the head refuses
+  (another policy's fingerprint, another method) is refused before the first query; a
+  corrected action that is not finite is never commanded (the planned one is, counted).
 """
 
 from __future__ import annotations
@@ -74,7 +79,17 @@ class DeployLog(RealtimeLog):
                 "faults": self.faults,
                 "latency_ms_p50": 1e3 * float(np.median(lat)) if lat else None,
                 "compute_ms_p50": 1e3 * float(np.median(comp)) if comp else None,
-                "estimator": self.estimator, "trace": self.trace()}
+                "estimator": self.estimator, "trace": self.trace(), **self.head_summary()}
+
+    def head_summary(self) -> dict:
+        """A2C2's per-tick head time (ms, every corrected tick) and its non-finite fallbacks."""
+        if not self.correct_s:
+            return {}
+        ms = 1e3 * np.asarray(self.correct_s)
+        return {"head_ms": [round(float(v), 4) for v in ms], "head_ms_p50": float(np.median(ms)),
+                "head_ms_p95": float(np.quantile(ms, 0.95)), "head_ms_max": float(ms.max()),
+                "head_fallbacks": len(self.correct_fallback_ticks),
+                "head_fallback_ticks": list(self.correct_fallback_ticks)}
 
 
 def robot_spec(task: str, obs_mode: str = "state", cameras=(), image_size=(), *, chunk_size: int = 0,
@@ -140,7 +155,7 @@ class RobotClient:
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
                  connect_timeout_s: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
-                 client_name: str = "remac-ft robot"):
+                 client_name: str = "remac-ft robot", head=None):
         self.address, self.spec = address, spec
         self.dt = float(spec.control_period_s)
         self.metadata = ((TOKEN_KEY, token),) if token else ()
@@ -153,6 +168,7 @@ class RobotClient:
         self.max_outstanding = int(max_outstanding)
         self.connect_timeout = float(connect_timeout_s)
         self.client_name = client_name
+        self.head = head  # A2C2: .correct(obs, actions, index) and .refusal(hello, spec)
         self._horizon = horizon
         opts = [("grpc.max_receive_message_length", int(max_message_bytes)),
                 ("grpc.max_send_message_length", int(max_message_bytes)),
@@ -187,6 +203,10 @@ class RobotClient:
                           f"was {self.fingerprint}); refusing to mix policies within a run")
         if self._horizon is not None and not 1 <= self._horizon <= reply.chunk_size:
             raise Refused(f"horizon={self._horizon} is not in [1, P={reply.chunk_size}] of the served policy")
+        why = self.head.refusal(reply, self.spec) if self.head is not None else None
+        if why:
+            self._bye(reply)
+            raise Refused(why)
         self.hello, self.fingerprint = reply, reply.fingerprint
         if self._pinger is None and not self._closing.is_set():
             self._pinger = threading.Thread(target=_keepalive, args=(weakref.ref(self), self._closing),
@@ -211,10 +231,13 @@ class RobotClient:
 
     def bye(self) -> None:
         if self.hello is not None:
-            try:
-                self.stub.Bye(pb.ByeRequest(session_id=self.hello.session_id), timeout=1.0, metadata=self.metadata)
-            except grpc.RpcError:
-                pass
+            self._bye(self.hello)
+
+    def _bye(self, hello: pb.HelloReply) -> None:
+        try:
+            self.stub.Bye(pb.ByeRequest(session_id=hello.session_id), timeout=1.0, metadata=self.metadata)
+        except grpc.RpcError:
+            pass
 
     def close(self) -> None:
         self._closing.set()
@@ -298,7 +321,8 @@ class RobotClient:
         self._n_sent, self._last_sent = 1, 0.0
         self._start = time.perf_counter()
         try:
-            run_ticks(robot, steps, self.cq, self, self.dt, log, stop)
+            run_ticks(robot, steps, self.cq, self, self.dt, log, stop,
+                      correct=self.head.correct if self.head is not None else None)
         finally:
             for c in self._calls:
                 c["future"].cancel()

@@ -18,7 +18,7 @@ its schedule). ``injected_latency`` (seconds) is added to every inference, to em
 slower model or a network hop (e.g. 0.075, 0.150). Ticks started more than a period late
 are ``overruns``; ticks on which the chunk had run out (last action held) are ``starved``.
 
-A2C2 methods (a strategy with ``correct``) correct every tick's action in the control loop,
+A2C2 methods (a strategy with ``correct``; in ``remac-ft robot`` the client's head) correct every tick's action in the control loop,
 from an observation read that tick (one small MLP: a fraction of a millisecond, beside the
 tick's 20 ms), not in the policy thread: the correction's point is the latest observation.
 
@@ -96,6 +96,10 @@ class RealtimeLog:
     late: int = 0  # replies discarded: for a query older than the executing chunk
     underestimates: int = 0
     estimator: dict = field(default_factory=dict)  # the estimator's settings and prior (for replay)
+    # A2C2 (a ``correct`` given): seconds of each corrected tick's head call, and the ticks whose
+    # corrected action was not finite (the planned action was commanded instead)
+    correct_s: list = field(default_factory=list)
+    correct_fallback_ticks: list = field(default_factory=list)
 
     @property
     def measured_delays(self) -> list[int]:
@@ -143,7 +147,10 @@ def run_ticks(robot: Robot, steps: int, queue: ChunkQueue, link: Link, dt: float
               stop: threading.Event | None = None, correct=None) -> RealtimeLog:
     """The wall-clock loop: ``queue.start(...)`` must have been given the first chunk.
     ``correct(obs, actions, index)`` (A2C2): every tick's action is corrected from an
-    observation read that tick; a starved tick holds the last corrected action."""
+    observation read that tick, at its index j in its chunk (ticks since the query it was
+    planned from: the stale rows of the previous chunk keep theirs); a starved tick holds the
+    last corrected action. A corrected action that is not finite is never commanded: the
+    planned one (finite: replies are checked on decoding) is, and the tick is counted."""
     corrected = None
     clock = TickClock(dt)
     clock.start()
@@ -168,7 +175,15 @@ def run_ticks(robot: Robot, steps: int, queue: ChunkQueue, link: Link, dt: float
             if correct is not None:
                 if not starved:
                     o = {k: np.asarray(v)[None] for k, v in robot.get_observation().items()}
-                    corrected = correct(o, np.asarray(action)[None], np.array([j]))[0]
+                    t0 = time.perf_counter()
+                    fixed = np.asarray(correct(o, np.asarray(action)[None], np.array([j]))[0])
+                    log.correct_s.append(time.perf_counter() - t0)
+                    if fixed.shape != np.shape(action):
+                        raise ValueError(f"the correction gave a {fixed.shape} action for a {np.shape(action)} one")
+                    if not np.isfinite(fixed).all():
+                        log.correct_fallback_ticks.append(t)
+                        fixed = np.asarray(action)
+                    corrected = fixed
                 action = corrected if corrected is not None else action
             robot.send_action(action)
             log.actions.append(np.array(action))

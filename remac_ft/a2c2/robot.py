@@ -1,0 +1,84 @@
+"""The A2C2 head on the robot side of ``remac-ft serve`` (``remac-ft robot method=a2c2 ckpt=RUN``).
+
+The head corrects every tick's action from that tick's observation, so it runs in the
+robot's control loop, not in the server: a server-side head would put a network round trip
+on every tick. The server sends the chunks of the method the head corrects (``a2c2`` ->
+``naive``, ``remac+a2c2`` -> ``remac``, ``ttrtc+a2c2`` -> ``ttrtc``); the robot loads the
+head from the run (``RUN/a2c2/<policy>/``) and refuses a server whose policy is not the one
+the head was trained on: the handshake's fingerprint must be the head's
+``policy_fingerprint`` (both are ``checkpoint.weights_fingerprint`` of the policy's weights,
+the merged ones for a finetune). Only the head is read here (safetensors + JSON); the
+policy's weights stay on the server.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from remac_ft.a2c2.runner import HeadRunner
+from remac_ft.a2c2.store import head_dir, is_head_dir, load_head
+from remac_ft.checkpoint import CheckpointError
+from remac_ft.execution.strategies import A2C2_METHODS, strategy_policy
+
+_ON = {"base": "", "remac": " a2c2.on=remac", "ttrtc": " a2c2.on=ttrtc"}
+
+
+class RobotHead:
+    """A loaded head and what it must meet on the server: ``serves`` (the method whose chunks
+    it corrects) and ``fingerprint`` (the policy it was trained on)."""
+
+    def __init__(self, method: str, runner: HeadRunner, fingerprint: str, path: Path):
+        self.method, self.runner, self.fingerprint, self.path = method, runner, fingerprint, Path(path)
+        self.serves = A2C2_METHODS[method]
+
+    @property
+    def chunk_size(self) -> int:
+        return self.runner.chunk_size
+
+    def correct(self, obs: dict, actions, index):
+        return self.runner.correct(obs, actions, index)
+
+    def refusal(self, hello, spec) -> str | None:
+        """Why this head cannot correct the server's chunks for this robot (None: it can)."""
+        ckpt = self.path.parent.parent
+        if hello.fingerprint != self.fingerprint:
+            return (f"method={self.method}: the A2C2 head {self.path} was trained on the policy with fingerprint "
+                    f"{self.fingerprint}, the server serves fingerprint {hello.fingerprint}; serve the run the head "
+                    f"was trained on (`remac-ft serve ckpt={ckpt} method={self.serves}`) or retrain the head on the "
+                    f"served policy (`remac-ft fit run_dir=RUN remac.method=a2c2{_ON[self.runner.on]}`)")
+        if hello.method != self.serves:
+            return (f"method={self.method} corrects the chunks of method {self.serves}, the server serves "
+                    f"{hello.method}; start it with `remac-ft serve ckpt={ckpt} method={self.serves}`")
+        h = self.runner.head
+        if int(hello.chunk_size) != h.chunk_size:
+            return (f"the A2C2 head {self.path} was trained on {h.chunk_size}-step chunks, the server's are "
+                    f"{hello.chunk_size}-step; retrain it on the served policy")
+        if (int(spec.state_dim), int(spec.action_dim)) != (h.state_dim, h.action_dim):
+            return (f"the A2C2 head {self.path} takes {h.state_dim}-dim states and {h.action_dim}-dim actions, the "
+                    f"robot has {spec.state_dim} and {spec.action_dim} (obs= or task= differ from its run's)")
+        return None
+
+
+def load_robot_head(ckpt: str | Path, method: str, device: str = "cpu") -> RobotHead:
+    """The head of ``method`` (an A2C2 method) from ``ckpt``: a run directory (its
+    ``a2c2/<policy>``) or a head directory itself."""
+    if method not in A2C2_METHODS:
+        raise ValueError(f"method={method!r} has no A2C2 head; the A2C2 methods: {', '.join(A2C2_METHODS)}")
+    role = strategy_policy(A2C2_METHODS[method])
+    p = Path(ckpt)
+    d = p if is_head_dir(p) else head_dir(p, role)
+    if not is_head_dir(d):
+        raise CheckpointError(f"method={method} needs an A2C2 head trained on the {role} policy and {d} holds none; "
+                              f"train one with `remac-ft fit recipe=NAME run_dir={p} remac.method=a2c2{_ON[role]}`")
+    head, stats, cfg = load_head(d)
+    if cfg.get("on", "base") != role:
+        raise CheckpointError(f"{d} is an A2C2 head for the {cfg.get('on')} policy; method={method} corrects the "
+                              f"{role} policy's chunks (use method={METHOD_FOR[cfg.get('on')]} with it)")
+    fp = cfg.get("policy_fingerprint")
+    if not isinstance(fp, str) or not fp:
+        raise CheckpointError(f"{d}/config.json has no policy_fingerprint: retrain the head")
+    return RobotHead(method, HeadRunner(head, stats, role, device), fp, d)
+
+
+#: the policy a head was trained on -> the method that uses it
+METHOD_FOR = {strategy_policy(inner): m for m, inner in A2C2_METHODS.items()}
