@@ -206,7 +206,8 @@ def test_robot_cli_runs_a_trained_head_against_the_served_run(tc_demos, tmp_path
         assert not np.allclose(out, a)
     assert [int(c[2][0]) for c in calls[:4]] == [0, 1, 2, 3]
     # another policy behind the server (same shapes, other weights): refused before any query
-    other = PolicyServer(load_served(str(_tiny_flow_run(tmp_path / "other")), "naive"), "127.0.0.1", 0, log=lambda m: None)
+    other_run = _tiny_flow_run(tmp_path / "other")
+    other = PolicyServer(load_served(str(other_run), "naive"), "127.0.0.1", 0, log=lambda m: None)
     try:
         with pytest.raises(DeployError, match=r"trained on the policy with fingerprint " + head.fingerprint):
             run_robot({**rc, "server": other.address, "out": str(tmp_path / "refused.json")}, log=lambda m: None)

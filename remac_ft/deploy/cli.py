@@ -231,7 +231,8 @@ def _robot_head(cfg: dict):
     from remac_ft.execution.strategies import A2C2_METHODS
 
     if cfg["method"] not in A2C2_METHODS:
-        raise ConfigError(f"method={cfg['method']!r}: `remac-ft robot` runs only A2C2's head ({', '.join(A2C2_METHODS)}); "
+        raise ConfigError(f"method={cfg['method']!r}: `remac-ft robot` runs only A2C2's head "
+                          f"({', '.join(A2C2_METHODS)}); "
                           f"every other method is the server's (`remac-ft serve ckpt=RUN method={cfg['method']}`)")
     if not cfg["ckpt"]:
         raise ConfigError(f"method={cfg['method']} needs ckpt=RUN, the run holding its head (RUN/a2c2/<policy>)")

@@ -18,9 +18,10 @@ its schedule). ``injected_latency`` (seconds) is added to every inference, to em
 slower model or a network hop (e.g. 0.075, 0.150). Ticks started more than a period late
 are ``overruns``; ticks on which the chunk had run out (last action held) are ``starved``.
 
-A2C2 methods (a strategy with ``correct``; in ``remac-ft robot`` the client's head) correct every tick's action in the control loop,
-from an observation read that tick (one small MLP: a fraction of a millisecond, beside the
-tick's 20 ms), not in the policy thread: the correction's point is the latest observation.
+A2C2 methods (a strategy with ``correct``; in ``remac-ft robot``, the client's head) correct
+every tick's action in the control loop, from an observation read that tick (one small MLP:
+a fraction of a millisecond, beside the tick's 20 ms), not in the policy thread: the
+correction's point is the latest observation.
 
 The robot side is an interface (``get_observation()``, ``send_action(a)``); ``SimRobot``
 puts an ``AlohaEnv`` behind it (the sim steps once per tick, so it waits on the clock),
