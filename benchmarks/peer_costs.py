@@ -2,6 +2,7 @@
 
     python benchmarks/peer_costs.py --out benchmarks/results/peer_costs.json
     python benchmarks/peer_costs.py --recipe flow_transfer_cube_dyn --rounds 20
+    python benchmarks/peer_costs.py --only robot --out benchmarks/results/peer_costs_robot.json
 
 For each method, at the recipe's sizes with fresh weights (latency does not depend on the
 weights' values; a merged finetune has the base's architecture), one torch thread, batch 1,
@@ -15,7 +16,14 @@ random order, medians of wall and thread-CPU time):
   adds none) and ``params_trained`` (the head; the LoRA of a finetune);
 * ``train_step_ms``: one training step (loss, backward, AdamW) at each method's batch size:
   the head at the paper's batch 512 (its policy chunks cached, as in training), VLASH and
-  REMAC's LoRA step at the recipe's ``remac.train.batch_size``.
+  REMAC's LoRA step at the recipe's ``remac.train.batch_size``;
+* ``robot`` (``--only robot``, or beside the rest): the head where it runs in deployment,
+  `remac-ft robot method=a2c2` (``deploy.cli.run_robot``) against `remac-ft serve` of a fresh
+  run with a fresh head (last layer drawn small, not zero, so the actions change) in this
+  process over loopback, one episode of ``--robot-ticks`` on the recipe's simulator: the
+  client's own per-tick record of the head call (``head_ms``), the extra observation read
+  the head needs, and the loop's overruns with and without the head (same seed). The load
+  average is recorded before and after: this box is shared.
 """
 
 from __future__ import annotations
@@ -128,6 +136,64 @@ def training(cfg, rounds: int) -> dict:
     return out
 
 
+def robot_side(cfg, ticks: int, workdir: Path) -> dict:
+    """The head's per-tick cost in `remac-ft robot` (see the module docstring)."""
+    import os
+    import time
+
+    from remac_ft.a2c2.store import head_dir, save_head
+    from remac_ft.checkpoint import save_policy, weights_fingerprint
+    from remac_ft.deploy.cli import ROBOT_KEYS, run_robot
+    from remac_ft.deploy.server import PolicyServer, load_served
+    from remac_ft.envs.aloha import AlohaEnv
+    from remac_ft.execution.realtime import SimRobot
+    from remac_ft.training.common import resolved
+
+    load_before = os.getloadavg()
+    policy, stats = fresh_policy(cfg)
+    run = workdir / "run"
+    save_policy(run / "base", policy, stats, resolved(cfg))
+    sm = policy.shape_meta
+    torch.manual_seed(1)
+    head = A2C2Head(sm.state_dim, sm.action_dim, policy.chunk_size, tuple(cfg.a2c2.hidden))
+    torch.nn.init.normal_(head.out.weight, 0.0, 0.01)
+    save_head(head_dir(run, "base"), head, stats, "base", weights_fingerprint(policy.state_dict()), {})
+    served = load_served(str(run), "naive")
+    srv = PolicyServer(served, "127.0.0.1", 0, log=lambda m: None)
+    rc = {k: d for k, (_, d) in ROBOT_KEYS.items()}
+    rc.update(server=srv.address, task=str(cfg.task.name), obs=str(cfg.task.obs), episodes=1,
+              episode_len=int(ticks))
+    out = {}
+    try:
+        for name, extra in (("naive", {}), ("a2c2", {"method": "a2c2", "ckpt": str(run)})):
+            res = run_robot({**rc, **extra, "out": str(workdir / f"robot_{name}.json")}, log=print)
+            ep = res["episodes"][0]
+            out[name] = {"ticks": int(ticks), "overruns": ep["overruns"],
+                         "starved": ep["starved"], "latency_ms_p50": ep["latency_ms_p50"],
+                         "compute_ms_p50": ep["compute_ms_p50"]}
+            if "head_ms" in ep:
+                ms = np.asarray(ep["head_ms"])
+                out[name].update(head_ticks=len(ms), head_ms_p50=float(np.median(ms)),
+                                 head_ms_p95=float(np.quantile(ms, 0.95)), head_ms_max=float(ms.max()),
+                                 head_fallbacks=ep["head_fallbacks"])
+    finally:
+        srv.stop(None)
+    env = AlohaEnv(str(cfg.task.name), str(cfg.task.obs))
+    try:
+        robot = SimRobot(env, 0)
+        reads = []
+        for _ in range(200):
+            t0 = time.perf_counter()
+            robot.get_observation()
+            reads.append(time.perf_counter() - t0)
+    finally:
+        env.close()
+    return {"episodes": out, "obs_read_ms_p50": 1e3 * float(np.median(reads)),
+            "tick_ms": 1e3 * float(served.control_period_s),
+            "loadavg_before": [round(v, 2) for v in load_before],
+            "loadavg_after": [round(v, 2) for v in os.getloadavg()], "cpus": os.cpu_count()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--recipe", default="flow_transfer_cube_dyn")
@@ -135,9 +201,31 @@ def main(argv=None) -> int:
     ap.add_argument("--h", type=int, default=4)
     ap.add_argument("--d", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--only", choices=("all", "robot"), default="all",
+                    help="robot: only the head's per-tick cost in `remac-ft robot` (about half a minute)")
+    ap.add_argument("--robot-ticks", type=int, default=400, help="ticks of the robot-side episode (0: skip it)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = recipe_config(args.recipe)
+    robot = None
+    if args.robot_ticks > 0:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="peer_costs_") as tmp:
+            robot = robot_side(cfg, args.robot_ticks, Path(tmp))
+        a = robot["episodes"]["a2c2"]
+        print(f"remac-ft robot, head per tick (client's record, {a['head_ticks']} ticks): p50 {a['head_ms_p50']:.3f} "
+              f"ms p95 {a['head_ms_p95']:.3f} max {a['head_ms_max']:.3f}; observation read "
+              f"{robot['obs_read_ms_p50']:.3f} ms; "
+              f"overruns {robot['episodes']['naive']['overruns']} without the head, {a['overruns']} with; "
+              f"load average {robot['loadavg_before']} -> {robot['loadavg_after']} on {robot['cpus']} CPUs")
+    if args.only == "robot":
+        res = {"command": " ".join(["python", "benchmarks/peer_costs.py", *(argv or sys.argv[1:])]),
+               "recipe": args.recipe, "threads": 1, "batch": 1, "robot": robot}
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(res, indent=1))
+        return 0
     lat = latency(cfg, args.rounds, args.h, args.d)
     tr = training(cfg, args.rounds)
     base = lat["naive"]["per_chunk_ms"]
@@ -150,7 +238,7 @@ def main(argv=None) -> int:
                      "train_step_ms": t.get("train_step_ms") if m in ("a2c2", "vlash", "remac") else None})
     res = {"command": " ".join(["python", "benchmarks/peer_costs.py", *(argv or sys.argv[1:])]),
            "recipe": args.recipe, "h": args.h, "d": args.d, "threads": 1, "batch": 1,
-           "rows": rows, "training": tr}
+           "rows": rows, "training": tr, "robot": robot}
     print(f"{'method':12s} {'chunk ms':>9s} {'x base':>7s} {'tick ms':>8s} {'added':>8s} {'train step ms':>14s}")
     for r in rows:
         ts = "-" if r["train_step_ms"] is None else f"{r['train_step_ms']:.1f}"
