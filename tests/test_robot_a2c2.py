@@ -204,7 +204,7 @@ def test_robot_cli_runs_a_trained_head_against_the_served_run(tc_demos, tmp_path
     for s, a, j, out in calls:  # each output is the head's correction at that tick's observation and index
         np.testing.assert_allclose(out, head.runner.correct({"state": s}, a, j), rtol=1e-5, atol=1e-6)
         assert not np.allclose(out, a)
-    assert [int(c[2][0]) for c in calls[:4]] == [0, 1, 2, 3]
+    assert int(calls[0][2][0]) == 0  # the first chunk's first entry (the index rule itself: the clock tests)
     # another policy behind the server (same shapes, other weights): refused before any query
     other_run = _tiny_flow_run(tmp_path / "other")
     other = PolicyServer(load_served(str(other_run), "naive"), "127.0.0.1", 0, log=lambda m: None)
