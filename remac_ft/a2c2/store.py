@@ -24,6 +24,8 @@ from remac_ft.checkpoint import CONFIG_FILE, FORMAT, MODEL_FILE, RECIPE_FILE, ST
 A2C2_DIR = "a2c2"
 #: the policies a head can be trained on (the run's roles)
 ROLES = ("base", "remac", "ttrtc")
+#: a2c2.on -> the eval method that uses the head
+METHOD_OF = {"base": "a2c2", "remac": "remac+a2c2", "ttrtc": "ttrtc+a2c2"}
 
 
 def head_dir(run_dir: str | Path, on: str) -> Path:

@@ -24,15 +24,11 @@ from omegaconf import OmegaConf
 
 from remac_ft.a2c2.data import A2C2Dataset
 from remac_ft.a2c2.head import A2C2Head
-from remac_ft.a2c2.store import head_dir, save_head
+from remac_ft.a2c2.store import METHOD_OF, head_dir, save_head
 from remac_ft.checkpoint import CONFIG_FILE, CheckpointError, weights_fingerprint
 from remac_ft.data.dataset import batch_obs, extend_splits
 from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
 from remac_ft.training.optim import build_optimizer
-
-#: a2c2.on -> the eval method that uses the head
-METHOD_OF = {"base": "a2c2", "remac": "remac+a2c2", "ttrtc": "ttrtc+a2c2"}
-
 
 def draw_index(is_pad: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
     """A uniformly drawn non-padded chunk position per example (B,)."""

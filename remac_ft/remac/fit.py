@@ -14,6 +14,7 @@ from remac_ft.checkpoint import CONFIG_FILE
 from remac_ft.remac.export import finetune_dir, save_remac
 from remac_ft.remac.lora import trainable_fraction
 from remac_ft.remac.module import RemacModule
+from remac_ft.remac.plan import finetune_plan, is_trained
 from remac_ft.training.common import Stopwatch, finetune_start, make_trainer, resolved, resume_path
 from remac_ft.training.ema import EMA
 from remac_ft.training.pretrain import make_datamodule, run_pretrain
@@ -79,6 +80,33 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
     return out
 
 
+def train_finetune(cfg, base_dir: Path | None = None, skip_done: bool = False) -> list[Path]:
+    """Train what ``remac.method`` / ``remac.a2c2`` ask for on the base at ``base_dir``
+    (``remac_ft.remac.plan``); returns the directories written. ``skip_done``: a step whose
+    output is complete is not trained again (the study engine: a head after its finetune)."""
+    base = base_dir or base_dir_of(cfg)
+    outs = []
+    for step in finetune_plan(cfg):
+        out = Path(cfg.run_dir) / step.out
+        if skip_done and is_trained(out):
+            print(f"[remac-ft] {out} is complete: not trained again")
+        elif step.trainer == "a2c2":  # the correction head on the chunks of the policy `on`
+            from remac_ft.a2c2.train import run_a2c2
+
+            hc = cfg.copy()
+            OmegaConf.set_struct(hc, False)
+            hc.a2c2.on = step.on
+            run_a2c2(hc)
+        elif step.trainer == "vlash":  # VLASH's offset finetune (remac_ft.vlash)
+            from remac_ft.vlash.train import run_vlash
+
+            run_vlash(cfg, base)
+        else:
+            run_finetune(cfg, base)
+        outs.append(out)
+    return outs
+
+
 def run_fit(cfg) -> dict:
     """The whole pipeline of a recipe, skipping the stages whose outputs exist."""
     run_dir = Path(cfg.run_dir)
@@ -90,25 +118,9 @@ def run_fit(cfg) -> dict:
         from remac_ft.auto.run import run_auto
 
         return {"run_dir": str(run_dir), "select": run_auto(cfg)}
-    if str(cfg.remac.method) == "a2c2":  # the correction head: no finetune of the policy
-        from remac_ft.a2c2.train import METHOD_OF, run_a2c2
-
-        remac_dir, eval_method = run_a2c2(cfg), METHOD_OF[str(cfg.a2c2.on)]
-    elif str(cfg.remac.method) == "vlash":  # VLASH's offset finetune (remac_ft.vlash)
-        from remac_ft.vlash.train import run_vlash
-
-        remac_dir, eval_method = run_vlash(cfg, base), "vlash"
-    else:
-        remac_dir, eval_method = run_finetune(cfg, base), str(cfg.remac.method)
-    eval_methods = ["naive", eval_method]
-    if bool(cfg.remac.get("a2c2", False)) and str(cfg.remac.method) in ("remac", "ttrtc"):
-        from remac_ft.a2c2.train import METHOD_OF, run_a2c2
-
-        hc = cfg.copy()
-        OmegaConf.set_struct(hc, False)
-        hc.a2c2.on = str(cfg.remac.method)  # the finetune's own role in the run
-        run_a2c2(hc)
-        eval_methods.append(METHOD_OF[hc.a2c2.on])
+    outs = train_finetune(cfg, base)
+    eval_methods = ["naive"] + [s.method for s in finetune_plan(cfg)]
+    remac_dir = outs[0]
     result = {"run_dir": str(run_dir), "base": str(base), "remac": str(remac_dir)}
     if rank_zero_only.rank != 0:  # DDP: the other ranks re-run this script; only rank 0 evaluates
         return result

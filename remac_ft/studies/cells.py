@@ -10,9 +10,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from functools import lru_cache
+
 from remac_ft.checkpoint import CONFIG_FILE
-from remac_ft.remac.export import finetune_dir
-from remac_ft.studies.graph import Job, base_run, eval_dir, finetune_method, finetune_run, horizons, row_run
+from remac_ft.remac.plan import finetune_outputs, is_trained
+from remac_ft.studies.graph import Job, base_run, command_args, eval_dir, horizons, row_run
 from remac_ft.studies.spec import Eval, Row, Spec, Stage
 
 _CACHE: dict[Path, tuple[float, dict]] = {}
@@ -111,21 +113,31 @@ def recorded_eval(spec: Spec, root: Path, stage: Stage, ev: Eval) -> list[dict]:
             and r.get("eval_seed") == stage.eval_seed and r.get("episodes") == stage.episodes]
 
 
+@lru_cache(maxsize=4096)
+def _fit_config(args: tuple[str, ...]):
+    from remac_ft.config.loader import load_config
+
+    return load_config(list(args), command="fit")
+
+
+def finetune_done(payload: dict) -> bool:
+    """A finetune job with every output its method writes (``remac_ft.remac.plan``): RUN/remac,
+    RUN/ttrtc, RUN/vlash, RUN/a2c2/<on>, and with remac.a2c2=true the head after the finetune."""
+    return all(is_trained(p) for p in finetune_outputs(_fit_config(tuple(payload["args"])), payload["run"]))
+
+
 def is_done(spec: Spec, root: Path, job: Job) -> bool:
-    """A base or finetune whose checkpoint is written; an evaluation with every cell measured."""
+    """A base or finetune whose checkpoints are written; an evaluation with every cell measured."""
+    if job.kind == "finetune":
+        return finetune_done(command_args(spec, root, job))
     if job.stage and spec.stages[job.stage].results == "study":
         from remac_ft.studies import grid
 
         return grid.is_done(spec, root, job)
     if job.kind == "base":
         return (base_run(spec, root, job.base) / "base" / CONFIG_FILE).exists()
-    if job.kind == "finetune" and not job.stage:  # a base's own REMAC finetune
-        return (base_run(spec, root, job.base) / finetune_dir("remac") / CONFIG_FILE).exists()
     if job.ev is not None:
         st = spec.stages[job.stage]
         return (eval_dir(spec, root, job.stage, job.ev) / "results.json").exists() or bool(
             recorded_eval(spec, root, st, job.ev))
-    if job.kind == "finetune":
-        run = finetune_run(spec, root, spec.stages[job.stage].setup, job.finetune, job.seed)
-        return (run / finetune_dir(finetune_method(spec, job.finetune)) / CONFIG_FILE).exists()
     return not todo_horizons(spec, root, job)

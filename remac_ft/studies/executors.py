@@ -39,12 +39,12 @@ def run_payload(payload: dict) -> dict:
         run_pretrain(load_config(args, command="pretrain"))
     elif kind == "link":  # a run whose base is another run's
         _link_base(Path(payload["run"]), Path(payload["base"]))
-    elif kind == "finetune":
-        from remac_ft.remac.fit import run_finetune
+    elif kind == "finetune":  # what remac.method / remac.a2c2 ask for (remac_ft.remac.plan)
+        from remac_ft.remac.fit import train_finetune
 
         run, base = Path(payload["run"]), Path(payload["base"])
         _link_base(run, base)
-        run_finetune(load_config(args, command="fit"), base)
+        train_finetune(load_config(args, command="fit"), base, skip_done=True)
     elif kind == "eval":
         from remac_ft.execution.evaluate import run_eval
 

@@ -32,10 +32,6 @@ class Job:
     overrides: tuple[str, ...] = ()  # a grid stage's evaluation: its rows' eval overrides
 
 
-def finetune_method(spec: Spec, finetune: str) -> str:
-    return "ttrtc" if "remac.method=ttrtc" in spec.finetunes[finetune] else "remac"
-
-
 def base_run(spec: Spec, root: Path, base: str) -> Path:
     return Path(root) / spec.bases[base].run_dir
 

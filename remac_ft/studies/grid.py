@@ -112,9 +112,7 @@ def is_done(spec: Spec, root: Path, job) -> bool:
     st = spec.stages[job.stage]
     if job.kind == "base":
         return (base_run(spec, root, st) / "base" / CONFIG_FILE).exists()
-    if job.kind == "finetune":
-        return (variant_run(spec, root, st, job.finetune, job.seed) / "remac" / CONFIG_FILE).exists()
-    return not missing(spec, root, job)[0]
+    return not missing(spec, root, job)[0]  # (a finetune: cells.finetune_done)
 
 
 def command_args(spec: Spec, root: Path, job) -> dict:
