@@ -48,9 +48,9 @@ import optax  # noqa: E402
 from safetensors.numpy import load_file, save_file  # noqa: E402
 
 from remac_ft.kinetix.env import KinetixLevel, get_level  # noqa: E402
+from remac_ft.kinetix.files import CONFIG_FILE, METRICS_FILE, POLICY_DIR, STATE_FILE  # noqa: E402, F401
 
 LOG_STD_MIN, LOG_STD_MAX, MEAN_MAX = -10.0, 2.0, 5.0
-STATE_FILE, CONFIG_FILE, METRICS_FILE, POLICY_DIR = "train_state.safetensors", "config.json", "metrics.jsonl", "policies"
 
 
 class ExpertError(ValueError):

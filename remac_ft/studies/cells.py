@@ -114,7 +114,8 @@ def recorded_eval(spec: Spec, root: Path, stage: Stage, ev: Eval) -> list[dict]:
 
 
 @lru_cache(maxsize=4096)
-def _fit_config(args: tuple[str, ...]):
+def job_config(args: tuple[str, ...]):
+    """A training job's config (cached: what is done is asked every round)."""
     from remac_ft.config.loader import load_config
 
     return load_config(list(args), command="fit")
@@ -123,11 +124,22 @@ def _fit_config(args: tuple[str, ...]):
 def finetune_done(payload: dict) -> bool:
     """A finetune job with every output its method writes (``remac_ft.remac.plan``): RUN/remac,
     RUN/ttrtc, RUN/vlash, RUN/a2c2/<on>, and with remac.a2c2=true the head after the finetune."""
-    return all(is_trained(p) for p in finetune_outputs(_fit_config(tuple(payload["args"])), payload["run"]))
+    return all(is_trained(p) for p in finetune_outputs(job_config(tuple(payload["args"])), payload["run"]))
+
+
+def kinetix_done(payload: dict) -> bool:
+    """An expert at its final checkpoint (kinetix.expert_steps); demonstrations all recorded."""
+    from remac_ft.kinetix import pipeline
+
+    cfg = job_config(tuple(payload["args"]))
+    return pipeline.expert_done(cfg, payload["seed"]) if payload["kind"] == "expert" else pipeline.demos_done(cfg)
 
 
 def is_done(spec: Spec, root: Path, job: Job) -> bool:
-    """A base or finetune whose checkpoints are written; an evaluation with every cell measured."""
+    """Experts, demonstrations, bases and finetunes whose files are written; an evaluation with
+    every cell measured."""
+    if job.kinetix:
+        return kinetix_done(command_args(spec, root, job))
     if job.kind == "finetune":
         return finetune_done(command_args(spec, root, job))
     if job.stage and spec.stages[job.stage].results == "study":

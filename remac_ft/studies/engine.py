@@ -65,8 +65,16 @@ def _cpus(job: Job) -> int:
 def run(spec: Spec, root: Path, executor, stages: list[str] | None = None, rows: set[str] | None = None,
         seeds: set[int] | None = None, poll_s: float = POLL_S, gpus: float = 0, log=print) -> Outcome:
     """Run the missing jobs of ``stages`` (default all), only of these rows / training seeds if given."""
-    jobs = [j for j in all_jobs(spec, stages)
-            if (seeds is None or j.seed in seeds) and (rows is None or j.row is None or j.row.method in rows)]
+    every = {j.key: j for j in all_jobs(spec, stages)}
+    keep = {j.key for j in every.values() if j.kind == "eval" and (seeds is None or j.seed in seeds)
+            and (rows is None or j.row is None or j.row.method in rows)}
+    stack = list(keep)
+    while stack:  # and every job they need (an expert's seed is not a training seed)
+        for d in every[stack.pop()].deps:
+            if d not in keep:
+                keep.add(d)
+                stack.append(d)
+    jobs = [j for j in every.values() if j.key in keep]
     claims = claims_for(spec, root)
     out = Outcome()
     running: set[str] = set()
@@ -94,6 +102,8 @@ def run(spec: Spec, root: Path, executor, stages: list[str] | None = None, rows:
                     continue
                 payload = command_args(spec, root, j, todo_horizons(spec, root, j) if j.kind == "eval" else None)
                 what = {"base": "remac-ft pretrain", "finetune": "remac-ft fit", "eval": "remac-ft eval",
+                        "expert": f"remac-ft kinetix train-expert seed={payload.get('seed')} with",
+                        "demos": "remac-ft kinetix demos with",
                         "link": f"ln -s {payload.get('base')} {payload.get('run')}/base"}[payload["kind"]]
                 log(f"[{j.kind}] {j.key}: {what} " + " ".join(payload["args"]))
                 executor.submit(payload, cpus=_cpus(j), gpus=gpus if j.kind != "eval" else 0)

@@ -37,6 +37,15 @@ def run_payload(payload: dict) -> dict:
         from remac_ft.training.pretrain import run_pretrain
 
         run_pretrain(load_config(args, command="pretrain"))
+    elif kind in ("expert", "demos"):  # a Kinetix pipeline's step (remac_ft.kinetix.pipeline)
+        from remac_ft.kinetix import pipeline
+        from remac_ft.training.common import data_dir
+
+        cfg = load_config(args, command="fit")
+        if kind == "expert":
+            pipeline.train_expert(cfg, int(payload["seed"]))
+        else:
+            pipeline.ensure_demos(cfg, data_dir(cfg))
     elif kind == "link":  # a run whose base is another run's
         _link_base(Path(payload["run"]), Path(payload["base"]))
     elif kind == "finetune":  # what remac.method / remac.a2c2 ask for (remac_ft.remac.plan)

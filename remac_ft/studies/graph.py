@@ -1,9 +1,11 @@
-"""A stage of a spec expanded into jobs (base -> finetune -> evaluation), where each writes,
-and the arguments each one's command takes (``remac-ft pretrain``, ``fit``, ``eval``).
+"""A stage of a spec expanded into jobs (Kinetix experts -> demonstrations -> base -> finetune
+-> evaluation), where each writes, and the arguments each one's command takes
+(``remac-ft kinetix train-expert``, ``kinetix demos``, ``pretrain``, ``fit``, ``eval``).
 
-A job is named by a key unique in the spec (also its claim file's name): ``base_<BASE>``,
-``<setup runs>_<finetune>_s<seed>``, ``<stage>_<row>_s<seed>_d<d>``. Bases and finetunes are
-shared by every stage that needs them; an evaluation belongs to its stage.
+A job is named by a key unique in the spec (also its claim file's name): ``expert_<KINETIX>_s<S>``,
+``demos_<KINETIX>``, ``base_<BASE>``, ``<setup runs>_<finetune>_s<seed>``,
+``<stage>_<row>_s<seed>_d<d>``. Experts, demonstrations, bases and finetunes are shared by
+every stage that needs them; an evaluation belongs to its stage.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ DELAY_ORDER = (4, 0, 2, 3, 1)
 
 @dataclass(frozen=True)
 class Job:
-    kind: str  # "base" | "finetune" | "eval"
+    kind: str  # "expert" | "demos" | "base" | "finetune" | "eval"
     key: str
     deps: tuple[str, ...] = ()
     stage: str = ""
@@ -30,6 +32,7 @@ class Job:
     d: int = 0
     ev: Eval | None = None  # an evaluation of a `cells` stage
     overrides: tuple[str, ...] = ()  # a grid stage's evaluation: its rows' eval overrides
+    kinetix: str = ""  # an expert or demos job: a key of spec.kinetix (seed: the expert's)
 
 
 def base_run(spec: Spec, root: Path, base: str) -> Path:
@@ -70,12 +73,32 @@ def eval_dir(spec: Spec, root: Path, stage_name: str, ev: Eval) -> Path:
     return base_run(spec, root, ev.run) / "eval_ds" / f"{stage_name}_{ev.name()}"
 
 
-def _base_jobs(spec: Spec, base: str, out: dict[str, "Job"]) -> str:
-    """The job that makes ``base`` (after the base it links, if any); returns its key."""
+def _kinetix_jobs(spec: Spec, name: str, out: dict[str, "Job"]) -> str:
+    """A Kinetix pipeline's jobs (an expert a seed, then the demonstrations); returns the last's key."""
+    experts = []
+    for s in spec.kinetix[name].expert_seeds:
+        experts.append(f"expert_{name}_s{s}")
+        out.setdefault(experts[-1], Job("expert", experts[-1], seed=s, kinetix=name))
+    key = f"demos_{name}"
+    out.setdefault(key, Job("demos", key, tuple(experts), kinetix=name))
+    return key
+
+
+def _base_job(spec: Spec, base: str, out: dict[str, "Job"]) -> str:
+    """The job that pretrains ``base`` (after the base it links or the demonstrations it needs)."""
     b = spec.bases[base]
-    deps = (_base_jobs(spec, b.base_from, out),) if b.base_from else ()
+    deps = (_base_job(spec, b.base_from, out),) if b.base_from else ()
+    if b.kinetix:
+        deps += (_kinetix_jobs(spec, b.kinetix, out),)
     key = _base_key(base)
     out.setdefault(key, Job("base", key, deps, base=base, seed=b.seed))
+    return key
+
+
+def _base_jobs(spec: Spec, base: str, out: dict[str, "Job"]) -> str:
+    """The jobs that make ``base`` (and its own finetune, if any); returns the last one's key."""
+    b = spec.bases[base]
+    key = _base_job(spec, base, out)
     if b.finetune:
         fk = f"remac_{base}"
         out.setdefault(fk, Job("finetune", fk, (key,), base=base, seed=b.seed))
@@ -112,9 +135,7 @@ def stage_jobs(spec: Spec, stage_name: str) -> list[Job]:
             for row in st.rows:
                 if d not in row.delays or not horizons(spec, st, d, row, seed):
                     continue
-                bk = _base_key(base)
-                out.setdefault(bk, Job("base", bk, base=base, seed=spec.bases[base].seed))
-                dep = bk
+                bk = dep = _base_job(spec, base, out)
                 if row.finetune:
                     fk = _finetune_key(spec, st.setup, row.finetune, seed)
                     out.setdefault(fk, Job("finetune", fk, (bk,), stage=stage_name, seed=seed, base=base,
@@ -136,9 +157,19 @@ def all_jobs(spec: Spec, stages: list[str] | None = None) -> list[Job]:
 
 # ----------------------------------------------------------------------------- the commands of jobs
 
+def base_data(spec: Spec, root: Path, base: str) -> list[str]:
+    """A base's data keys from the Kinetix pipeline it names (none otherwise)."""
+    b = spec.bases[base]
+    return spec.kinetix[b.kinetix].args(root) if b.kinetix else []
+
+
 def command_args(spec: Spec, root: Path, job: Job, todo: list[int] | None = None) -> dict:
     """What a worker runs: plain data (no spec), so any process or Ray node can run it."""
     root = Path(root).resolve()
+    if job.kinetix:  # an expert (its seed) or the demonstrations: the pipeline's keys on its recipe
+        kx = spec.kinetix[job.kinetix]
+        return {"kind": job.kind, "key": job.key, "seed": job.seed,
+                "args": [f"recipe={kx.recipe}", *kx.overrides, *kx.args(root)]}
     if job.stage and spec.stages[job.stage].results == "study":
         from remac_ft.studies import grid
 
@@ -149,13 +180,13 @@ def command_args(spec: Spec, root: Path, job: Job, todo: list[int] | None = None
                 "base": str(base_run(spec, root, b.base_from) / "base"), "args": []}
     if job.kind == "base":
         return {"kind": "base", "key": job.key,
-                "args": [f"recipe={b.recipe}", *b.overrides, f"seed={b.seed}", f"run_dir={root / b.run_dir}",
-                         "resume=true"]}
+                "args": [f"recipe={b.recipe}", *b.overrides, *base_data(spec, root, b.name), f"seed={b.seed}",
+                         f"run_dir={root / b.run_dir}", "resume=true"]}
     if job.kind == "finetune" and not job.stage:  # a base's own REMAC finetune, RUN/remac
         run = root / b.run_dir
         return {"kind": "finetune", "key": job.key, "run": str(run), "base": str(run / "base"),
-                "args": [f"recipe={b.recipe}", *b.overrides, f"seed={b.seed}", f"run_dir={run}", "resume=true",
-                         *b.finetune]}
+                "args": [f"recipe={b.recipe}", *b.overrides, *base_data(spec, root, b.name), f"seed={b.seed}",
+                         f"run_dir={run}", "resume=true", *b.finetune]}
     st = spec.stages[job.stage]
     if job.ev is not None:
         ev = job.ev
@@ -168,8 +199,8 @@ def command_args(spec: Spec, root: Path, job: Job, todo: list[int] | None = None
     if job.kind == "finetune":
         run = finetune_run(spec, root, st.setup, job.finetune, job.seed)
         return {"kind": "finetune", "key": job.key, "run": str(run), "base": str(base_run(spec, root, job.base) / "base"),
-                "args": [f"recipe={setup.recipe}", *setup.overrides, f"seed={job.seed}", f"run_dir={run}",
-                         "resume=true", *spec.finetunes[job.finetune]]}
+                "args": [f"recipe={setup.recipe}", *setup.overrides, *base_data(spec, root, job.base),
+                         f"seed={job.seed}", f"run_dir={run}", "resume=true", *spec.finetunes[job.finetune]]}
     row = job.row
     run = row_run(spec, root, st, row, job.seed)
     hs = todo if todo is not None else horizons(spec, st, job.d, row, job.seed)

@@ -8,8 +8,11 @@ Layout (every section but ``stages`` optional)::
     runs: runs/mc                 # where finetunes, evaluations and claims go (under the root)
     episodes: 100                 # per cell and training seed (a stage may override)
     num_envs: 15
+    kinetix:                      # a Kinetix level's data: PPO experts (a job a seed), then demonstrations
+      NAME: {recipe: R, expert_seeds: [0, 1], expert_steps: N, experts_dir: runs/..., data_dir: data/...,
+             episodes: N, overrides: [kinetix.num_envs=64, ...]}
     bases:                        # pretrained runs: recipe + overrides + training seed
-      NAME: {recipe: R, overrides: [k=v, ...], seed: 0, run_dir: runs/...}
+      NAME: {recipe: R, overrides: [k=v, ...], seed: 0, run_dir: runs/..., kinetix: NAME}
     setups:                       # one policy on one task variant
       NAME: {policy: flow, recipe: R, overrides: [...], bases: {SEED: BASE}, runs: SUBDIR,
              noise: 0.02, task: T, variant: V, chunk: 8}
@@ -50,6 +53,30 @@ class SpecError(ConfigError):
 
 
 @dataclass(frozen=True)
+class Kinetix:
+    """A Kinetix level's data pipeline: one PPO expert job per seed, then one demonstrations job
+    (``remac_ft.kinetix.pipeline``); a base naming it pretrains on these demonstrations."""
+    name: str
+    recipe: str  # the level and its kinetix.* PPO settings
+    experts_dir: str  # seed_<S>/ per expert
+    data_dir: str
+    episodes: int
+    expert_seeds: tuple[int, ...]
+    expert_steps: int
+    overrides: tuple[str, ...] = ()  # more kinetix.* / data.* keys (kinetix.num_envs=64, data.seed=0)
+
+    def args(self, root: Path) -> list[str]:
+        """The keys a base on these demonstrations shares with the jobs that make them."""
+        return [f"kinetix.experts_dir={Path(root) / self.experts_dir}", f"data.dir={Path(root) / self.data_dir}",
+                f"data.episodes={self.episodes}", f"kinetix.expert_seeds=[{','.join(map(str, self.expert_seeds))}]",
+                f"kinetix.expert_steps={self.expert_steps}"]
+
+
+#: the keys a base on a kinetix pipeline takes from it (its own overrides may not set them)
+KINETIX_KEYS = ("kinetix.experts_dir", "data.dir", "data.episodes", "kinetix.expert_seeds", "kinetix.expert_steps")
+
+
+@dataclass(frozen=True)
 class Base:
     name: str
     recipe: str
@@ -58,6 +85,7 @@ class Base:
     overrides: tuple[str, ...] = ()
     base_from: str = ""  # RUN/base is a link to this other base's (no pretraining of its own)
     finetune: tuple[str, ...] = ()  # a REMAC finetune into RUN/remac (these overrides) after RUN/base
+    kinetix: str = ""  # a key of kinetix: pretrained on its demonstrations, after its experts
 
 
 @dataclass(frozen=True)
@@ -194,6 +222,7 @@ class Spec:
     comparison_file: str = "method_comparison.json"
     targets: Targets | None = None
     base_variants: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    kinetix: dict[str, Kinetix] = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------- validation helpers
@@ -255,9 +284,9 @@ def _dataclass(cls, d: dict, where: str, skip: tuple[str, ...] = (), **extra):
 # ----------------------------------------------------------------------------- loading
 
 TOP = ["note", "runs", "episodes", "num_envs", "results_dir", "comparison_file", "bases", "setups", "finetunes",
-       "row_sets", "stages", "reports", "base_variants", "uses"]
+       "row_sets", "stages", "reports", "base_variants", "uses", "kinetix"]
 #: the sections a spec may take from the specs it `uses` (its own entries win)
-SHARED = ("bases", "setups", "finetunes", "row_sets", "base_variants")
+SHARED = ("bases", "setups", "finetunes", "row_sets", "base_variants", "kinetix")
 GRID_KEYS = ["recipe", "horizon", "delays", "rows", "episodes", "eval_overrides", "note", "num_envs", "base",
              "comparison", "variant", "command"]
 
@@ -390,9 +419,20 @@ def parse(raw, name: str, path: Path) -> Spec:
         _name(results, ["comparison", "own"], "results kind", f"{ws}.results")
         stages[k] = Stage(**common, setup=setup.name, rows=_rows(v["rows"], row_sets, finetunes, f"{ws}.rows"),
                           seeds=seeds, cells=_cells(v.get("cells", "all"), f"{ws}.cells"), results=results)
+    kinetix = {k: _dataclass(Kinetix, v, f"{w}: kinetix.{k}", name=k)
+               for k, v in _keys(raw.get("kinetix") or {}, list(raw.get("kinetix") or {}), f"{w}: kinetix").items()}
+    for k, kx in kinetix.items():
+        if not kx.expert_seeds:
+            raise SpecError(f"{w}: kinetix.{k}.expert_seeds: list at least one expert seed, e.g. [0, 1]")
     for b in bases.values():
         if b.base_from:
             _name(b.base_from, bases, "base", f"{w}: bases.{b.name}.base_from")
+        if b.kinetix:
+            _name(b.kinetix, kinetix, "kinetix pipeline", f"{w}: bases.{b.name}.kinetix")
+            clash = [o for o in b.overrides if o.split("=", 1)[0] in KINETIX_KEYS]
+            if clash:
+                raise SpecError(f"{w}: bases.{b.name}.overrides: {', '.join(clash)} is set by kinetix.{b.kinetix}; "
+                                f"drop it from the base (or change the pipeline)")
     reports = _keys(raw.get("reports") or {}, ["targets"], f"{w}: reports")
     return Spec(name=name, path=path, stages=stages, bases=bases, setups=setups, finetunes=finetunes,
                 note=_typed(raw.get("note", ""), str, f"{w}: note"),
@@ -402,7 +442,7 @@ def parse(raw, name: str, path: Path) -> Spec:
                 comparison_file=_typed(raw.get("comparison_file", "method_comparison.json"), str,
                                        f"{w}: comparison_file"),
                 targets=_targets(reports["targets"], f"{w}: reports.targets") if "targets" in reports else None,
-                base_variants=base_variants)
+                base_variants=base_variants, kinetix=kinetix)
 
 
 class _Loader(yaml.SafeLoader):
