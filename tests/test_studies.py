@@ -22,22 +22,11 @@ from remac_ft.studies import engine, spec as S
 from remac_ft.studies.cli import main as study_main
 from remac_ft.studies.executors import LocalExecutor
 from remac_ft.studies.report import report
+from study_helpers import TINY_HEAD, InProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 
-TINY = """\
-note: a tiny study (smoke sizes)
-runs: runs/study
-episodes: 1
-num_envs: 1
-results_dir: results
-comparison_file: tiny.json
-bases:
-  b0: {{recipe: flow_transfer_cube, seed: 0, run_dir: runs/b0,
-        overrides: [smoke=true, "data.dir={data}", logger=none, pretrain.max_steps=3, pretrain.val_every=3]}}
-setups:
-  flow: {{policy: flow, recipe: flow_transfer_cube, bases: {{0: b0}}, runs: flow, variant: tiny, chunk: 16,
-          overrides: [smoke=true, "data.dir={data}", logger=none, remac.train.max_steps=3, remac.train.val_every=3]}}
+TINY = "note: a tiny study (smoke sizes)\n" + TINY_HEAD.replace("EXTRA", "") + """\
 finetunes:
   lora: [remac.prefix_mask=false, remac.curriculum=false, remac.delta_loss=false]
 stages:
@@ -156,31 +145,6 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
 # ----------------------------------------------------------------------------- a tiny study, end to end
 
 
-class _InProcess:
-    """Runs each job in the test's process (the engine's payloads, really run)."""
-    slots = 1
-
-    def __init__(self):
-        self.done = []
-
-    def submit(self, payload, cpus=1, gpus=0):
-        from remac_ft.studies.executors import run_payload
-
-        try:
-            self.done.append((payload["key"], run_payload(payload), None))
-        except Exception as e:  # noqa: BLE001 - the engine reports it
-            self.done.append((payload["key"], None, e))
-
-    def wait(self, timeout):
-        out, self.done = self.done, []
-        return out
-
-    def close(self):
-        pass
-
-
-
-
 @pytest.fixture(scope="module")
 def interrupted(tc_demos, tmp_path_factory):
     """The tiny study started by two engines at once on one root, both killed (SIGKILL, the
@@ -196,7 +160,7 @@ def interrupted(tc_demos, tmp_path_factory):
         p.communicate()
     before = _logged(root)
     claims = sorted(p.stem for p in (root / "runs" / "study" / "claims").glob("*.claim"))  # the killed jobs'
-    out = engine.run(spec, root, _InProcess(), log=lambda *_: None, poll_s=0.5)  # the restart, in this process
+    out = engine.run(spec, root, InProcess(), log=lambda *_: None, poll_s=0.5)  # the restart, in this process
     return root, spec, before, claims, out
 
 
@@ -273,7 +237,7 @@ def test_a_failed_job_blocks_what_needs_it_and_the_run_ends(tmp_path):
     (tmp_path / "studies" / "tiny.yaml").write_text(
         TINY.format(data=tmp_path / "data").replace("pretrain.max_steps=3,", "pretrain.max_steps=abc,"))
     spec = S.load("tiny", tmp_path)
-    out = engine.run(spec, tmp_path, _InProcess(), log=lambda *_: None, poll_s=0.01)
+    out = engine.run(spec, tmp_path, InProcess(), log=lambda *_: None, poll_s=0.01)
     assert out.ran == [] and set(out.failed) == KEYS
     assert "pretrain.max_steps" in out.failed["base_b0"]
     assert out.failed["flow_lora_s0"] == "not run: it needs base_b0, which failed"

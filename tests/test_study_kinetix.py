@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from remac_ft.studies import cells as C, engine, graph as G, spec as S
+from study_helpers import InProcess
 
 SPEC = """\
 note: a tiny Kinetix study (smoke sizes)
@@ -71,28 +72,6 @@ def test_the_pipeline_is_jobs_and_the_base_reads_its_demonstrations(tmp_path):
     assert not any(C.is_done(spec, tmp_path, j) for j in jobs.values())
 
 
-class _InProcess:
-    slots = 1
-
-    def __init__(self):
-        self.done = []
-
-    def submit(self, payload, cpus=1, gpus=0):
-        from remac_ft.studies.executors import run_payload
-
-        try:
-            self.done.append((payload["key"], run_payload(payload), None))
-        except Exception as e:  # noqa: BLE001 - the engine reports it
-            self.done.append((payload["key"], None, e))
-
-    def wait(self, timeout):
-        out, self.done = self.done, []
-        return out
-
-    def close(self):
-        pass
-
-
 def test_a_tiny_kinetix_study_runs_resumes_and_skips_what_is_done(tmp_path):
     pytest.importorskip("kinetix", reason='needs the kinetix extra: pip install -e ".[kinetix]"')
     from remac_ft.kinetix import pipeline
@@ -108,7 +87,7 @@ def test_a_tiny_kinetix_study_runs_resumes_and_skips_what_is_done(tmp_path):
     stamp = first.stat().st_mtime_ns
     assert not C.is_done(spec, tmp_path, jobs["expert_h17_s0"])
 
-    out = engine.run(spec, tmp_path, _InProcess(), log=lambda *_: None, poll_s=0.01)
+    out = engine.run(spec, tmp_path, InProcess(), log=lambda *_: None, poll_s=0.01)
     assert out.failed == {} and out.ran == KEYS
     assert first.stat().st_mtime_ns == stamp  # continued from its checkpoint, not restarted
     assert sorted(p.name for p in (d0 / "policies").iterdir()) == ["update_000001.safetensors", "update_000002.safetensors"]
@@ -119,7 +98,7 @@ def test_a_tiny_kinetix_study_runs_resumes_and_skips_what_is_done(tmp_path):
     assert (tmp_path / "runs" / "b0" / "base" / "config.json").exists()
     assert (tmp_path / "runs" / "b0" / "eval_ds" / "main_naive_d1_h4" / "results.json").exists()
 
-    again = engine.run(spec, tmp_path, _InProcess(), log=lambda *_: None, poll_s=0.01)
+    again = engine.run(spec, tmp_path, InProcess(), log=lambda *_: None, poll_s=0.01)
     assert again.ran == [] and sorted(again.skipped) == sorted(KEYS)
 
     kept = (data / "episode_0.hdf5").stat().st_mtime_ns

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from remac_ft.studies import cells as C, engine, graph as G, spec as S
+from study_helpers import TINY_HEAD, InProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +33,7 @@ def test_peers_finetune_jobs_wait_for_what_their_method_writes(tmp_path):
         p = G.command_args(spec, tmp_path, job)
         assert p["kind"] == "finetune" and set(spec.finetunes[job.finetune]) <= set(p["args"])
         run = Path(p["run"])
-        outs = C.finetune_outputs(C._fit_config(tuple(p["args"])), run)
+        outs = C.finetune_outputs(C.job_config(tuple(p["args"])), run)
         assert [o.relative_to(run).as_posix() for o in outs] == want[job.finetune], key
         seen.add(job.finetune)
         assert not C.is_done(spec, tmp_path, job)
@@ -48,20 +49,7 @@ def test_peers_finetune_jobs_wait_for_what_their_method_writes(tmp_path):
     assert set(jobs) <= done
 
 
-TINY = """\
-note: the engine's A2C2 finetunes (smoke sizes)
-runs: runs/study
-episodes: 1
-num_envs: 1
-results_dir: results
-comparison_file: tiny.json
-bases:
-  b0: {{recipe: flow_transfer_cube, seed: 0, run_dir: runs/b0,
-        overrides: [smoke=true, "data.dir={data}", logger=none, pretrain.max_steps=3, pretrain.val_every=3]}}
-setups:
-  flow: {{policy: flow, recipe: flow_transfer_cube, bases: {{0: b0}}, runs: flow, variant: tiny, chunk: 16,
-          overrides: [smoke=true, "data.dir={data}", logger=none, remac.train.max_steps=3, remac.train.val_every=3,
-                      a2c2.train.max_steps=3, a2c2.train.val_every=3]}}
+TINY = "note: the engine's A2C2 finetunes (smoke sizes)\n" + TINY_HEAD.replace("EXTRA", ", a2c2.train.max_steps=3, a2c2.train.val_every=3") + """\
 finetunes:
   a2c2: [remac.method=a2c2]
   lora_a2c2: [remac.prefix_mask=false, remac.curriculum=false, remac.delta_loss=false, remac.a2c2=true]
@@ -77,36 +65,13 @@ stages:
 """
 
 
-class _InProcess:
-    slots = 1
-
-    def __init__(self):
-        self.done = []
-
-    def submit(self, payload, cpus=1, gpus=0):
-        from remac_ft.studies.executors import run_payload
-
-        try:
-            self.done.append((payload["key"], run_payload(payload), None))
-        except Exception as e:  # noqa: BLE001 - the engine reports it
-            self.done.append((payload["key"], None, e))
-
-    def wait(self, timeout):
-        out, self.done = self.done, []
-        return out
-
-    def close(self):
-        pass
-
-
-@pytest.mark.slow
 def test_the_engine_trains_a2c2_heads_and_a_stack(tc_demos, tmp_path):
     from remac_ft.a2c2.store import is_head_dir
 
     (tmp_path / "studies").mkdir()
     (tmp_path / "studies" / "tiny.yaml").write_text(TINY.format(data=tc_demos))
     spec = S.load("tiny", tmp_path)
-    out = engine.run(spec, tmp_path, _InProcess(), log=lambda *_: None, poll_s=0.01)
+    out = engine.run(spec, tmp_path, InProcess(), log=lambda *_: None, poll_s=0.01)
     assert out.failed == {}
     assert sorted(out.ran) == ["base_b0", "flow_a2c2_s0", "flow_lora_a2c2_s0", "main_a2c2_s0_d0",
                                "main_remac_a2c2_s0_d0"]
@@ -120,7 +85,7 @@ def test_the_engine_trains_a2c2_heads_and_a_stack(tc_demos, tmp_path):
     adapter = (ft / "lora_a2c2_s0" / "remac" / "config.json").stat().st_mtime_ns
     shutil.rmtree(ft / "lora_a2c2_s0" / "a2c2" / "remac")
     shutil.rmtree(ft / "lora_a2c2_s0" / "eval_tiny")
-    again = engine.run(spec, tmp_path, _InProcess(), log=lambda *_: None, poll_s=0.01)
+    again = engine.run(spec, tmp_path, InProcess(), log=lambda *_: None, poll_s=0.01)
     assert again.failed == {} and sorted(again.ran) == ["flow_lora_a2c2_s0", "main_remac_a2c2_s0_d0"]
     assert is_head_dir(ft / "lora_a2c2_s0" / "a2c2" / "remac")
     assert (ft / "lora_a2c2_s0" / "remac" / "config.json").stat().st_mtime_ns == adapter
