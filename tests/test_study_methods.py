@@ -10,8 +10,6 @@ import json
 import shutil
 from pathlib import Path
 
-import pytest
-
 from remac_ft.studies import cells as C, engine, graph as G, spec as S
 from study_helpers import TINY_HEAD, InProcess
 
