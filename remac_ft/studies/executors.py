@@ -37,14 +37,23 @@ def run_payload(payload: dict) -> dict:
         from remac_ft.training.pretrain import run_pretrain
 
         run_pretrain(load_config(args, command="pretrain"))
+    elif kind in ("expert", "demos"):  # a Kinetix pipeline's step (remac_ft.kinetix.pipeline)
+        from remac_ft.kinetix import pipeline
+        from remac_ft.training.common import data_dir
+
+        cfg = load_config(args, command="fit")
+        if kind == "expert":
+            pipeline.train_expert(cfg, int(payload["seed"]))
+        else:
+            pipeline.ensure_demos(cfg, data_dir(cfg))
     elif kind == "link":  # a run whose base is another run's
         _link_base(Path(payload["run"]), Path(payload["base"]))
-    elif kind == "finetune":
-        from remac_ft.remac.fit import run_finetune
+    elif kind == "finetune":  # what remac.method / remac.a2c2 ask for (remac_ft.remac.plan)
+        from remac_ft.remac.fit import train_finetune
 
         run, base = Path(payload["run"]), Path(payload["base"])
         _link_base(run, base)
-        run_finetune(load_config(args, command="fit"), base)
+        train_finetune(load_config(args, command="fit"), base, skip_done=True)
     elif kind == "eval":
         from remac_ft.execution.evaluate import run_eval
 
