@@ -96,3 +96,7 @@ stages:
       - {run: no_ema, method: remac, delay: 0, horizons: [4]}
       - {run: no_ema, method: remac, delay: 2, horizons: [4]}
       - {run: no_ema, method: remac, delay: 4, horizons: [4]}
+      # (6) sampling: the official finetune sampled from noise (rows >= d) instead of A^0 = A_p
+      - {run: official, method: remac, delay: 0, horizons: [4], overrides: [sampling.init=noise], tag: noise_init}
+      - {run: official, method: remac, delay: 2, horizons: [4], overrides: [sampling.init=noise], tag: noise_init}
+      - {run: official, method: remac, delay: 4, horizons: [4], overrides: [sampling.init=noise], tag: noise_init}

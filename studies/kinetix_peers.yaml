@@ -1,0 +1,47 @@
+# Issue 28's Kinetix part: A2C2's per-step correction head on the frozen flow base (method a2c2)
+# and on the paper REMAC finetune's chunks (remac+a2c2), beside the rows already measured on the
+# same bases (kinetix.json variants s11_one_expert_300_demos / s11_one_expert_400_demos: naive,
+# paper REMAC, official, ttrtc, rtc). benchmarks/results/kinetix_peers.json.
+#
+#   remac-ft study run kinetix_peers stage=swimmer        # the heads (16 epochs, batch 512) + cells
+#   remac-ft study run kinetix_peers stage=h17
+#   remac-ft study report kinetix_peers
+#
+# The head's settings are the paper's (the `a2c2` section's defaults: AdamW 1e-4, wd 1e-3,
+# warm-up 500, clip 5, batch 512, 16 epochs), not chosen here. h = 4, 256 rollouts, test seeds.
+note: "issue 28: A2C2 (and REMAC + A2C2) on the Kinetix bases of the eleventh session"
+runs: runs/kp
+episodes: 256
+num_envs: 64
+bases:
+  swimmer_a2c2: {recipe: flow_kinetix_mjc_swimmer, seed: 0, run_dir: runs/flow_kinetix_mjc_swimmer,
+                 overrides: [kinetix.expert_seeds=0, kinetix.expert_steps=503808, data.episodes=300],
+                 finetune: [remac.method=a2c2]}
+  swimmer_remac_a2c2: {recipe: flow_kinetix_mjc_swimmer, seed: 0, run_dir: runs/flow_kinetix_mjc_swimmer,
+                       overrides: [kinetix.expert_seeds=0, kinetix.expert_steps=503808, data.episodes=300],
+                       finetune: [remac.method=a2c2, a2c2.on=remac]}
+  h17_a2c2: {recipe: flow_kinetix_h17_unicycle, seed: 0, run_dir: runs/flow_kinetix_h17_unicycle,
+             overrides: [kinetix.expert_seeds=0, data.episodes=400], finetune: [remac.method=a2c2]}
+  h17_remac_a2c2: {recipe: flow_kinetix_h17_unicycle, seed: 0, run_dir: runs/flow_kinetix_h17_unicycle,
+                   overrides: [kinetix.expert_seeds=0, data.episodes=400], finetune: [remac.method=a2c2, a2c2.on=remac]}
+stages:
+  swimmer:
+    note: "mjc_swimmer (one expert, 300 demonstrations), h = 4, test seeds"
+    eval_seed: test
+    evals:
+      - {run: swimmer_a2c2, method: a2c2, delay: 0, horizons: [4]}
+      - {run: swimmer_a2c2, method: a2c2, delay: 2, horizons: [4]}
+      - {run: swimmer_a2c2, method: a2c2, delay: 4, horizons: [4]}
+      - {run: swimmer_remac_a2c2, method: "remac+a2c2", delay: 0, horizons: [4]}
+      - {run: swimmer_remac_a2c2, method: "remac+a2c2", delay: 2, horizons: [4]}
+      - {run: swimmer_remac_a2c2, method: "remac+a2c2", delay: 4, horizons: [4]}
+  h17:
+    note: "h17_unicycle (one expert, 400 demonstrations), h = 4, test seeds"
+    eval_seed: test
+    evals:
+      - {run: h17_a2c2, method: a2c2, delay: 0, horizons: [4]}
+      - {run: h17_a2c2, method: a2c2, delay: 2, horizons: [4]}
+      - {run: h17_a2c2, method: a2c2, delay: 4, horizons: [4]}
+      - {run: h17_remac_a2c2, method: "remac+a2c2", delay: 0, horizons: [4]}
+      - {run: h17_remac_a2c2, method: "remac+a2c2", delay: 2, horizons: [4]}
+      - {run: h17_remac_a2c2, method: "remac+a2c2", delay: 4, horizons: [4]}
