@@ -20,7 +20,11 @@ bases:
   official: {recipe: act_transfer_cube, seed: 0, run_dir: runs/act_transfer_cube_official, base_from: act, finetune: [remac.preset=official]}
   paper_prefix: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_paper_prefix, base_from: act, finetune: [remac.preset=paper, remac.prefix_conditioning=true]}
   no_anneal_prefix: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_no_anneal_prefix, base_from: act, finetune: [remac.preset=paper, remac.anneal_delays=false, remac.prefix_conditioning=true]}
-  official_prefix: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_official_prefix, base_from: act, finetune: [remac.preset=official, remac.prefix_conditioning=true]}
+  official_prefix: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_official_prefix, base_from: act, finetune: [remac.preset=official, remac.prefix_conditioning=true, remac.prefix_input=clean]}
+  # issue 28: A2C2's head on the main job's ACT base (ALOHA's 50 episodes: 16 epochs are ~560 steps,
+  # mostly warm-up, so 1500 steps, lr 3e-4, warm-up 100 as on the ALOHA variants; not chosen here)
+  act_a2c2: {recipe: act_transfer_cube, seed: 0, run_dir: runs/act_transfer_cube,
+             finetune: [remac.method=a2c2, a2c2.train.max_steps=1500, a2c2.train.optim.lr=3e-4, a2c2.train.optim.warmup_steps=100]}
 stages:
   select:
     note: "every candidate and naive at the recipe's cells and at h = 4, validation seeds, 50 episodes"
@@ -82,3 +86,13 @@ stages:
       - {run: official_prefix, method: remac, delay: 0, horizons: [4]}
       - {run: official_prefix, method: remac, delay: 2, horizons: [4]}
       - {run: official_prefix, method: remac, delay: 4, horizons: [4]}
+  a2c2_test:
+    note: "issue 28: A2C2 on the ACT base at h = 4 (naive's collapse) and h = 12, test seeds, 50 episodes"
+    eval_seed: test
+    evals:
+      - {run: act_a2c2, method: a2c2, delay: 0, horizons: [4]}
+      - {run: act_a2c2, method: a2c2, delay: 2, horizons: [4]}
+      - {run: act_a2c2, method: a2c2, delay: 4, horizons: [4]}
+      - {run: act_a2c2, method: a2c2, delay: 0, horizons: [12]}
+      - {run: act_a2c2, method: a2c2, delay: 4, horizons: [12]}
+      - {run: act_a2c2, method: a2c2, delay: 8, horizons: [12]}

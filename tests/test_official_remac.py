@@ -304,3 +304,14 @@ def test_mixer_backbone_is_the_released_network_behind_the_same_contract():
         FlowPolicy(FlowConfig(chunk_size=P, dim=16, backbone="mixer"), ShapeMeta(7, 3, cameras=("top",)))
     with pytest.raises(ValueError, match="policy.backbone must be one of"):
         FlowPolicy(FlowConfig(chunk_size=P, dim=16, backbone="mlp"), SM)
+
+
+def test_official_with_act_prefix_conditioning_needs_the_clean_prefix():
+    """The official preset withholds the clean prefix (prefix_input=noisy); ACT's prefix input
+    is fed exactly those rows, so the pair is refused at config time, not at the first step."""
+    with pytest.raises(ConfigError, match="prefix_input=clean"):
+        load_config(["recipe=act_transfer_cube", "remac.preset=official", "remac.prefix_conditioning=true"],
+                    command="fit")
+    cfg = load_config(["recipe=act_transfer_cube", "remac.preset=official", "remac.prefix_conditioning=true",
+                       "remac.prefix_input=clean"], command="fit")
+    assert cfg.remac.prefix_input == "clean" and cfg.remac.adapter_gate == "mask"

@@ -253,6 +253,10 @@ def validate(cfg: DictConfig) -> None:
 
     if r.prefix_conditioning:
         _check_prefix_conditioning(cfg.policy.type)
+        if r.prefix_input == "noisy":  # the prefix input is fed rows < d of the clean chunk
+            raise ConfigError("remac.prefix_conditioning=true feeds the clean prefix rows to the prefix input, "
+                              "and remac.prefix_input=noisy (remac.preset=official's) withholds them, so the "
+                              "prefix input would never train; set remac.prefix_input=clean with it")
 
     P = chunk_size(cfg)
     if P is not None:
