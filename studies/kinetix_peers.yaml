@@ -5,6 +5,7 @@
 #
 #   remac-ft study run kinetix_peers stage=swimmer        # the heads (16 epochs, batch 512) + cells
 #   remac-ft study run kinetix_peers stage=h17
+#   remac-ft study run kinetix_peers stage=swimmer_rtc   # RTC and training-time RTC on the swimmer base
 #   remac-ft study report kinetix_peers
 #
 # The head's settings are the paper's (the `a2c2` section's defaults: AdamW 1e-4, wd 1e-3,
@@ -20,6 +21,9 @@ bases:
   swimmer_remac_a2c2: {recipe: flow_kinetix_mjc_swimmer, seed: 0, run_dir: runs/flow_kinetix_mjc_swimmer,
                        overrides: [kinetix.expert_seeds=0, kinetix.expert_steps=503808, data.episodes=300],
                        finetune: [remac.method=a2c2, a2c2.on=remac]}
+  swimmer_ttrtc: {recipe: flow_kinetix_mjc_swimmer, seed: 0, run_dir: runs/kp/swimmer_ttrtc, base_from: swimmer_a2c2,
+                  overrides: [kinetix.expert_seeds=0, kinetix.expert_steps=503808, data.episodes=300],
+                  finetune: [remac.method=ttrtc]}
   h17_a2c2: {recipe: flow_kinetix_h17_unicycle, seed: 0, run_dir: runs/flow_kinetix_h17_unicycle,
              overrides: [kinetix.expert_seeds=0, data.episodes=400], finetune: [remac.method=a2c2]}
   h17_remac_a2c2: {recipe: flow_kinetix_h17_unicycle, seed: 0, run_dir: runs/flow_kinetix_h17_unicycle,
@@ -35,6 +39,16 @@ stages:
       - {run: swimmer_remac_a2c2, method: "remac+a2c2", delay: 0, horizons: [4]}
       - {run: swimmer_remac_a2c2, method: "remac+a2c2", delay: 2, horizons: [4]}
       - {run: swimmer_remac_a2c2, method: "remac+a2c2", delay: 4, horizons: [4]}
+  swimmer_rtc:
+    note: "mjc_swimmer: the other peers on the same base (RTC; training-time RTC), h = 4, test seeds"
+    eval_seed: test
+    evals:
+      - {run: swimmer_a2c2, method: rtc, delay: 0, horizons: [4]}
+      - {run: swimmer_a2c2, method: rtc, delay: 2, horizons: [4]}
+      - {run: swimmer_a2c2, method: rtc, delay: 4, horizons: [4]}
+      - {run: swimmer_ttrtc, method: ttrtc, delay: 0, horizons: [4]}
+      - {run: swimmer_ttrtc, method: ttrtc, delay: 2, horizons: [4]}
+      - {run: swimmer_ttrtc, method: ttrtc, delay: 4, horizons: [4]}
   h17:
     note: "h17_unicycle (one expert, 400 demonstrations), h = 4, test seeds"
     eval_seed: test
