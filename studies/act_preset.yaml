@@ -4,7 +4,8 @@
 # test seeds beside naive. benchmarks/results/act_preset.json.
 #
 #   remac-ft study run act_preset stage=select jobs=2     # the finetunes + validation cells
-#   remac-ft study run act_preset stage=test              # naive and the chosen preset, test seeds
+#   remac-ft study run act_preset stage=a2c2_test         # A2C2 on the same base (issue 28)
+#   remac-ft study run act_preset stage=test              # naive, paper and the chosen preset, test seeds
 #   remac-ft study report act_preset
 #
 # Cells: the recipe's (h = 12, d = 0, 2, 4, 6, 8) and h = 4 (d = 0, 2, 4), where naive breaks.
@@ -96,3 +97,32 @@ stages:
       - {run: act_a2c2, method: a2c2, delay: 0, horizons: [12]}
       - {run: act_a2c2, method: a2c2, delay: 4, horizons: [12]}
       - {run: act_a2c2, method: a2c2, delay: 8, horizons: [12]}
+  test:
+    note: "the validation stage's best candidate by the mean over its cells (no_anneal: 0.660 vs naive 0.667; no candidate within 0.02 of naive at every cell), the current default (paper) and naive, test seeds, 100 episodes"
+    eval_seed: test
+    episodes: 100
+    evals:
+      - {run: act, method: naive, delay: 0, horizons: [12]}
+      - {run: act, method: naive, delay: 2, horizons: [12]}
+      - {run: act, method: naive, delay: 4, horizons: [12]}
+      - {run: act, method: naive, delay: 6, horizons: [12]}
+      - {run: act, method: naive, delay: 8, horizons: [12]}
+      - {run: act, method: naive, delay: 0, horizons: [4]}
+      - {run: act, method: naive, delay: 2, horizons: [4]}
+      - {run: act, method: naive, delay: 4, horizons: [4]}
+      - {run: paper, method: remac, delay: 0, horizons: [12]}
+      - {run: paper, method: remac, delay: 2, horizons: [12]}
+      - {run: paper, method: remac, delay: 4, horizons: [12]}
+      - {run: paper, method: remac, delay: 6, horizons: [12]}
+      - {run: paper, method: remac, delay: 8, horizons: [12]}
+      - {run: paper, method: remac, delay: 0, horizons: [4]}
+      - {run: paper, method: remac, delay: 2, horizons: [4]}
+      - {run: paper, method: remac, delay: 4, horizons: [4]}
+      - {run: no_anneal, method: remac, delay: 0, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 2, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 4, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 6, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 8, horizons: [12]}
+      - {run: no_anneal, method: remac, delay: 0, horizons: [4]}
+      - {run: no_anneal, method: remac, delay: 2, horizons: [4]}
+      - {run: no_anneal, method: remac, delay: 4, horizons: [4]}
