@@ -222,3 +222,18 @@ def test_robot_cli_runs_a_trained_head_against_the_served_run(tc_demos, tmp_path
         _robot_head({**rc, "fingerprint": "abcd"})
     with pytest.raises(DeployError, match="a2c2.on=remac"):
         _robot_head({**rc, "method": "remac+a2c2"})
+
+
+def test_a_finite_but_far_correction_comes_back_nan_so_the_planned_action_is_sent():
+    """The robot-side head keeps the server's chunk bound: a corrected row further than
+    max_action_z standard deviations from the action mean is marked NaN (the tick loop then
+    commands the planned action and counts the tick); rows inside the bound pass unchanged."""
+    head = robot_head("f")
+    planned = np.zeros((3, D))
+    obs = {"state": np.zeros((3, 1))}
+    ok = head.correct(obs, planned, np.array([0, 1, 2]))
+    assert np.isfinite(ok).all()
+    head.max_action_z = float(np.abs(ok).max()) / 2  # identity stats: z = the action itself
+    far = head.correct(obs, planned, np.array([0, 1, 2]))
+    rows = (np.abs(ok) > head.max_action_z).any(axis=1)
+    assert rows.any() and np.isnan(far[rows]).all() and np.allclose(far[~rows], ok[~rows])

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from remac_ft.a2c2.runner import HeadRunner
 from remac_ft.a2c2.store import head_dir, is_head_dir, load_head
 from remac_ft.checkpoint import CheckpointError
@@ -27,8 +29,10 @@ class RobotHead:
     """A loaded head and what it must meet on the server: ``serves`` (the method whose chunks
     it corrects) and ``fingerprint`` (the policy it was trained on)."""
 
-    def __init__(self, method: str, runner: HeadRunner, fingerprint: str, path: Path):
+    def __init__(self, method: str, runner: HeadRunner, fingerprint: str, path: Path,
+                 max_action_z: float | None = None):
         self.method, self.runner, self.fingerprint, self.path = method, runner, fingerprint, Path(path)
+        self.max_action_z = max_action_z  # None: only the tick loop's finiteness check
         self.serves = A2C2_METHODS[method]
 
     @property
@@ -36,7 +40,17 @@ class RobotHead:
         return self.runner.chunk_size
 
     def correct(self, obs: dict, actions, index):
-        return self.runner.correct(obs, actions, index)
+        """The corrected actions; a row outside mean +- max_action_z * std comes back NaN, so
+        the tick loop commands the planned action instead and counts the tick."""
+        fixed = np.array(self.runner.correct(obs, actions, index), dtype=np.float64)
+        if self.max_action_z is None:
+            return fixed
+        st = self.runner.norm
+        mean = st.stats["action_mean"].cpu().numpy()
+        std = st.stats["action_std"].cpu().numpy()
+        far = (np.abs(fixed - mean) > self.max_action_z * std).any(axis=-1)
+        fixed[far] = np.nan
+        return fixed
 
     def refusal(self, hello, spec) -> str | None:
         """Why this head cannot correct the server's chunks for this robot (None: it can)."""
@@ -59,9 +73,15 @@ class RobotHead:
         return None
 
 
-def load_robot_head(ckpt: str | Path, method: str, device: str = "cpu") -> RobotHead:
+#: ``remac-ft serve``'s ``max_action_z`` default, kept by the robot-side head for its corrections
+MAX_ACTION_Z = 100.0
+
+
+def load_robot_head(ckpt: str | Path, method: str, device: str = "cpu",
+                    max_action_z: float | None = MAX_ACTION_Z) -> RobotHead:
     """The head of ``method`` (an A2C2 method) from ``ckpt``: a run directory (its
-    ``a2c2/<policy>``) or a head directory itself."""
+    ``a2c2/<policy>``) or a head directory itself; its corrections are bounded like the
+    server's chunks (``max_action_z`` training standard deviations from the action mean)."""
     if method not in A2C2_METHODS:
         raise ValueError(f"method={method!r} has no A2C2 head; the A2C2 methods: {', '.join(A2C2_METHODS)}")
     role = strategy_policy(A2C2_METHODS[method])
@@ -77,7 +97,7 @@ def load_robot_head(ckpt: str | Path, method: str, device: str = "cpu") -> Robot
     fp = cfg.get("policy_fingerprint")
     if not isinstance(fp, str) or not fp:
         raise CheckpointError(f"{d}/config.json has no policy_fingerprint: retrain the head")
-    return RobotHead(method, HeadRunner(head, stats, role, device), fp, d)
+    return RobotHead(method, HeadRunner(head, stats, role, device), fp, d, max_action_z)
 
 
 #: the policy a head was trained on -> the method that uses it
