@@ -1,0 +1,101 @@
+"""benchmarks/offline_vs_sim.py: the simulator cells it reads, how it pairs them with offline
+cells, and the sign of its agreement figure, on tiny synthetic inputs."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def ovs():
+    spec = importlib.util.spec_from_file_location("offline_vs_sim_t", ROOT / "benchmarks" / "offline_vs_sim.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _write_eval(path: Path, ckpt: str, seed: int, cells: list[tuple], **cfg):
+    path.mkdir(parents=True)
+    res = {"ckpt": ckpt, "task": {"name": "toy"}, "seeds": {"first": seed * 100, "count": 10},
+           "config": {"seed": seed, "delay_model": "fixed", "num_steps": 5, "init": "prefix", **cfg},
+           "cells": [{"method": m, "delay": d, "horizon": h, "episodes": n, "successes": s,
+                      "success_rate": s / n} for m, d, h, s, n in cells]}
+    (path / "results.json").write_text(json.dumps(res))
+
+
+def test_sim_cells_pool_and_skip(ovs, tmp_path):
+    run = tmp_path / "runA"
+    _write_eval(run / "eval_ds" / "a", "runs/runA", 1, [("naive", 2, 4, 3, 10)])
+    _write_eval(run / "eval_test", "runs/runA", 2, [("naive", 2, 4, 7, 10), ("remac", 2, 4, 9, 10)])
+    _write_eval(run / "eval_copy", "runs/other", 2, [("naive", 2, 4, 0, 10)])  # another run's eval: skipped
+    _write_eval(run / "eval_rand", "runs/runA", 2, [("naive", 2, 4, 0, 10)], delay_model="uniform")
+    (run / "score").mkdir()
+    (run / "score" / "results.json").write_text(json.dumps({"held_out": [0], "cells": [{"method": "naive"}]}))
+    rows = ovs.sim_cells(run)
+    assert len(rows) == 3
+    pooled = {(c["method"], c["d"], c["h"]): c for c in ovs.pool_cells(rows)}
+    assert pooled[("naive", 2, 4)]["successes"] == 10 and pooled[("naive", 2, 4)]["episodes"] == 20
+    assert pooled[("naive", 2, 4)]["success"] == pytest.approx(0.5)
+    assert sorted(e["eval_seed"] for e in pooled[("naive", 2, 4)]["evals"]) == [1, 2]
+
+
+def test_pairing_matches_run_method_d_h(ovs):
+    sim = [{"run": "r1", "task": "t", "method": "naive", "d": 2, "h": 4, "success": 0.2},
+           {"run": "r1", "task": "t", "method": "remac", "d": 2, "h": 4, "success": 0.9},
+           {"run": "r2", "task": "t", "method": "remac", "d": 2, "h": 4, "success": 0.5},
+           {"run": "r1", "task": "t", "method": "remac", "d": 4, "h": 4, "success": 0.1}]
+    off = {("r1", "naive", 2, 4): {"l1": 1.0, "l1_exec": 1.1, "jump": 0.3},
+           ("r1", "remac", 2, 4): {"l1": 0.2, "l1_exec": 0.3, "jump": 0.1},
+           ("r2", "remac", 2, 4): {"l1": 0.6, "l1_exec": 0.7, "jump": 0.2},
+           ("r1", "remac", 4, 8): {"l1": 9.0, "l1_exec": 9.0, "jump": 9.0}}  # other h: no match
+    pairs, missing = ovs.pair_cells(sim, off)
+    got = {(p["run"], p["method"], p["d"]): p["l1"] for p in pairs}
+    assert got == {("r1", "naive", 2): 1.0, ("r1", "remac", 2): 0.2, ("r2", "remac", 2): 0.6}
+    assert [(m["run"], m["method"], m["d"]) for m in missing] == [("r1", "remac", 4)]
+
+
+def test_rank_and_spearman(ovs):
+    assert list(ovs.rankdata([3, 1, 1, 2])) == [4.0, 1.5, 1.5, 3.0]
+    x = np.array([0.1, 0.5, 0.3, 0.9, 0.7])
+    assert ovs.spearman(x, x ** 3) == pytest.approx(1.0)
+    assert ovs.spearman(x, -x) == pytest.approx(-1.0)
+    assert np.isnan(ovs.spearman(x, np.ones(5)))
+    try:
+        from scipy.stats import spearmanr
+    except ImportError:
+        return
+    rng = np.random.default_rng(0)
+    a, b = rng.integers(0, 4, 12).astype(float), rng.normal(size=12)
+    assert ovs.spearman(a, b) == pytest.approx(spearmanr(a, b).statistic)
+
+
+def test_sign_agreement_positive_when_lower_error_wins(ovs):
+    # two tasks; in each, lower offline l1 goes with higher success (agreement), on different scales
+    pairs = []
+    for task, scale in (("a", 1.0), ("b", 10.0)):
+        for i, (succ, err) in enumerate([(0.9, 0.1), (0.7, 0.2), (0.5, 0.3), (0.3, 0.4), (0.1, 0.5)]):
+            pairs.append({"run": task, "task": task, "method": f"m{i}", "d": i % 2, "h": 4, "success": succ,
+                          "successes": int(succ * 100), "episodes": 100,
+                          "l1": err * scale, "l1_exec": err * scale, "jump": -err})  # jump reversed
+    st = ovs.analyse(pairs, n_perm=200, n_boot=200)
+    assert st["pooled"]["l1"]["rho"] == pytest.approx(-1.0) and st["pooled"]["l1"]["agree"] == pytest.approx(1.0)
+    assert st["pooled"]["jump"]["agree"] == pytest.approx(-1.0)
+    assert st["per_task"]["b"]["l1"]["n"] == 5
+    assert st["pooled"]["l1"]["p_perm"] < 0.05
+    assert st["pooled"]["l1"]["ci95"] is not None
+    # same-(task, d, h) pairs: d = 0 holds m0, m2, m4 and d = 1 m1, m3 in each task: 3 + 1 pairs a task
+    assert st["method_pairs"]["l1"]["pairs"] == 8 and st["method_pairs"]["l1"]["agree"] == 1.0
+    assert st["method_pairs"]["jump"]["agree"] == 0.0
+    assert st["clear_method_pairs"]["jump"]["disagree"]
+
+
+def test_concordance_ignores_other_groups_and_ties(ovs):
+    succ = [0.9, 0.1, 0.5, 0.5]
+    err = [0.2, 0.1, 1.0, 0.0]  # group g1 disagrees; g2 is a success tie: not counted
+    c = ovs.pair_concordance(succ, err, ["g1", "g1", "g2", "g2"])
+    assert c == {"pairs": 1, "agree": 0.0}
