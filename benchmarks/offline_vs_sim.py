@@ -22,6 +22,7 @@ Rerun it as more simulator cells land: scores already written are reused.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import subprocess
 import sys
@@ -70,18 +71,38 @@ def sim_cells(run_dir: Path) -> list[dict]:
     return rows
 
 
-def pool_cells(rows: list[dict]) -> list[dict]:
-    """One cell per (run, method, d, h): successes and episodes summed over its evaluations."""
+def policy_fingerprint(run_dir: Path, method: str) -> str:
+    """md5 of the weights ``method`` runs on (base/, plus remac/ or ttrtc/ for those methods), so a
+    run that holds a bit-identical copy of another's finetune counts once."""
+    from remac_ft.execution.strategies import strategy_policy
+
+    role = strategy_policy(method)
+    h = hashlib.md5(role.encode())
+    for sub in ["base"] + ([role] if role != "base" else []):
+        d = Path(run_dir) / sub
+        for f in sorted(d.rglob("*.safetensors")) if d.is_dir() else []:
+            h.update(str(f.relative_to(d)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def pool_cells(rows: list[dict], policy_of=None) -> list[dict]:
+    """One cell per (policy, method, d, h): successes and episodes summed over its evaluations.
+    ``policy_of(run, method)`` names the policy (default: the run), so copies of one policy pool."""
+    policy_of = policy_of or (lambda run, method: run)
     out: dict[tuple, dict] = {}
     for r in rows:
-        key = (r["run"], r["method"], r["d"], r["h"])
-        c = out.setdefault(key, {"run": r["run"], "task": r["task"], "method": r["method"], "d": r["d"],
-                                 "h": r["h"], "successes": 0, "episodes": 0, "evals": [],
+        key = (policy_of(r["run"], r["method"]), r["method"], r["d"], r["h"],
+               tuple(sorted((k, str(v)) for k, v in r["sampler"].items())))
+        c = out.setdefault(key, {"run": r["run"], "runs": [], "task": r["task"], "method": r["method"],
+                                 "d": r["d"], "h": r["h"], "successes": 0, "episodes": 0, "evals": [],
                                  "sampler": r["sampler"]})
+        if r["run"] not in c["runs"]:
+            c["runs"].append(r["run"])
         c["successes"] += r["successes"]
         c["episodes"] += r["episodes"]
-        c["evals"].append({"source": r["source"], "eval_seed": r["eval_seed"], "episodes": r["episodes"],
-                           "success": r["successes"] / r["episodes"]})
+        c["evals"].append({"run": r["run"], "source": r["source"], "eval_seed": r["eval_seed"],
+                           "episodes": r["episodes"], "success": r["successes"] / r["episodes"]})
     for c in out.values():
         c["success"] = c["successes"] / c["episodes"]
     return sorted(out.values(), key=lambda c: (c["task"], c["run"], c["method"], c["h"], c["d"]))
@@ -220,7 +241,9 @@ def analyse(pairs: list[dict], *, n_perm: int = 2000, n_boot: int = 2000, seed: 
     succ = np.array([p["success"] for p in pairs], float)
     task = np.array([p["task"] for p in pairs])
     group = np.array([f"{p['task']}|d={p['d']}|h={p['h']}" for p in pairs])
-    res = {"per_task": {}, "pooled": {}, "method_pairs": {}, "clear_method_pairs": {}}
+    series = np.array([f"{p['run']}|{p['method']}|h={p['h']}" for p in pairs])  # one policy+method, d varies
+    res = {"per_task": {}, "pooled": {}, "across_d": {}, "method_pairs": {}, "method_pairs_by_task": {},
+           "clear_method_pairs": {}}
     for m in METRICS:
         x = np.array([p[m] for p in pairs], float)
         for t in sorted(set(task)):
@@ -228,7 +251,12 @@ def analyse(pairs: list[dict], *, n_perm: int = 2000, n_boot: int = 2000, seed: 
             res["per_task"].setdefault(t, {})[m] = correlation(succ[k], x[k], task[k], n_perm=n_perm,
                                                                n_boot=n_boot, seed=seed)
         res["pooled"][m] = correlation(succ, x, task, n_perm=n_perm, n_boot=n_boot, seed=seed)
+        res["across_d"][m] = correlation(succ, x, series, n_perm=n_perm, n_boot=n_boot, seed=seed)
         res["method_pairs"][m] = concordance(succ, x, group, n_perm=n_perm, seed=seed)
+        for t in sorted(set(task)):
+            k = task == t
+            res["method_pairs_by_task"].setdefault(t, {})[m] = concordance(succ[k], x[k], group[k],
+                                                                           n_perm=n_perm, seed=seed)
         cl = clear_pairs(pairs)
         agree = sum(0.5 if pairs[a][m] == pairs[b][m] else
                     float((pairs[a]["success"] - pairs[b]["success"]) * (pairs[a][m] - pairs[b][m]) < 0)
@@ -363,9 +391,20 @@ def main(argv: list[str] | None = None) -> int:
     runs = [Path(r).resolve() for r in args.runs] or default_runs(Path(args.runs_root))
     seeds = None if args.eval_seeds is None else {int(s) for s in args.eval_seeds.split(",")}
     raw = [r for run in runs for r in sim_cells(run) if seeds is None or r["eval_seed"] in seeds]
-    sim = pool_cells(raw)
+    prints: dict[tuple, str] = {}
+
+    def policy_of(run, method):
+        if (run, method) not in prints:
+            prints[(run, method)] = policy_fingerprint(Path(run), method)
+        return prints[(run, method)]
+
+    sim = pool_cells(raw, policy_of)
     load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    print(f"{len(raw)} simulator cells from {len(runs)} runs -> {len(sim)} (run, method, d, h) cells; {load}")
+    print(f"{len(raw)} simulator cells from {len(runs)} runs -> {len(sim)} (policy, method, d, h) cells; {load}")
+    for c in sim:
+        if len(c["runs"]) > 1:
+            print(f"  one policy in {', '.join(Path(r).name for r in c['runs'])} ({c['method']}, d={c['d']}, "
+                  f"h={c['h']}): pooled, scored on {Path(c['run']).name}")
 
     offline, scores = {}, []
     for run in runs:
@@ -390,13 +429,24 @@ def main(argv: list[str] | None = None) -> int:
     for t, row in stats["per_task"].items():
         print(f"| {t} | " + " | ".join(_fmt(row[m]) for m in METRICS) + " |")
     print("| pooled (per-task rho, n-weighted) | " + " | ".join(_fmt(stats["pooled"][m]) for m in METRICS) + " |")
-    for key, title in (("method_pairs", "same (task, d, h), success differs"),
-                       ("clear_method_pairs", "same (task, d, h), success differs by > 1.96 SE")):
-        print(f"| pairs ordered like the sim, {title} | " + " | ".join(
-            "-" if not stats[key][m]["pairs"] else
-            f"{stats[key][m]['agree']:.2f} of {stats[key][m]['pairs']}"
-            + (f" p={stats[key][m]['p_perm']:.3f}" if stats[key][m].get("p_perm") is not None else "")
-            for m in METRICS) + " |")
+    print("| across d only (per policy+method+h rho, n-weighted) | "
+          + " | ".join(_fmt(stats["across_d"][m]) for m in METRICS) + " |")
+
+    def conc(c):
+        return "-" if not c["pairs"] else f"{c['agree']:.2f} of {c['pairs']}" + (
+            f" p={c['p_perm']:.3f}" if c.get("p_perm") is not None else "")
+
+    print("\nmethod comparison: share of same-(task, d, h) cell pairs the offline metric orders like the simulator")
+    print("| cells | " + " | ".join(METRICS) + " |")
+    print("|---|" + "---|" * len(METRICS))
+    for t, row in stats["method_pairs_by_task"].items():
+        print(f"| {t}, success differs | " + " | ".join(conc(row[m]) for m in METRICS) + " |")
+    print("| all, success differs | " + " | ".join(conc(stats["method_pairs"][m]) for m in METRICS) + " |")
+    print("| all, success differs by > 1.96 SE | "
+          + " | ".join(conc(stats["clear_method_pairs"][m]) for m in METRICS) + " |")
+    for m in METRICS:
+        for a, b in stats["clear_method_pairs"][m]["disagree"]:
+            print(f"  {m} disagrees: {a} vs {b}")
     print("\ncells (success | l1 l1_exec jump):")
     for p in pairs:
         print(f"  {p['task']:<22} {_label(p):<48} {p['success']:.3f} ({p['episodes']:>3}) | "

@@ -99,3 +99,14 @@ def test_concordance_ignores_other_groups_and_ties(ovs):
     err = [0.2, 0.1, 1.0, 0.0]  # group g1 disagrees; g2 is a success tie: not counted
     c = ovs.pair_concordance(succ, err, ["g1", "g1", "g2", "g2"])
     assert c == {"pairs": 1, "agree": 0.0}
+
+
+def test_copies_of_one_policy_pool(ovs):
+    row = {"task": "t", "method": "remac", "d": 2, "h": 4, "successes": 3, "episodes": 10, "eval_seed": 2,
+           "source": "eval", "sampler": {"num_steps": 5}}
+    rows = [{**row, "run": "r1"}, {**row, "run": "r1_copy", "successes": 5}, {**row, "run": "r2"}]
+    same = {"r1": "A", "r1_copy": "A", "r2": "B"}
+    cells = ovs.pool_cells(rows, lambda run, method: same[run])
+    assert sorted((c["runs"], c["successes"], c["episodes"]) for c in cells) == [
+        (["r1", "r1_copy"], 8, 20), (["r2"], 3, 10)]
+    assert len(ovs.pool_cells(rows)) == 3  # by run: no pooling
