@@ -242,7 +242,7 @@ def analyse(pairs: list[dict], *, n_perm: int = 2000, n_boot: int = 2000, seed: 
     task = np.array([p["task"] for p in pairs])
     group = np.array([f"{p['task']}|d={p['d']}|h={p['h']}" for p in pairs])
     series = np.array([f"{p['run']}|{p['method']}|h={p['h']}" for p in pairs])  # one policy+method, d varies
-    res = {"per_task": {}, "pooled": {}, "across_d": {}, "method_pairs": {}, "method_pairs_by_task": {},
+    res = {"per_task": {}, "pooled": {}, "across_d": {}, "across_methods": {}, "method_pairs": {}, "method_pairs_by_task": {},
            "clear_method_pairs": {}}
     for m in METRICS:
         x = np.array([p[m] for p in pairs], float)
@@ -252,6 +252,7 @@ def analyse(pairs: list[dict], *, n_perm: int = 2000, n_boot: int = 2000, seed: 
                                                                n_boot=n_boot, seed=seed)
         res["pooled"][m] = correlation(succ, x, task, n_perm=n_perm, n_boot=n_boot, seed=seed)
         res["across_d"][m] = correlation(succ, x, series, n_perm=n_perm, n_boot=n_boot, seed=seed)
+        res["across_methods"][m] = correlation(succ, x, group, n_perm=n_perm, n_boot=n_boot, seed=seed)
         res["method_pairs"][m] = concordance(succ, x, group, n_perm=n_perm, seed=seed)
         for t in sorted(set(task)):
             k = task == t
@@ -431,6 +432,8 @@ def main(argv: list[str] | None = None) -> int:
     print("| pooled (per-task rho, n-weighted) | " + " | ".join(_fmt(stats["pooled"][m]) for m in METRICS) + " |")
     print("| across d only (per policy+method+h rho, n-weighted) | "
           + " | ".join(_fmt(stats["across_d"][m]) for m in METRICS) + " |")
+    print("| across methods only (per task+d+h rho, n-weighted) | "
+          + " | ".join(_fmt(stats["across_methods"][m]) for m in METRICS) + " |")
 
     def conc(c):
         return "-" if not c["pairs"] else f"{c['agree']:.2f} of {c['pairs']}" + (
