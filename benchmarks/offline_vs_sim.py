@@ -359,6 +359,17 @@ def ensure_score(run_dir: Path, cells: list[dict], out: Path, samples: int, dry:
     return {**info, "reused": False, "wall_s": round(time.time() - t0, 1), "result": res}
 
 
+def score_cells(run_dir: Path, cells: list[dict], out: Path, samples: int, dry: bool = False) -> list[dict]:
+    """ensure_score for one run and h; when that fails (score stops at a method it cannot run,
+    e.g. a2c2), each method alone in OUT_<method>, so one method's failure leaves the others."""
+    s = ensure_score(run_dir, cells, out, samples, dry)
+    methods = sorted({c["method"] for c in cells})
+    if "error" not in s or dry or len(methods) == 1:
+        return [s]
+    return [{**ensure_score(run_dir, [c for c in cells if c["method"] == m], out.with_name(f"{out.name}_{m}"),
+                            samples), "after": s["error"]} for m in methods]
+
+
 def default_runs(root: Path) -> list[Path]:
     """Run directories (base/ or remac/) under root and root/abl with simulator results."""
     cands = [p for r in (root, root / "abl") if r.is_dir() for p in sorted(r.iterdir()) if p.is_dir()]
@@ -411,14 +422,14 @@ def main(argv: list[str] | None = None) -> int:
     for run in runs:
         for h in sorted({c["h"] for c in sim if c["run"] == str(run)}):
             cells = [c for c in sim if c["run"] == str(run) and c["h"] == h]
-            s = ensure_score(run, cells, Path(args.score_root) / run.name / f"h{h}", args.samples,
-                             dry=args.no_score)
-            res = s.pop("result", None)
-            scores.append(s)
-            tag = "reused" if s.get("reused") else (s.get("error") or f"scored in {s.get('wall_s')} s")
-            print(f"  {run.name} h={h}: {tag}", flush=True)
-            for c in (res or {}).get("cells", []):
-                offline[(str(run), c["method"], c["delay"], c["horizon"])] = c
+            for s in score_cells(run, cells, Path(args.score_root) / run.name / f"h{h}", args.samples,
+                                 dry=args.no_score):
+                res = s.pop("result", None)
+                scores.append(s)
+                tag = "reused" if s.get("reused") else (s.get("error") or f"scored in {s.get('wall_s')} s")
+                print(f"  {run.name} h={h} ({Path(s['out']).name}): {tag}", flush=True)
+                for c in (res or {}).get("cells", []):
+                    offline.setdefault((str(run), c["method"], c["delay"], c["horizon"]), c)
 
     pairs, missing = pair_cells(sim, offline)
     stats = analyse(pairs, n_perm=args.perm, n_boot=args.boot)
