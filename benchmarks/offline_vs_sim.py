@@ -242,7 +242,8 @@ def analyse(pairs: list[dict], *, n_perm: int = 2000, n_boot: int = 2000, seed: 
     task = np.array([p["task"] for p in pairs])
     group = np.array([f"{p['task']}|d={p['d']}|h={p['h']}" for p in pairs])
     series = np.array([f"{p['run']}|{p['method']}|h={p['h']}" for p in pairs])  # one policy+method, d varies
-    res = {"per_task": {}, "pooled": {}, "across_d": {}, "across_methods": {}, "method_pairs": {}, "method_pairs_by_task": {},
+    res = {"per_task": {}, "pooled": {}, "across_d": {}, "across_methods": {}, "method_pairs": {},
+           "method_pairs_by_task": {},
            "clear_method_pairs": {}}
     for m in METRICS:
         x = np.array([p[m] for p in pairs], float)
@@ -388,7 +389,8 @@ def _fmt(c: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="*", help="run directories (default: every run under --runs-root with simulator cells)")
+    ap.add_argument("runs", nargs="*",
+                    help="run directories (default: every run under --runs-root with simulator cells)")
     ap.add_argument("--runs-root", default="/work/main/runs")
     ap.add_argument("--score-root", default=str(ROOT / "runs" / "offline_vs_sim"),
                     help="offline scores go to SCORE_ROOT/<run name>/h<h>")

@@ -110,3 +110,30 @@ def test_copies_of_one_policy_pool(ovs):
     assert sorted((c["runs"], c["successes"], c["episodes"]) for c in cells) == [
         (["r1", "r1_copy"], 8, 20), (["r2"], 3, 10)]
     assert len(ovs.pool_cells(rows)) == 3  # by run: no pooling
+
+
+def test_score_cells_falls_back_to_one_method_at_a_time(ovs, monkeypatch, tmp_path):
+    calls = []
+
+    def fake(run, cells, out, samples, dry=False):
+        methods = sorted({c["method"] for c in cells})
+        calls.append((out.name, methods))
+        if "a2c2" in methods:
+            return {"out": str(out), "error": "MissingPolicy: no head"}
+        return {"out": str(out), "reused": False, "result": {"cells": []}}
+
+    monkeypatch.setattr(ovs, "ensure_score", fake)
+    cells = [{"method": m, "d": 2, "h": 4} for m in ("naive", "a2c2", "remac")]
+    got = ovs.score_cells(tmp_path, cells, tmp_path / "h4", 1)
+    assert calls[0] == ("h4", ["a2c2", "naive", "remac"])
+    assert [Path(g["out"]).name for g in got] == ["h4_a2c2", "h4_naive", "h4_remac"]
+    assert ["error" in g for g in got] == [True, False, False]
+
+
+def test_covers_checks_cells_and_settings(ovs):
+    res = {"config": {"samples": 1, "num_steps": 5, "init": "prefix"},
+           "cells": [{"method": "naive", "delay": 2, "horizon": 4, "l1": 0.5}]}
+    assert ovs._covers(res, {("naive", 2, 4)}, 1, {"num_steps": 5, "init": "prefix"})
+    assert not ovs._covers(res, {("naive", 4, 4)}, 1, {"num_steps": 5})
+    assert not ovs._covers(res, {("naive", 2, 4)}, 4, {"num_steps": 5})
+    assert not ovs._covers(res, {("naive", 2, 4)}, 1, {"num_steps": 10})
