@@ -220,10 +220,11 @@ def test_fit_flow_dataset_on_a_six_dof_arm_trains_finetunes_scores_and_serves_it
     assert cfg["layout"]["fps"] == 30.0 and cfg["layout"]["action_keys"] == ["actions"]
     assert cfg["shape_meta"]["state_dim"] == 6 and cfg["shape_meta"]["action_dim"] == 6
     assert main(["eval", f"ckpt={run}"]) == 1  # no simulator: eval says to use score
-    assert main(["score", f"ckpt={run}", "methods=naive,te,rtc,sync", "delays=1", "horizons=4",
+    assert main(["score", f"ckpt={run}", "methods=naive,te,rtc,sync,a2c2", "delays=1", "horizons=4",
                  f"out={tmp_path / 'sc'}", "samples=1"]) == 0
     sc = json.loads((tmp_path / "sc" / "results.json").read_text())
     assert [c["method"] for c in sc["cells"]] == ["naive", "te", "rtc"] and "sync" in sc["not_applicable"]
+    assert "that tick's observation" in sc["not_applicable"]["a2c2"]  # said, not silently dropped
     assert (tmp_path / "sc" / "results.png").stat().st_size > 0
     pytest.importorskip("grpc")
     from remac_ft.deploy.server import load_served

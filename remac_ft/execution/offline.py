@@ -45,6 +45,12 @@ from remac_ft.execution.strategies import MissingPolicy, NotApplicable, make_str
 SCORE_METRICS = (("l1", "l1 over rows >= d (action std units)"), ("l1_exec", "l1 over executed rows d..h+d-1"),
                  ("jump", "jump at the switch |a_d - a_{t+d-1}|"), ("spread", "spread over sampling noise"))
 OFFLINE_NA = {"sync": "sync pauses the robot during the delay, which a recording cannot show"}
+# A2C2 corrects each executed action from the observation of its own tick; scored offline it
+# would see the demonstrator's states, not the ones its corrections lead to (not built)
+OFFLINE_NA.update({m: f"{m}: the A2C2 head corrects every tick from that tick's observation, which a recording "
+                      f"does not have for the corrected actions; score {m.split('+')[0] if '+' in m else 'naive'} "
+                      f"offline and evaluate {m} in the simulator or on the robot"
+                   for m in ("a2c2", "remac+a2c2", "ttrtc+a2c2")})
 
 
 def _episodes(cfg, stats_dim: int):
