@@ -313,7 +313,7 @@ action-std units), the jump at the switch and the spread over sampling noise, fo
 
 main keys:
   ckpt=RUN                      run directory (base/, remac/, ttrtc/) or checkpoint
-  methods=naive,rtc,remac,te    (eval.methods: {', '.join(EVAL_METHODS)}; sync has no offline form)
+  methods=naive,rtc,remac,te    (eval.methods: {', '.join(EVAL_METHODS)}; sync and the A2C2 methods have no offline form)
   delays=0,2,4  horizons=all|8  (eval.delays, eval.horizons)
   samples=N                     samples per query for the spread (eval.offline_samples, default 4)
   data.dir=DIR                  score on another recording of the same robot (same data.keys)
