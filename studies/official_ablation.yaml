@@ -64,6 +64,12 @@ bases:
            overrides: [kinetix.expert_seeds=0, kinetix.expert_steps=503808, data.episodes=300],
            finetune: [remac.preset=official, remac.sigma_schedule=constant, remac.sigma_value=1, remac.train.optim.lr=3e-4, remac.train.optim.warmup_steps=0,
                       remac.ema=0]}
+  # the two largest single effects together (zero B + the paper's schedules), after the above
+  b_zero_paper_schedules: {recipe: flow_kinetix_mjc_swimmer, seed: 0, run_dir: runs/abl/swimmer_b_zero_paper_schedules, base_from: swimmer,
+                           overrides: [kinetix.expert_seeds=0, kinetix.expert_steps=503808, data.episodes=300],
+                           finetune: [remac.preset=official, remac.train.optim.lr=3e-4, remac.train.optim.warmup_steps=0,
+                                      remac.schedule_epochs=0, remac.sigma_schedule=piecewise_linear, remac.sigma_warmup=0.2, remac.sigma_end=0.8,
+                                      remac.lora_init_b=zero]}
 stages:
   swimmer:
     note: "mjc_swimmer, h = 4, d = 0/2/4, 256 rollouts, test seeds: official, and official with one difference undone"
@@ -100,3 +106,7 @@ stages:
       - {run: official, method: remac, delay: 0, horizons: [4], overrides: [sampling.init=noise], tag: noise_init}
       - {run: official, method: remac, delay: 2, horizons: [4], overrides: [sampling.init=noise], tag: noise_init}
       - {run: official, method: remac, delay: 4, horizons: [4], overrides: [sampling.init=noise], tag: noise_init}
+      # the two largest single effects together
+      - {run: b_zero_paper_schedules, method: remac, delay: 0, horizons: [4]}
+      - {run: b_zero_paper_schedules, method: remac, delay: 2, horizons: [4]}
+      - {run: b_zero_paper_schedules, method: remac, delay: 4, horizons: [4]}
