@@ -176,7 +176,9 @@ def test_robot_cli_runs_a_trained_head_against_the_served_run(tc_demos, tmp_path
     original = robot_mod.load_robot_head
 
     def load_spied(*a, **kw):  # record every correction the loop asks for
-        h = original(*a, **kw)
+        # a 6-step head at lr 1e-2 on 2 episodes (near-constant joints: std at its floor) leaves
+        # the max_action_z bound; the bound has its own test, this one checks the application
+        h = original(*a, **{**kw, "max_action_z": None})
         correct = h.runner.correct
 
         def spy(obs, actions, index):
