@@ -26,6 +26,8 @@ bases:
   # mostly warm-up, so 1500 steps, lr 3e-4, warm-up 100 as on the ALOHA variants; not chosen here)
   act_a2c2: {recipe: act_transfer_cube, seed: 0, run_dir: runs/act_transfer_cube,
              finetune: [remac.method=a2c2, a2c2.train.max_steps=1500, a2c2.train.optim.lr=3e-4, a2c2.train.optim.warmup_steps=100]}
+  # issue 28: VLASH's offset finetune on the same base (ALOHA: absolute joint targets)
+  act_vlash: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_vlash, base_from: act, finetune: [remac.method=vlash]}
 stages:
   select:
     note: "every candidate and naive at the recipe's cells and at h = 4, validation seeds, 50 episodes"
@@ -126,3 +128,24 @@ stages:
       - {run: no_anneal, method: remac, delay: 0, horizons: [4]}
       - {run: no_anneal, method: remac, delay: 2, horizons: [4]}
       - {run: no_anneal, method: remac, delay: 4, horizons: [4]}
+  peers_test:
+    note: "issue 28: temporal ensembling and VLASH on the same base and test cells (100 episodes)"
+    eval_seed: test
+    episodes: 100
+    evals:
+      - {run: act, method: te, delay: 0, horizons: [12]}
+      - {run: act, method: te, delay: 2, horizons: [12]}
+      - {run: act, method: te, delay: 4, horizons: [12]}
+      - {run: act, method: te, delay: 6, horizons: [12]}
+      - {run: act, method: te, delay: 8, horizons: [12]}
+      - {run: act, method: te, delay: 0, horizons: [4]}
+      - {run: act, method: te, delay: 2, horizons: [4]}
+      - {run: act, method: te, delay: 4, horizons: [4]}
+      - {run: act_vlash, method: vlash, delay: 0, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 2, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 4, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 6, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 8, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 0, horizons: [4]}
+      - {run: act_vlash, method: vlash, delay: 2, horizons: [4]}
+      - {run: act_vlash, method: vlash, delay: 4, horizons: [4]}
