@@ -20,6 +20,7 @@ import numpy as np
 from remac_ft.a2c2.runner import HeadRunner
 from remac_ft.a2c2.store import head_dir, is_head_dir, load_head
 from remac_ft.checkpoint import CheckpointError
+from remac_ft.deploy.guard import DEFAULT_MAX_ACTION_Z, Bounds
 from remac_ft.execution.strategies import A2C2_METHODS, strategy_policy
 
 _ON = {"base": "", "remac": " a2c2.on=remac", "ttrtc": " a2c2.on=ttrtc"}
@@ -33,6 +34,8 @@ class RobotHead:
                  max_action_z: float | None = None):
         self.method, self.runner, self.fingerprint, self.path = method, runner, fingerprint, Path(path)
         self.max_action_z = max_action_z  # None: only the tick loop's finiteness check
+        # the server's bound on chunks (deploy.guard.Bounds), its float64 statistics made once
+        self._bounds = Bounds(runner.norm.stats, max_input_z=None, max_action_z=max_action_z)
         self.serves = A2C2_METHODS[method]
 
     @property
@@ -45,10 +48,8 @@ class RobotHead:
         fixed = np.array(self.runner.correct(obs, actions, index), dtype=np.float64)
         if self.max_action_z is None:
             return fixed
-        st = self.runner.norm
-        mean = st.stats["action_mean"].cpu().numpy()
-        std = st.stats["action_std"].cpu().numpy()
-        far = (np.abs(fixed - mean) > self.max_action_z * std).any(axis=-1)
+        b = self._bounds
+        far = (np.abs(fixed - b.action_mean) > self.max_action_z * b.action_std).any(axis=-1)
         fixed[far] = np.nan
         return fixed
 
@@ -73,12 +74,8 @@ class RobotHead:
         return None
 
 
-#: ``remac-ft serve``'s ``max_action_z`` default, kept by the robot-side head for its corrections
-MAX_ACTION_Z = 100.0
-
-
 def load_robot_head(ckpt: str | Path, method: str, device: str = "cpu",
-                    max_action_z: float | None = MAX_ACTION_Z) -> RobotHead:
+                    max_action_z: float | None = DEFAULT_MAX_ACTION_Z) -> RobotHead:
     """The head of ``method`` (an A2C2 method) from ``ckpt``: a run directory (its
     ``a2c2/<policy>``) or a head directory itself; its corrections are bounded like the
     server's chunks (``max_action_z`` training standard deviations from the action mean)."""
