@@ -5,6 +5,8 @@
 #
 #   remac-ft study run act_preset stage=select jobs=2     # the finetunes + validation cells
 #   remac-ft study run act_preset stage=a2c2_test         # A2C2 on the same base (issue 28)
+#   remac-ft study run act_preset stage=a2c2_select       # A2C2 with training noise on its state input
+#   remac-ft study run act_preset stage=a2c2_noise_test   #   (validation), the chosen one on test seeds
 #   remac-ft study run act_preset stage=test              # naive, paper and the chosen preset, test seeds
 #   remac-ft study report act_preset
 #
@@ -26,6 +28,14 @@ bases:
   # mostly warm-up, so 1500 steps, lr 3e-4, warm-up 100 as on the ALOHA variants; not chosen here)
   act_a2c2: {recipe: act_transfer_cube, seed: 0, run_dir: runs/act_transfer_cube,
              finetune: [remac.method=a2c2, a2c2.train.max_steps=1500, a2c2.train.optim.lr=3e-4, a2c2.train.optim.warmup_steps=100]}
+  # the same head with Gaussian noise (std in normalized units) on its state input in training
+  # (a2c2.state_noise): bounds the per-tick state feedback that breaks ACT (docs/results/peers_a2c2.md)
+  act_a2c2_sn01: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_a2c2_sn01, base_from: act,
+                  finetune: [remac.method=a2c2, a2c2.train.max_steps=1500, a2c2.train.optim.lr=3e-4, a2c2.train.optim.warmup_steps=100, a2c2.state_noise=0.1]}
+  act_a2c2_sn05: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_a2c2_sn05, base_from: act,
+                  finetune: [remac.method=a2c2, a2c2.train.max_steps=1500, a2c2.train.optim.lr=3e-4, a2c2.train.optim.warmup_steps=100, a2c2.state_noise=0.5]}
+  act_a2c2_sn2: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_a2c2_sn2, base_from: act,
+                 finetune: [remac.method=a2c2, a2c2.train.max_steps=1500, a2c2.train.optim.lr=3e-4, a2c2.train.optim.warmup_steps=100, a2c2.state_noise=2.0]}
   # issue 28: VLASH's offset finetune on the same base (ALOHA: absolute joint targets)
   act_vlash: {recipe: act_transfer_cube, seed: 0, run_dir: runs/abl/act_vlash, base_from: act, finetune: [remac.method=vlash]}
 stages:
@@ -99,6 +109,47 @@ stages:
       - {run: act_a2c2, method: a2c2, delay: 0, horizons: [12]}
       - {run: act_a2c2, method: a2c2, delay: 4, horizons: [12]}
       - {run: act_a2c2, method: a2c2, delay: 8, horizons: [12]}
+  a2c2_select:
+    note: "A2C2 without and with training noise on the head's state input (0.1, 0.5, 2.0), validation seeds, 50 episodes (naive: stage select)"
+    eval_seed: validation
+    evals:
+      - {run: act_a2c2, method: a2c2, delay: 0, horizons: [12]}
+      - {run: act_a2c2, method: a2c2, delay: 4, horizons: [12]}
+      - {run: act_a2c2, method: a2c2, delay: 8, horizons: [12]}
+      - {run: act_a2c2, method: a2c2, delay: 0, horizons: [4]}
+      - {run: act_a2c2, method: a2c2, delay: 2, horizons: [4]}
+      - {run: act_a2c2, method: a2c2, delay: 4, horizons: [4]}
+      - {run: act_a2c2_sn01, method: a2c2, delay: 0, horizons: [12]}
+      - {run: act_a2c2_sn01, method: a2c2, delay: 4, horizons: [12]}
+      - {run: act_a2c2_sn01, method: a2c2, delay: 8, horizons: [12]}
+      - {run: act_a2c2_sn01, method: a2c2, delay: 0, horizons: [4]}
+      - {run: act_a2c2_sn01, method: a2c2, delay: 2, horizons: [4]}
+      - {run: act_a2c2_sn01, method: a2c2, delay: 4, horizons: [4]}
+      - {run: act_a2c2_sn05, method: a2c2, delay: 0, horizons: [12]}
+      - {run: act_a2c2_sn05, method: a2c2, delay: 4, horizons: [12]}
+      - {run: act_a2c2_sn05, method: a2c2, delay: 8, horizons: [12]}
+      - {run: act_a2c2_sn05, method: a2c2, delay: 0, horizons: [4]}
+      - {run: act_a2c2_sn05, method: a2c2, delay: 2, horizons: [4]}
+      - {run: act_a2c2_sn05, method: a2c2, delay: 4, horizons: [4]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 0, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 4, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 8, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 0, horizons: [4]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 2, horizons: [4]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 4, horizons: [4]}
+  a2c2_noise_test:
+    note: "a2c2_select's best by the mean over its cells (state_noise 2.0; none within 0.02 of naive at h = 4, d = 0), test seeds, 100 episodes"
+    eval_seed: test
+    episodes: 100
+    evals:
+      - {run: act_a2c2_sn2, method: a2c2, delay: 0, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 2, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 4, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 6, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 8, horizons: [12]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 0, horizons: [4]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 2, horizons: [4]}
+      - {run: act_a2c2_sn2, method: a2c2, delay: 4, horizons: [4]}
   test:
     note: "the validation stage's best candidate by the mean over its cells (no_anneal: 0.660 vs naive 0.667; no candidate within 0.02 of naive at every cell), the current default (paper) and naive, test seeds, 100 episodes"
     eval_seed: test

@@ -65,6 +65,32 @@ def test_every_executed_action_is_corrected_from_the_latest_observation(h, d):
         assert list(j[h:h + d]) == list(range(h, h + d))
 
 
+def test_a_non_finite_correction_runs_the_planned_action_and_is_counted():
+    """The simulated executor never executes a NaN correction (as the robot's tick loop):
+    the planned action runs instead and the step is counted in the episode's metrics."""
+    from remac_ft.execution.metrics import aggregate, episode_metrics
+
+    class NanHead(HeadRunner):
+        def correct(self, obs, actions, index):
+            out = super().correct(obs, actions, index)
+            out[np.asarray(index) % 3 == 1] = np.nan  # every third chunk position
+            return out
+
+    env = ClockEnv()
+    logs = run_episodes(env, make_strategy("a2c2", clock_runner(), heads={"base": NanHead(random_head(), identity_stats(1, 2))}),
+                        [0], horizon=4, delay=2, episode_len=20)
+    naive_env = ClockEnv()
+    run_episodes(naive_env, make_strategy("naive", clock_runner()), [0], horizon=4, delay=2, episode_len=20)
+    j = naive_env.actions[:, 0, 0] % 100
+    bad = j % 3 == 1
+    assert bad.any() and (~bad).any()
+    assert np.isfinite(env.actions).all()
+    np.testing.assert_allclose(env.actions[bad, 0], naive_env.actions[bad, 0])  # planned actions ran
+    assert not np.allclose(env.actions[~bad, 0], naive_env.actions[~bad, 0])  # the others corrected
+    assert logs[0].correct_fallbacks == int(bad.sum())
+    assert aggregate([episode_metrics(logs[0])])["correct_fallbacks"] == int(bad.sum())
+
+
 def test_a2c2_methods_need_their_head():
     with pytest.raises(MissingPolicy, match="remac.method=a2c2 a2c2.on=remac"):
         make_strategy("remac+a2c2", clock_runner(), clock_runner(), heads={"base": object()})
@@ -91,6 +117,39 @@ def test_training_target_is_demo_minus_the_policy_chunk_at_the_latest_observatio
     out = mod.policy_chunks(batch)
     torch.testing.assert_close(out[:, 3, 0], 100 * batch["state"][:, 0] + 3)
     assert set(mod.cache) == set(range(b))
+
+
+def test_state_noise_reaches_the_head_in_training_steps_only():
+    """a2c2.state_noise perturbs the state the head sees in training (bounding its state
+    feedback) and never the validation loss's: recorded at the head's input."""
+    b = 64
+    batch = {"state": torch.randn(b, 1), "actions": torch.randn(b, P, 2),
+             "states_along": torch.randn(b, P, 1), "is_pad": torch.zeros(b, P, dtype=torch.bool),
+             "index": torch.arange(b)}
+    seen = []
+    for noise in (0.0, 0.5):
+        mod = A2C2Module(A2C2Head(1, 2, P, (8,)), ClockPolicy(P), None, 10, state_noise=noise)
+        mod.log = lambda *a, **k: None
+        mod.head.register_forward_hook(lambda m, inp, out: seen.append(inp[0].clone()))
+        torch.manual_seed(0)
+        mod.training_step(batch, 0)
+        train_in = seen.pop()
+        torch.manual_seed(0)
+        mod.validation_step(batch, 0)
+        val_in = seen.pop()
+        torch.manual_seed(0)
+        k = draw_index(batch["is_pad"])
+        clean = batch["states_along"][torch.arange(b), k]
+        assert torch.equal(val_in, clean)
+        if noise == 0:
+            assert torch.equal(train_in, clean)
+        else:  # noise of about the configured std, not a copy of the clean state
+            assert 0.35 < (train_in - clean).std().item() < 0.65
+    from remac_ft.config.errors import ConfigError
+    from remac_ft.config.loader import load_config
+
+    with pytest.raises(ConfigError, match="a2c2.state_noise"):
+        load_config(["recipe=flow_transfer_cube", "a2c2.state_noise=-1"], command="fit")
 
 
 def test_fit_trains_the_head_beside_the_run_and_eval_runs_a2c2(tc_demos, tmp_path):

@@ -229,7 +229,7 @@ def test_invalid_eval_pairs_are_errors():
         load_config(["recipe=flow_transfer_cube", "horizons=all", "delays=9"])  # P=16: d <= h <= 7 impossible
     with pytest.raises(ConfigError, match=r"h \+ d > P") as e:
         load_config(["recipe=flow_transfer_cube", "horizons=8,14", "delays=0,4"])
-    assert "(d=4, h=14)" in str(e.value)
+    assert "(d=4, h=14)" in str(e.value) and "horizons=all" in str(e.value)  # names the way out
     # the same delays with every valid h, or a larger chunk, are fine
     load_config(["recipe=flow_transfer_cube", "horizons=all", "delays=0,4,8"])
     load_config(["recipe=act_transfer_cube", "delays=10", "policy.chunk_size=22", "remac.q_max=10"])

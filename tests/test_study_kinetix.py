@@ -106,3 +106,19 @@ def test_a_tiny_kinetix_study_runs_resumes_and_skips_what_is_done(tmp_path):
     assert not C.is_done(spec, tmp_path, jobs["demos_h17"])
     run_payload(G.command_args(spec, tmp_path, jobs["demos_h17"]))
     assert C.is_done(spec, tmp_path, jobs["demos_h17"]) and (data / "episode_0.hdf5").stat().st_mtime_ns == kept
+
+
+def test_an_eval_folder_made_with_other_settings_is_refused_not_counted(tmp_path):
+    """RUN/eval_ds/<stage>_<eval> is named by stage and cell, not by spec: an evaluation another
+    spec's stage of the same name made there on validation seeds must not count as this test-seed one."""
+    spec = _write(tmp_path)
+    job = {j.key: j for j in G.all_jobs(spec)}[KEYS[-1]]
+    f = G.eval_dir(spec, tmp_path, "main", job.ev) / "results.json"
+    f.parent.mkdir(parents=True)
+    res = {"methods": ["naive"], "delays": [1], "config": {"seed": S.EVAL_SEEDS["test"], "episodes": 1}, "cells": []}
+    f.write_text(json.dumps(res))
+    assert C.is_done(spec, tmp_path, job)  # the stage's own settings: done
+    res["config"]["seed"] = S.EVAL_SEEDS["validation"]
+    f.write_text(json.dumps(res))
+    with pytest.raises(S.SpecError, match="made with other settings.*rename this stage or move that folder away"):
+        C.is_done(spec, tmp_path, job)

@@ -4,7 +4,11 @@ For each training example the frozen policy plans a chunk A from the chunk's *st
 observation o_t (sampled once per example and cached: the policy is frozen); a chunk
 position k is drawn uniformly among the non-padded ones; the head sees the observation
 o_{t+k} (the latest one when entry k is executed), A_k and k, and regresses the residual
-(demonstration action - A_k) with MSE (normalized units). The paper's recipe (AdamW lr 1e-4,
+(demonstration action - A_k) with MSE (normalized units). ``a2c2.state_noise`` > 0 adds
+Gaussian noise of that std (normalized units) to the head's state input in training steps only
+(never in validation or at execution): the regression then averages the residual over a ball
+of states, which bounds how strongly the correction feeds back on the current state (ACT's
+closed-loop failure, docs/results/peers_a2c2.md). The paper's recipe (AdamW lr 1e-4,
 weight decay 1e-3, warm-up 500, clip 5, batch 512, 16 epochs) is the ``a2c2`` section's
 default. The policy's chunks are sampled without a prefix (its naive chunk) for every policy,
 the finetunes included: a prefix would need the previous chunk, i.e. a rollout.
@@ -49,7 +53,7 @@ class A2C2Module(L.LightningModule):
     weights stay out of the Lightning checkpoints)."""
 
     def __init__(self, head: A2C2Head, policy, train_cfg, total_steps: int, num_steps: int | None = None,
-                 seed: int = 0):
+                 seed: int = 0, state_noise: float = 0.0):
         super().__init__()
         self.head = head
         self._policy = [policy.eval().requires_grad_(False)]
@@ -57,6 +61,7 @@ class A2C2Module(L.LightningModule):
         self.total_steps = int(total_steps)
         self.num_steps = num_steps
         self.seed = int(seed)
+        self.state_noise = float(state_noise)
         # one cache per split: a batch's "index" counts the examples of its own split
         self.cache: dict[int, torch.Tensor] = {}
         self.val_cache: dict[int, torch.Tensor] = {}
@@ -75,14 +80,16 @@ class A2C2Module(L.LightningModule):
                 cache[idx[n]] = out[row].detach().cpu()
         return torch.stack([cache[i] for i in idx]).to(batch["state"].device)
 
-    def loss(self, batch: dict, cache: dict | None = None) -> torch.Tensor:
+    def loss(self, batch: dict, cache: dict | None = None, state_noise: float = 0.0) -> torch.Tensor:
         chunks = self.policy_chunks(batch, cache)
         k = draw_index(batch["is_pad"])
         state, base_a, target = a2c2_targets(batch, chunks, k)
+        if state_noise > 0:
+            state = state + state_noise * torch.randn_like(state)
         return torch.nn.functional.mse_loss(self.head(state, base_a, k), target)
 
     def training_step(self, batch, batch_idx):
-        loss = self.loss(batch)
+        loss = self.loss(batch, state_noise=self.state_noise)
         self.log("train/loss", loss, prog_bar=True)
         return loss
 
@@ -141,7 +148,8 @@ def run_a2c2(cfg) -> Path:
     sm = policy.shape_meta
     head = A2C2Head(sm.state_dim, sm.action_dim, policy.chunk_size, tuple(cfg.a2c2.hidden))
     n_params = sum(p.numel() for p in head.parameters())
-    module = A2C2Module(head, policy, tc, steps, num_steps=int(cfg.sampling.num_steps), seed=int(cfg.seed))
+    module = A2C2Module(head, policy, tc, steps, num_steps=int(cfg.sampling.num_steps), seed=int(cfg.seed),
+                        state_noise=float(cfg.a2c2.state_noise))
     print(f"[remac-ft] A2C2 head on the {on} policy: {n_params} parameters, {steps} steps "
           f"({math.ceil(steps / per_epoch)} epochs of {per_epoch})")
     trainer, ckpt_dir = make_trainer(cfg, tc, run_dir, f"a2c2_{on}", validates=dm.val_set is not None)

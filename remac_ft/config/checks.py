@@ -11,6 +11,7 @@ ConfigError naming the key and the fix.
 from __future__ import annotations
 
 import difflib
+import math
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -165,6 +166,9 @@ def validate(cfg: DictConfig) -> None:
             "qpos); a Kinetix action is a motor command, so the future state needs a simulator roll-forward "
             "(privileged information), which is not built: use it on an ALOHA task")
     _positive("a2c2.epochs", cfg.a2c2.epochs)
+    if not (float(cfg.a2c2.state_noise) >= 0 and math.isfinite(float(cfg.a2c2.state_noise))):
+        raise ConfigError(f"a2c2.state_noise is the std of the training noise on the head's state input "
+                          f"(normalized units): a finite number >= 0 (0: none); got {cfg.a2c2.state_noise}")
     _positive("a2c2.train.batch_size", cfg.a2c2.train.batch_size)
     _positive("a2c2.train.val_every", cfg.a2c2.train.val_every)
     if cfg.a2c2.train.max_steps < 0 or not cfg.a2c2.hidden or min(cfg.a2c2.hidden) < 1:
@@ -341,7 +345,8 @@ def check_eval_pairs(delays: list[int], horizons, P: int) -> None:
             except ConfigError as ex:
                 bad.append((d, h, str(ex)))
     if bad:
+        hint = "; horizons=all runs every valid h of each d instead"
         if len(bad) == 1:
-            raise ConfigError(f"eval (d={bad[0][0]}, h={bad[0][1]}): {bad[0][2]}")
+            raise ConfigError(f"eval (d={bad[0][0]}, h={bad[0][1]}): {bad[0][2]}{hint}")
         lines = "; ".join(f"(d={d}, h={h}) {msg.split(':')[0]}" for d, h, msg in bad)
-        raise ConfigError(f"{bad[0][2]}\ninvalid (d, h) pairs for P={P}: {lines}")
+        raise ConfigError(f"{bad[0][2]}\ninvalid (d, h) pairs for P={P}: {lines}{hint}")

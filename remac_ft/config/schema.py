@@ -163,6 +163,9 @@ class A2C2Config:
     on: str = "base"  # the policy whose chunks it corrects: base (a2c2) | remac (remac+a2c2) | ttrtc (ttrtc+a2c2)
     hidden: List[int] = field(default_factory=lambda: [256, 512])
     epochs: int = 16  # the paper's; a2c2.train.max_steps > 0 overrides it
+    # std (normalized units) of Gaussian noise on the head's state input in training steps only;
+    # 0 = the paper's. Bounds the head's state feedback (docs/design.md "Peers under delay")
+    state_noise: float = 0.0
     train: TrainConfig = field(default_factory=lambda: TrainConfig(
         max_steps=0, batch_size=512, val_every=200,
         optim=OptimConfig(lr=1e-4, weight_decay=1e-3, warmup_steps=500, grad_clip=5.0)))

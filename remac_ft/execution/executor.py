@@ -74,6 +74,7 @@ class EpisodeLog:
     success: bool = False
     starved: int = 0  # replay: ticks on which the chunk had run out (last action held)
     underestimates: int = 0  # replay: queries whose true delay exceeded the estimator's value
+    correct_fallbacks: int = 0  # A2C2: steps whose correction was non-finite (the planned action ran)
 
 
 class _Track:
@@ -193,7 +194,10 @@ def run_episodes(
             fixed = correct({k: np.asarray(v)[live[fix]] for k, v in obs.items()},
                             np.stack([entries[r][0] for r in fix]), np.array([entries[r][2] for r in fix]))
             for k, r in enumerate(fix):
-                entries[r] = (fixed[k],) + tuple(entries[r][1:])
+                if np.isfinite(fixed[k]).all():  # else the planned action runs, as on the robot
+                    entries[r] = (fixed[k],) + tuple(entries[r][1:])
+                else:
+                    tracks[live[r]].log.correct_fallbacks += 1
         for i, (a, cid, _) in zip(live, entries):
             tr = tracks[i]
             tr.last = a

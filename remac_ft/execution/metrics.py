@@ -75,6 +75,8 @@ def episode_metrics(log) -> dict:
         # delay_model=replay: ticks the chunk had run out, queries whose delay beat the estimator
         "starved": int(getattr(log, "starved", 0)),
         "underestimates": int(getattr(log, "underestimates", 0)),
+        # A2C2: steps whose correction was non-finite and the planned action ran instead
+        "correct_fallbacks": int(getattr(log, "correct_fallbacks", 0)),
     }
 
 
@@ -103,6 +105,7 @@ def aggregate(episodes: list[dict]) -> dict:
         "mean_est_delay": _mean(est),
         "starved": int(sum(e.get("starved", 0) for e in episodes)),
         "underestimates": int(sum(e.get("underestimates", 0) for e in episodes)),
+        "correct_fallbacks": int(sum(e.get("correct_fallbacks", 0) for e in episodes)),
         "queries": len(true),
     }
 

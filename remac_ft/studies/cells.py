@@ -15,7 +15,7 @@ from functools import lru_cache
 from remac_ft.checkpoint import CONFIG_FILE
 from remac_ft.remac.plan import finetune_outputs, is_trained
 from remac_ft.studies.graph import Job, base_run, command_args, eval_dir, horizons, row_run
-from remac_ft.studies.spec import Eval, Row, Spec, Stage
+from remac_ft.studies.spec import Eval, Row, Spec, SpecError, Stage
 
 _CACHE: dict[Path, tuple[float, dict]] = {}
 _RECORDED: dict[tuple[Path, str], tuple[float, dict]] = {}
@@ -102,6 +102,24 @@ def _rows_of(path: Path) -> list[dict]:
     return _CACHE[path][1].get("rows", [])
 
 
+def eval_results(spec: Spec, root: Path, stage: Stage, ev: Eval) -> dict | None:
+    """A `cells` stage's evaluation as its folder holds it (None: not measured yet). The folder
+    (RUN/eval_ds/<stage>_<eval>) is named by stage and cell, not by spec: one made by another
+    spec's stage of the same name with other settings is refused, never counted as this one."""
+    f = eval_dir(spec, root, stage.name, ev) / "results.json"
+    if not f.exists():
+        return None
+    res = json.loads(f.read_text())
+    cfg, want = res.get("config", {}), {"seed": stage.eval_seed, "episodes": stage.episodes}
+    got = {k: cfg.get(k) for k in want}
+    if got != want or ev.method not in res.get("methods", []) or ev.delay not in res.get("delays", []):
+        raise SpecError(f"{spec.name}: stage {stage.name}: {f.parent} holds an evaluation made with other settings "
+                        f"({got}, methods {res.get('methods')}, delays {res.get('delays')}; this stage needs {want}, "
+                        f"{ev.method}, d={ev.delay}), likely by another spec's stage of the same name; rename this "
+                        f"stage or move that folder away")
+    return res
+
+
 def recorded_eval(spec: Spec, root: Path, stage: Stage, ev: Eval) -> list[dict]:
     """A `cells` stage's evaluation as the committed file's per-h rows record it (file order)."""
     path = results_path(spec, root, stage)
@@ -150,6 +168,5 @@ def is_done(spec: Spec, root: Path, job: Job) -> bool:
         return (base_run(spec, root, job.base) / "base" / CONFIG_FILE).exists()
     if job.ev is not None:
         st = spec.stages[job.stage]
-        return (eval_dir(spec, root, job.stage, job.ev) / "results.json").exists() or bool(
-            recorded_eval(spec, root, st, job.ev))
+        return eval_results(spec, root, st, job.ev) is not None or bool(recorded_eval(spec, root, st, job.ev))
     return not todo_horizons(spec, root, job)

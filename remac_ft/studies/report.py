@@ -142,19 +142,15 @@ _KEY = ("task", "variant", "policy", "method", "stage", "eval_seed", "seeds", "r
 def collect_cells(spec: Spec, root: Path) -> tuple[list[dict], list[str]]:
     """The rows of every `cells` stage (one per evaluated (run, method, d, h), one per (stage,
     run, tag, method, d) with h = "mean" pooling its evaluations' h) and the stages they come from."""
-    import json
-
     from remac_ft.execution.metrics import mean_over_horizons
-    from remac_ft.studies.cells import recorded_eval
-    from remac_ft.studies.graph import eval_dir
+    from remac_ft.studies.cells import eval_results, recorded_eval
 
     rows, done = [], []
     groups: dict[tuple, tuple[dict, list[dict]]] = {}
     for name, st in spec.stages.items():
         for ev in st.evals:
-            f = eval_dir(spec, root, name, ev) / "results.json"
-            if f.exists():
-                res = json.loads(f.read_text())
+            res = eval_results(spec, root, st, ev)
+            if res is not None:
                 b = spec.bases[ev.run]
                 key = {"task": res["task"]["name"], "variant": ev.run + (f"+{ev.tag}" if ev.tag else ""),
                        "policy": res["policies"]["base"], "method": ev.method, "stage": name,
