@@ -159,16 +159,19 @@ def scout(level: str, episodes: int, num_envs: int) -> dict:
 
 
 def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str] | None = None,
-           variant: str = "pilot") -> dict:
+           variant: str = "pilot", horizons: set[int] | None = None) -> dict:
     """The flow policy's evaluation cells of one run (``remac-ft fit``'s ``eval_fit`` or a
     ``remac-ft eval out=``), kept per method so ``write`` can pool them over h. ``eval_dir``
     may name several folders (comma-separated: a sweep run a delay at a time, or the rest of a
     sweep beside cells evaluated earlier); their cells are pooled per method, and they must
-    share the evaluation's episodes, seed and noise (else the pooled mean would mix protocols)
-    and not repeat a (method, d, h). With ``rename`` (harness method -> row name), only those
-    methods are kept, under their row names (a second finetune of the same base, e.g.
-    ``remac`` -> ``remac_best``). ``variant`` is the rows' ``variant`` (``pilot``; another name
-    keeps an earlier version of a level's pilot beside the current one, e.g. its one-seed base)."""
+    share the evaluation's episodes, seed and noise (else the pooled mean would mix protocols);
+    a (method, d, h) in two folders must have the same result (a rerun of the same seeded
+    evaluation, counted once), else it is an error. With ``rename`` (harness method -> row
+    name), only those methods are kept, under their row names (a second finetune of the same
+    base, e.g. ``remac`` -> ``remac_best``). With ``horizons``, only the cells at those h are
+    kept (a level's rows at one h while its full sweep lives in another results file).
+    ``variant`` is the rows' ``variant`` (``pilot``; another name keeps an earlier version of a
+    level's pilot beside the current one, e.g. its one-seed base)."""
     dirs = [d for d in eval_dir.split(",") if d.strip()]
     results = [(d, json.loads((run / d / "results.json").read_text())) for d in dirs]
     proto = lambda r: {k: r["config"].get(k) for k in ("seed", "episodes", "action_noise_std")}  # noqa: E731
@@ -180,12 +183,16 @@ def policy(run: Path, eval_dir: str, command: str | None, rename: dict[str, str]
     for d, res in results:
         for c in res["cells"]:
             m = c["method"]
-            if rename is not None and m not in rename:
+            if (rename is not None and m not in rename) or (horizons is not None and c["horizon"] not in horizons):
                 continue
             cell = (m, c["delay"], c["horizon"])
+            got = (c["episodes"], c["successes"])
             if cell in seen:
-                raise SystemExit(f"method {m} at d={c['delay']}, h={c['horizon']} is in both {seen[cell]} and {d}")
-            seen[cell] = d
+                if seen[cell][1] != got:
+                    raise SystemExit(f"method {m} at d={c['delay']}, h={c['horizon']} is in both {seen[cell][0]} and {d} "
+                                     f"with different results ({seen[cell][1]} vs {got} episodes, successes)")
+                continue  # the same evaluation run twice (a sweep that repeats a cell): counted once
+            seen[cell] = (d, got)
             e = out.setdefault(m, {"level": res["task"]["name"].removeprefix("kinetix_"), "run": str(run),
                                    "eval": ",".join(dirs), "method": (rename or {}).get(m, m), "variant": variant,
                                    "config": res["config"], "command": command, "cells": []})
@@ -236,6 +243,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rename", help="policy: keep only these methods, renamed (harness=row, comma-separated), "
                                      "e.g. remac=remac_best for a second finetune of the same base")
     ap.add_argument("--variant", default="pilot", help="policy: the rows' variant (default pilot)")
+    ap.add_argument("--horizons", help="policy: keep only the cells at these h (comma-separated)")
     ap.add_argument("--h", default="4", help="levels: the horizon (an integer, or mean)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/kinetix.json"))
     a = ap.parse_args(argv)
@@ -266,7 +274,8 @@ def main(argv=None) -> int:
                 rename = dict(kv.split("=", 1) for kv in a.rename.split(","))
             except ValueError:
                 ap.error(f"--rename takes harness=row pairs, e.g. remac=remac_best; got {a.rename!r}")
-        for m, e in policy(a.run, a.eval_dir, a.train_command, rename, a.variant).items():
+        hs = {int(h) for h in a.horizons.split(",")} if a.horizons else None
+        for m, e in policy(a.run, a.eval_dir, a.train_command, rename, a.variant, hs).items():
             for k in [k for k, v in fig.items() if k.startswith("policy:") and _policy_id(v) == _policy_id(e)]:
                 del fig[k]  # superseded: the same rows from fewer cells
             fig[f"policy:{e['level']}:{a.run}:{e['method']}"] = e

@@ -84,8 +84,13 @@ def test_policy_refuses_to_pool_two_protocols_or_a_repeated_cell(tmp_path):
     _folder(run, "c", [("naive", 0, 4, 100)])
     with pytest.raises(SystemExit, match="one protocol"):
         kp.policy(run, "a,b", None)
-    with pytest.raises(SystemExit, match="d=0, h=4 is in both a and c"):
+    with pytest.raises(SystemExit, match="d=0, h=4 is in both a and c with different results"):
         kp.policy(run, "a,c", None)
+    _folder(run, "e", [("naive", 0, 4, 128), ("naive", 0, 2, 64)])  # a sweep that reran a's seeded cell
+    cells = kp.policy(run, "a,e", None)["naive"]["cells"]
+    assert [(c["delay"], c["horizon"], c["successes"]) for c in cells] == [(0, 2, 64), (0, 4, 128)]  # once
+    only4 = kp.policy(run, "a,e", None, horizons={4})["naive"]["cells"]
+    assert [(c["delay"], c["horizon"]) for c in only4] == [(0, 4)]  # the sweep's other h left to its own file
 
 
 def test_variant_keeps_an_earlier_pilot_of_the_level_apart(tmp_path, monkeypatch):
