@@ -78,3 +78,13 @@ stages:
       - {run: swimmer, method: naive, delay: 3, horizons: [4]}
       - {run: swimmer_official, method: remac, delay: 1, horizons: [4]}
       - {run: swimmer_official, method: remac, delay: 3, horizons: [4]}
+  half_cheetah_stack_select:
+    note: "half_cheetah: the official finetune sampled with RTC's guidance (remac+rtc) against official and RTC alone, h = 4, d = 0 and 4, validation seeds (naive: kinetix_peers half_cheetah_noise_select, 0.91 / 0.19)"
+    eval_seed: validation
+    evals:
+      - {run: half_cheetah_official, method: "remac+rtc", delay: 0, horizons: [4]}
+      - {run: half_cheetah_official, method: "remac+rtc", delay: 4, horizons: [4]}
+      - {run: half_cheetah_official, method: remac, delay: 0, horizons: [4]}
+      - {run: half_cheetah_official, method: remac, delay: 4, horizons: [4]}
+      - {run: half_cheetah, method: rtc, delay: 0, horizons: [4]}
+      - {run: half_cheetah, method: rtc, delay: 4, horizons: [4]}
