@@ -9,6 +9,7 @@
 #   remac-ft study run kinetix_sweep stage=half_cheetah jobs=2   # + the level's ttrtc finetune
 #   remac-ft study run kinetix_sweep stage=h17 jobs=2
 #   remac-ft study run kinetix_sweep stage=swimmer jobs=2
+#   remac-ft study run kinetix_sweep stage=h17_peers       # RTC, ttrtc, paper on h17 over h = 1..8
 #   remac-ft study report kinetix_sweep
 #
 # The runs are the twelfth session's (half_cheetah: one expert 1 M steps, 1500 demonstrations) and
@@ -88,3 +89,10 @@ stages:
       - {run: half_cheetah_official, method: remac, delay: 4, horizons: [4]}
       - {run: half_cheetah, method: rtc, delay: 0, horizons: [4]}
       - {run: half_cheetah, method: rtc, delay: 4, horizons: [4]}
+  h17_peers:
+    note: "h17: RTC, training-time RTC and the paper's REMAC, d = 0 over h = 1..8 (test seeds; their d = 0/2/4 at h = 4 are in kinetix.json)"
+    eval_seed: test
+    evals:
+      - {run: h17, method: rtc, delay: 0, horizons: [1, 2, 3, 4, 5, 6, 7, 8]}
+      - {run: h17, method: ttrtc, delay: 0, horizons: [1, 2, 3, 4, 5, 6, 7, 8]}
+      - {run: h17, method: remac, delay: 0, horizons: [1, 2, 3, 4, 5, 6, 7, 8]}
