@@ -438,28 +438,23 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"\n{len(pairs)} paired cells ({len(missing)} simulator cells without an offline score)")
     print("agree = -Spearman(sim success, offline metric): > 0 means lower offline error goes with higher success")
-    print("| setting | " + " | ".join(METRICS) + " |")
-    print("|---|" + "---|" * len(METRICS))
-    for t, row in stats["per_task"].items():
-        print(f"| {t} | " + " | ".join(_fmt(row[m]) for m in METRICS) + " |")
-    print("| pooled (per-task rho, n-weighted) | " + " | ".join(_fmt(stats["pooled"][m]) for m in METRICS) + " |")
-    print("| across d only (per policy+method+h rho, n-weighted) | "
-          + " | ".join(_fmt(stats["across_d"][m]) for m in METRICS) + " |")
-    print("| across methods only (per task+d+h rho, n-weighted) | "
-          + " | ".join(_fmt(stats["across_methods"][m]) for m in METRICS) + " |")
+    def table(first: str, rows: list[tuple[str, dict]], fmt) -> None:
+        print(f"| {first} | " + " | ".join(METRICS) + " |")
+        print("|---|" + "---|" * len(METRICS))
+        for label, row in rows:
+            print(f"| {label} | " + " | ".join(fmt(row[m]) for m in METRICS) + " |")
 
     def conc(c):
         return "-" if not c["pairs"] else f"{c['agree']:.2f} of {c['pairs']}" + (
             f" p={c['p_perm']:.3f}" if c.get("p_perm") is not None else "")
 
+    table("setting", [*stats["per_task"].items(), ("pooled (per-task rho, n-weighted)", stats["pooled"]),
+                      ("across d only (per policy+method+h rho, n-weighted)", stats["across_d"]),
+                      ("across methods only (per task+d+h rho, n-weighted)", stats["across_methods"])], _fmt)
     print("\nmethod comparison: share of same-(task, d, h) cell pairs the offline metric orders like the simulator")
-    print("| cells | " + " | ".join(METRICS) + " |")
-    print("|---|" + "---|" * len(METRICS))
-    for t, row in stats["method_pairs_by_task"].items():
-        print(f"| {t}, success differs | " + " | ".join(conc(row[m]) for m in METRICS) + " |")
-    print("| all, success differs | " + " | ".join(conc(stats["method_pairs"][m]) for m in METRICS) + " |")
-    print("| all, success differs by > 1.96 SE | "
-          + " | ".join(conc(stats["clear_method_pairs"][m]) for m in METRICS) + " |")
+    table("cells", [*((f"{t}, success differs", row) for t, row in stats["method_pairs_by_task"].items()),
+                    ("all, success differs", stats["method_pairs"]),
+                    ("all, success differs by > 1.96 SE", stats["clear_method_pairs"])], conc)
     for m in METRICS:
         for a, b in stats["clear_method_pairs"][m]["disagree"]:
             print(f"  {m} disagrees: {a} vs {b}")

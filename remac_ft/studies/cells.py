@@ -95,11 +95,16 @@ def todo_horizons(spec: Spec, root: Path, job: Job) -> list[int] | None:
             if find_cell(spec, root, st, job.row, job.seed, job.d, h) is None]
 
 
-def _rows_of(path: Path) -> list[dict]:
+def _json(path: Path) -> dict:
+    """A results file, parsed once per modification (the engine asks every round)."""
     m = path.stat().st_mtime
     if path not in _CACHE or _CACHE[path][0] != m:
         _CACHE[path] = (m, json.loads(path.read_text()))
-    return _CACHE[path][1].get("rows", [])
+    return _CACHE[path][1]
+
+
+def _rows_of(path: Path) -> list[dict]:
+    return _json(path).get("rows", [])
 
 
 def eval_results(spec: Spec, root: Path, stage: Stage, ev: Eval) -> dict | None:
@@ -109,7 +114,7 @@ def eval_results(spec: Spec, root: Path, stage: Stage, ev: Eval) -> dict | None:
     f = eval_dir(spec, root, stage.name, ev) / "results.json"
     if not f.exists():
         return None
-    res = json.loads(f.read_text())
+    res = _json(f)
     cfg, want = res.get("config", {}), {"seed": stage.eval_seed, "episodes": stage.episodes}
     got = {k: cfg.get(k) for k in want}
     if got != want or ev.method not in res.get("methods", []) or ev.delay not in res.get("delays", []):
