@@ -72,13 +72,15 @@ def sim_cells(run_dir: Path) -> list[dict]:
 
 
 def policy_fingerprint(run_dir: Path, method: str) -> str:
-    """md5 of the weights ``method`` runs on (base/, plus remac/ or ttrtc/ for those methods), so a
-    run that holds a bit-identical copy of another's finetune counts once."""
+    """md5 of the weights ``method`` runs on (base/, plus remac/ or ttrtc/ for those methods, plus
+    the A2C2 head a2c2/<role>/ for the head's methods), so a run that holds a bit-identical copy
+    of another's finetune counts once, and two heads on one base are two policies."""
     from remac_ft.execution.strategies import strategy_policy
 
     role = strategy_policy(method)
     h = hashlib.md5(role.encode())
-    for sub in ["base"] + ([role] if role != "base" else []):
+    heads = [f"a2c2/{role}"] if "a2c2" in method else []
+    for sub in ["base"] + ([role] if role != "base" else []) + heads:
         d = Path(run_dir) / sub
         for f in sorted(d.rglob("*.safetensors")) if d.is_dir() else []:
             h.update(str(f.relative_to(d)).encode())
@@ -371,10 +373,35 @@ def score_cells(run_dir: Path, cells: list[dict], out: Path, samples: int, dry: 
                             samples), "after": s["error"]} for m in methods]
 
 
-def default_runs(root: Path) -> list[Path]:
-    """Run directories (base/ or remac/) under root and root/abl with simulator results."""
-    cands = [p for r in (root, root / "abl") if r.is_dir() for p in sorted(r.iterdir()) if p.is_dir()]
-    return [p for p in cands if ((p / "base").is_dir() or (p / "remac").is_dir()) and sim_cells(p)]
+def _is_run(p: Path) -> bool:
+    return (p / "base").is_dir() or (p / "remac").is_dir()
+
+
+def default_runs(root: Path, depth: int = 3) -> list[Path]:
+    """Run directories (base/ or remac/) with simulator results, up to ``depth`` folders below
+    root (the studies' finetunes lie at root/mc/<setup>/<finetune>_s<seed>); a run's own
+    folders are not searched for runs."""
+    out, level = [], [root] if root.is_dir() else []
+    for _ in range(depth):
+        nxt = []
+        for d in level:
+            for p in sorted(d.iterdir()):
+                if not p.is_dir() or p.is_symlink() or p.name in ("offline_vs_sim", "claims", "study_log"):
+                    continue
+                (out if _is_run(p) else nxt).append(p)
+        level = nxt
+    return [p for p in sorted(out) if sim_cells(p)]
+
+
+def score_name(run: Path, root: Path) -> str:
+    """The run's folder under --score-root: its name for a run at root or root/abl (the first
+    layout's scores stay reused), else its path below root joined by "__" (the studies' runs
+    share names across setups: mc/moving_ref/official_s0, mc/moving_ref_diffusion/official_s0)."""
+    try:
+        rel = run.resolve().relative_to(root.resolve())
+    except ValueError:
+        return run.name
+    return run.name if len(rel.parts) == 1 or rel.parts[0] == "abl" and len(rel.parts) == 2 else "__".join(rel.parts)
 
 
 # ----------------------------------------------------------------------------- report
@@ -424,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
     for run in runs:
         for h in sorted({c["h"] for c in sim if c["run"] == str(run)}):
             cells = [c for c in sim if c["run"] == str(run) and c["h"] == h]
-            for s in score_cells(run, cells, Path(args.score_root) / run.name / f"h{h}", args.samples,
+            for s in score_cells(run, cells, Path(args.score_root) / score_name(run, Path(args.runs_root)) / f"h{h}", args.samples,
                                  dry=args.no_score):
                 res = s.pop("result", None)
                 scores.append(s)

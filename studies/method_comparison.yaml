@@ -57,6 +57,11 @@ finetunes:
   best_chunk_time: [remac.preset=best, remac.anneal_delays=false, remac.prefix_time=chunk]
   best_anneal: [remac.preset=best, remac.anneal_delays=true]
   best_anneal_nocurr: [remac.preset=best, remac.anneal_delays=true, remac.curriculum=false]
+  official: [remac.preset=official]  # the authors' released REMAC (issue 26; remac_ft/config/presets.py)
+  # issue 26's ALOHA ablation: the official preset with one difference from the paper's reading undone
+  official_b_zero: [remac.preset=official, remac.lora_init_b=zero]
+  official_no_gate: [remac.preset=official, remac.adapter_gate=none, remac.mask_proj=false, remac.lora_dropout=0.0]
+  official_clean_prefix: [remac.preset=official, remac.prefix_input=clean]
 row_sets:
   # the peers of flow_dyn; te, rtc, bid, lora and remac are cut to h = d on the seeds 1-2 (the CPU budget)
   peers:
@@ -137,6 +142,40 @@ stages:
       - {method: lora, harness: remac, finetune: lora, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4], seeds: [0]}
       - {method: ttrtc, harness: ttrtc, finetune: ttrtc, delays: [0, 1, 2, 3, 4], hd_seeds: [1], seeds: [0, 1]}
       - {method: remac, harness: remac, finetune: paper, sampling: [sampling.init=prefix], delays: [0, 1, 2, 3, 4], seeds: [0]}
+  # issue 26: the authors' REMAC beside the comparison's rows (best, ttrtc, rtc: flow_dyn and
+  # diffusion_dyn); the same finetune length (3000 steps) and data as every other finetune here
+  flow_official:
+    note: "the authors' REMAC (remac.preset=official) on the calibrated flow variant, training seeds 0-2, test seeds"
+    setup: flow
+    seeds: [0, 1, 2]
+    eval_seed: test
+    rows:
+      # every valid h on seed 0; seeds 1-2 every h at d = 0 and h = d at d = 1-4 (the CPU budget;
+      # the comparison's remac rows are cut the same way)
+      - {method: remac_official, harness: remac, finetune: official, sampling: [sampling.init=prefix], delays: [0, 1, 2, 3, 4], hd_seeds: [1, 2], d0_seeds: [1, 2]}
+  diffusion_official:
+    note: "the authors' REMAC (remac.preset=official) on the calibrated variant with the diffusion base, training seeds 0-1, test seeds"
+    setup: diffusion
+    seeds: [0, 1]  # seed 2 cut to fit one session's CPU (the stage resumes: add it)
+    eval_seed: test
+    # four cells (a gated diffusion h = 1 cell costs ~15 min here): d = 0 at h = 4 and 8, h = d at 2 and 4
+    cells: [[0, 4], [0, 8], [2, 2], [4, 4]]
+    rows:
+      - {method: remac_official, harness: remac, finetune: official, sampling: [sampling.init=prefix], delays: [0, 2, 4]}
+  # which difference costs what on the flow variant (validation seeds, seed-0 base, the cells and
+  # episodes of the peers spec's flow_select, where official / best / paper are measured)
+  flow_official_ablation:
+    note: "the official preset with one difference undone at a time, flow variant, seed-0 base, validation seeds"
+    setup: flow
+    seeds: [0]
+    eval_seed: validation
+    episodes: 50
+    cells: [[0, 2], [0, 4], [1, 1], [2, 2], [2, 4], [3, 3], [4, 4]]
+    results: own
+    rows:
+      - {method: official_b_zero, harness: remac, finetune: official_b_zero, sampling: [sampling.init=prefix], delays: [0, 1, 2, 3, 4]}
+      - {method: official_no_gate, harness: remac, finetune: official_no_gate, sampling: [sampling.init=prefix], delays: [0, 1, 2, 3, 4]}
+      - {method: official_clean_prefix, harness: remac, finetune: official_clean_prefix, sampling: [sampling.init=prefix], delays: [0, 1, 2, 3, 4]}
   # no regression on the shipped task: the preset against the base at h = 4, 8, 12
   flow_tc:
     note: "REMAC (best) on the shipped flow transfer cube (static cube, joint velocities, no noise), training seed 0, test seeds"

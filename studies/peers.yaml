@@ -4,7 +4,8 @@
 # Rows go to method_comparison.json beside the comparison's (their own stages).
 #
 #   remac-ft study status peers
-#   remac-ft study run peers stage=flow_peers_select     # validation seeds first (auto's choice)
+#   remac-ft study run peers stage=flow_select           # validation seeds: auto's candidates
+#   remac-ft study run peers stage=flow_peers_select     # validation seeds: the heads, VLASH (auto's choice: both)
 #   remac-ft study run peers stage=flow_peers jobs=2
 #
 # The methods a2c2, vlash, remac+a2c2, ttrtc+a2c2 and the finetune keys remac.method=a2c2 (the
@@ -28,14 +29,37 @@ row_sets:
     - {method: "remac+a2c2", harness: "remac+a2c2", finetune: best_a2c2, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4]}
     - {method: "ttrtc+a2c2", harness: "ttrtc+a2c2", finetune: ttrtc_a2c2, delays: [0, 1, 2, 3, 4]}
 stages:
+  # auto's candidates without the head (paper, best, official, ttrtc; +LoRA and the peers cut for
+  # the CPU), all on the seed-0 base at the select stage's validation cells; their evaluations on
+  # disk are also the simulator side of issue 31's offline-vs-simulator figure
+  # (benchmarks/offline_vs_sim.py pairs them with `remac-ft score` of the same checkpoints)
+  flow_select:
+    note: "auto's candidates (no head) on the seed-0 flow base, validation seeds"
+    setup: flow
+    seeds: [0]
+    eval_seed: validation
+    # 50 episodes a cell and no (0, 8) cell (h = P: every method starts from noise), for the CPU
+    episodes: 50
+    cells: [[0, 2], [0, 4], [1, 1], [2, 2], [2, 4], [3, 3], [4, 4]]
+    results: own
+    rows:
+      - {method: remac_best, harness: remac, finetune: best_anneal, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4]}
+      - {method: remac_official, harness: remac, finetune: official, sampling: [sampling.init=prefix], delays: [0, 1, 2, 3, 4]}
+      # the official finetune sampled from noise (best's start) instead of the released A^0 = A_p
+      - {method: "remac_official+init_noise", harness: remac, finetune: official, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4]}
+      - {method: remac, harness: remac, finetune: paper, sampling: [sampling.init=prefix], delays: [0, 1, 2, 3, 4]}
+      - {method: ttrtc, harness: ttrtc, finetune: ttrtc, delays: [0, 1, 2, 3, 4]}
+      - {method: naive, harness: naive}
+      - {method: sync, harness: sync, delays: [0]}
+  # issue 28's new peers and the head stacks at the same cells (auto's choice: both stages' rows)
   flow_peers_select:
-    note: "issue 28's candidates on the seed-0 flow base, validation seeds (which one `auto` keeps)"
+    note: "issue 28's candidates on the seed-0 flow base, validation seeds (auto chooses over these and flow_select's)"
     setup: flow
     seeds: [0]
     eval_seed: validation
     cells: [[0, 2], [0, 4], [0, 8], [1, 1], [2, 2], [2, 4], [3, 3], [4, 4]]
     results: own
-    rows: [new_peers, {method: remac_best, harness: remac, finetune: best_anneal, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4]}, {method: naive, harness: naive}, {method: sync, harness: sync, delays: [0]}]
+    rows: [new_peers]
   flow_peers:
     note: "A2C2, VLASH and the stacks on the calibrated flow variant, training seeds 0-2, test seeds"
     setup: flow

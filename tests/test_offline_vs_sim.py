@@ -44,6 +44,21 @@ def test_sim_cells_pool_and_skip(ovs, tmp_path):
     assert sorted(e["eval_seed"] for e in pooled[("naive", 2, 4)]["evals"]) == [1, 2]
 
 
+def test_default_runs_finds_the_studies_nested_runs_with_unique_score_folders(ovs, tmp_path):
+    root = tmp_path / "runs"
+    for rel in ("flat", "abl/x", "mc/moving_ref/official_s0", "mc/moving_ref_diffusion/official_s0"):
+        (root / rel / "base").mkdir(parents=True)
+        _write_eval(root / rel / "eval_a", f"runs/{rel}", 2, [("naive", 0, 4, 5, 10)])
+    (root / "flat" / "nested" / "base").mkdir(parents=True)  # inside a run: not another run
+    _write_eval(root / "flat" / "nested" / "eval_a", "runs/flat/nested", 2, [("naive", 0, 4, 5, 10)])
+    (root / "empty" / "base").mkdir(parents=True)  # no simulator cells: left out
+    runs = ovs.default_runs(root)
+    assert [str(r.relative_to(root)) for r in runs] == [
+        "abl/x", "flat", "mc/moving_ref/official_s0", "mc/moving_ref_diffusion/official_s0"]
+    names = [ovs.score_name(r, root) for r in runs]
+    assert names == ["x", "flat", "mc__moving_ref__official_s0", "mc__moving_ref_diffusion__official_s0"]
+
+
 def test_pairing_matches_run_method_d_h(ovs):
     sim = [{"run": "r1", "task": "t", "method": "naive", "d": 2, "h": 4, "success": 0.2},
            {"run": "r1", "task": "t", "method": "remac", "d": 2, "h": 4, "success": 0.9},
@@ -137,3 +152,16 @@ def test_covers_checks_cells_and_settings(ovs):
     assert not ovs._covers(res, {("naive", 4, 4)}, 1, {"num_steps": 5})
     assert not ovs._covers(res, {("naive", 2, 4)}, 4, {"num_steps": 5})
     assert not ovs._covers(res, {("naive", 2, 4)}, 1, {"num_steps": 10})
+
+
+def test_two_heads_on_one_base_are_two_policies(ovs, tmp_path):
+    runs = []
+    for i, head in enumerate((b"head-one", b"head-two")):
+        run = tmp_path / f"run{i}"
+        (run / "base").mkdir(parents=True)
+        (run / "base" / "model.safetensors").write_bytes(b"the same base")
+        (run / "a2c2" / "base").mkdir(parents=True)
+        (run / "a2c2" / "base" / "model.safetensors").write_bytes(head)
+        runs.append(run)
+    assert ovs.policy_fingerprint(runs[0], "naive") == ovs.policy_fingerprint(runs[1], "naive")
+    assert ovs.policy_fingerprint(runs[0], "a2c2") != ovs.policy_fingerprint(runs[1], "a2c2")

@@ -3,11 +3,14 @@ the head's correction of the planned one from that tick's observation, at the si
 index; the prefix stays the plan; a server with another policy is refused; a non-finite
 correction never reaches the robot.
 
-The in-process tests serve ``ClockPolicy`` over loopback (an action names the query tick and
+The in-process tests serve ``ClockPolicy`` over loopback at a 50 ms control period (slow
+enough that a loaded 2-core machine neither starves the queue nor splices late; the delays
+stay >= 3 ticks through the 120 ms injected latency) (an action names the query tick and
 the chunk entry behind it: 100 q + j) to ``TickRobot`` (state = the tick); the last one trains
 a tiny head on a smoke-size run and drives the ALOHA simulator through `run_robot`.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -22,6 +25,8 @@ from remac_ft.deploy.client import Refused, RobotClient
 from remac_ft.deploy.server import PolicyServer
 from remac_ft.execution.toy import TickRobot, identity_stats
 from test_deploy import D, P, served, spec
+
+PERIOD_S, LATENCY_S = 0.05, 0.12
 
 
 def random_head(seed=0):
@@ -44,6 +49,7 @@ def clock_server():
 
     def start(method="naive"):
         sp, pol = served(method)
+        sp = dataclasses.replace(sp, control_period_s=PERIOD_S)
         s = PolicyServer(sp, "127.0.0.1", 0, log=lambda m: None)
         srv.append(s)
         return s, sp
@@ -55,7 +61,7 @@ def clock_server():
 
 def drive(srv, head, steps=60, h=6, seed=0):
     robot = TickRobot()
-    c = RobotClient(srv.address, spec(), horizon=h, injected_latency=0.05, retry_after_s=5.0,
+    c = RobotClient(srv.address, spec(control_period_s=PERIOD_S), horizon=h, injected_latency=LATENCY_S, retry_after_s=5.0,
                     connect_timeout_s=10.0, head=head)
     try:
         log = c.run(robot, steps, seed=seed)
