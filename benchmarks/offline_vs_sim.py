@@ -110,11 +110,18 @@ def pool_cells(rows: list[dict], policy_of=None) -> list[dict]:
     return sorted(out.values(), key=lambda c: (c["task"], c["run"], c["method"], c["h"], c["d"]))
 
 
+def sampler_key(sampler: dict) -> str:
+    """The sampler settings as one string: one run's cells under two samplers are two cells."""
+    return ",".join(f"{k}={v}" for k, v in sorted(sampler.items()) if v is not None)
+
+
 def pair_cells(sim: list[dict], offline: dict[tuple, dict]) -> tuple[list[dict], list[dict]]:
-    """Join simulator cells with offline cells keyed (run, method, d, h); returns (pairs, unmatched)."""
+    """Join simulator cells with offline cells keyed (run, method, d, h, sampler_key), or
+    (run, method, d, h) where the offline side has one sampler; returns (pairs, unmatched)."""
     pairs, missing = [], []
     for c in sim:
-        o = offline.get((c["run"], c["method"], c["d"], c["h"]))
+        k = (c["run"], c["method"], c["d"], c["h"])
+        o = offline.get((*k, sampler_key(c.get("sampler") or {})), offline.get(k))
         if o is None or any(o.get(m) is None for m in METRICS):
             missing.append(c)
             continue
@@ -451,14 +458,23 @@ def main(argv: list[str] | None = None) -> int:
     for run in runs:
         for h in sorted({c["h"] for c in sim if c["run"] == str(run)}):
             cells = [c for c in sim if c["run"] == str(run) and c["h"] == h]
-            for s in score_cells(run, cells, Path(args.score_root) / score_name(run, Path(args.runs_root)) / f"h{h}", args.samples,
-                                 dry=args.no_score):
-                res = s.pop("result", None)
-                scores.append(s)
-                tag = "reused" if s.get("reused") else (s.get("error") or f"scored in {s.get('wall_s')} s")
-                print(f"  {run.name} h={h} ({Path(s['out']).name}): {tag}", flush=True)
-                for c in (res or {}).get("cells", []):
-                    offline.setdefault((str(run), c["method"], c["delay"], c["horizon"]), c)
+            # one score per sampler (an eval with sampling.init=noise on a prefix-start finetune):
+            # the most common keeps the plain folder, the others get their settings as a suffix
+            groups: dict[str, list[dict]] = {}
+            for c in cells:
+                groups.setdefault(sampler_key(c["sampler"]), []).append(c)
+            first = max(groups, key=lambda k: len(groups[k]))
+            for skey in sorted(groups, key=lambda k: (k != first, k)):
+                out = Path(args.score_root) / score_name(run, Path(args.runs_root)) / f"h{h}"
+                if skey != first:
+                    out = out.with_name(out.name + "_" + hashlib.md5(skey.encode()).hexdigest()[:8])
+                for s in score_cells(run, groups[skey], out, args.samples, dry=args.no_score):
+                    res = s.pop("result", None)
+                    scores.append(s)
+                    tag = "reused" if s.get("reused") else (s.get("error") or f"scored in {s.get('wall_s')} s")
+                    print(f"  {run.name} h={h} ({Path(s['out']).name}): {tag}", flush=True)
+                    for c in (res or {}).get("cells", []):
+                        offline.setdefault((str(run), c["method"], c["delay"], c["horizon"], skey), c)
 
     pairs, missing = pair_cells(sim, offline)
     stats = analyse(pairs, n_perm=args.perm, n_boot=args.boot)

@@ -165,3 +165,13 @@ def test_two_heads_on_one_base_are_two_policies(ovs, tmp_path):
         runs.append(run)
     assert ovs.policy_fingerprint(runs[0], "naive") == ovs.policy_fingerprint(runs[1], "naive")
     assert ovs.policy_fingerprint(runs[0], "a2c2") != ovs.policy_fingerprint(runs[1], "a2c2")
+
+
+def test_one_runs_cells_under_two_samplers_pair_with_their_own_scores(ovs):
+    prefix, noise = {"init": "prefix", "num_steps": 5}, {"init": "noise", "num_steps": 5}
+    sim = [{"run": "r", "task": "t", "method": "remac", "d": 0, "h": 2, "success": 0.0, "sampler": prefix},
+           {"run": "r", "task": "t", "method": "remac", "d": 0, "h": 2, "success": 0.8, "sampler": noise}]
+    off = {("r", "remac", 0, 2, ovs.sampler_key(prefix)): {"l1": 0.13, "l1_exec": 0.14, "jump": 0.15},
+           ("r", "remac", 0, 2, ovs.sampler_key(noise)): {"l1": 0.05, "l1_exec": 0.06, "jump": 0.07}}
+    pairs, missing = ovs.pair_cells(sim, off)
+    assert not missing and [(p["success"], p["l1"]) for p in pairs] == [(0.0, 0.13), (0.8, 0.05)]
