@@ -88,14 +88,18 @@ def policy_fingerprint(run_dir: Path, method: str) -> str:
     return h.hexdigest()
 
 
+def sampler_key(sampler: dict) -> str:
+    """The sampler settings as one string: one run's cells under two samplers are two cells."""
+    return ",".join(f"{k}={v}" for k, v in sorted(sampler.items()) if v is not None)
+
+
 def pool_cells(rows: list[dict], policy_of=None) -> list[dict]:
     """One cell per (policy, method, d, h): successes and episodes summed over its evaluations.
     ``policy_of(run, method)`` names the policy (default: the run), so copies of one policy pool."""
     policy_of = policy_of or (lambda run, method: run)
     out: dict[tuple, dict] = {}
     for r in rows:
-        key = (policy_of(r["run"], r["method"]), r["method"], r["d"], r["h"],
-               tuple(sorted((k, str(v)) for k, v in r["sampler"].items())))
+        key = (policy_of(r["run"], r["method"]), r["method"], r["d"], r["h"], sampler_key(r["sampler"]))
         c = out.setdefault(key, {"run": r["run"], "runs": [], "task": r["task"], "method": r["method"],
                                  "d": r["d"], "h": r["h"], "successes": 0, "episodes": 0, "evals": [],
                                  "sampler": r["sampler"]})
@@ -108,11 +112,6 @@ def pool_cells(rows: list[dict], policy_of=None) -> list[dict]:
     for c in out.values():
         c["success"] = c["successes"] / c["episodes"]
     return sorted(out.values(), key=lambda c: (c["task"], c["run"], c["method"], c["h"], c["d"]))
-
-
-def sampler_key(sampler: dict) -> str:
-    """The sampler settings as one string: one run's cells under two samplers are two cells."""
-    return ",".join(f"{k}={v}" for k, v in sorted(sampler.items()) if v is not None)
 
 
 def pair_cells(sim: list[dict], offline: dict[tuple, dict]) -> tuple[list[dict], list[dict]]:
