@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -73,15 +74,30 @@ def parse_method(text: str, run: str) -> tuple[str, str, str]:
 
 
 def has_policy(ckpt: str, method: str) -> str | None:
-    """None when the run can serve ``method``, else why not."""
-    from remac_ft.execution.strategies import STRATEGIES, strategy_policy
+    """None when the run can serve ``method``, else why not. An A2C2 method (a2c2,
+    remac+a2c2, ttrtc+a2c2) also needs its head, RUN/a2c2/<policy>."""
+    from remac_ft.a2c2.store import head_dir, is_head_dir
+    from remac_ft.execution.strategies import A2C2_METHODS, STRATEGIES, strategy_policy
 
-    if method not in STRATEGIES:
+    if method not in STRATEGIES and method not in A2C2_METHODS:
         return f"method {method!r} is not in this checkout yet"
     role = strategy_policy(method)
     if not (Path(ckpt) / role / "config.json").exists():
         return f"{ckpt} has no {role} policy"
+    if method in A2C2_METHODS and not is_head_dir(head_dir(ckpt, role)):
+        on = "" if role == "base" else f" a2c2.on={role}"
+        return f"{ckpt} has no A2C2 head on its {role} policy (remac-ft fit ... remac.method=a2c2{on})"
     return None
+
+
+def served_method(method: str) -> tuple[str, list[str]]:
+    """(the method `serve` runs, the extra `robot` keys): an A2C2 method's head runs in the robot's
+    loop (remac_ft/a2c2/robot.py) on the chunks of the method it corrects, served as usual."""
+    from remac_ft.execution.strategies import A2C2_METHODS
+
+    if method in A2C2_METHODS:
+        return A2C2_METHODS[method], [f"method={method}"]
+    return method, []
 
 
 def _load_ok(args) -> float:
@@ -99,14 +115,17 @@ def real(args, name: str, ckpt: str, h: int, task: dict, method: str, label: str
     if not todo:
         return
     port = _port()
-    proc, _ = start_server(ckpt, method, port, work / f"serve_{label}.log")
+    serves, robot_keys = served_method(method)
+    if robot_keys:
+        robot_keys.append(f"ckpt={ckpt}")
+    proc, _ = start_server(ckpt, serves, port, work / f"serve_{label}.log")
     try:
         for lat in todo:
             out = work / f"real_{label}_{ms(lat)}ms.json"
             cmd = _cli() + ["robot", f"server=127.0.0.1:{port}", f"task={task['name']}", f"obs={task['obs']}",
                             f"episodes={args.episodes}", f"episode_len={args.episode_len or task['episode_len']}",
                             f"h={h}", f"injected_latency={lat}", f"action_noise_std={task['action_noise_std']}",
-                            "seed=0", f"out={out.with_suffix('.tmp.json')}"]
+                            "seed=0", f"out={out.with_suffix('.tmp.json')}", *robot_keys]
             load0 = _load_ok(args)
             print(f"[{name}] real {label} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
             t0 = time.time()
@@ -142,6 +161,34 @@ def replay(args, name: str, ckpt: str, h: int, task: dict, method: str, label: s
             raise RuntimeError(f"remac-ft eval exited {rc}; see {lf.name}")
 
 
+def sign_test(b: int, c: int) -> float:
+    """Two-sided exact sign test (McNemar's exact test) of b against c discordant pairs."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired(real_episodes: list[dict], replay_jsonl: Path) -> dict | None:
+    """Episode by episode (the two paths share each seed's placement and execution noise; the
+    policy's sampling noise differs): successes on the robot only and in the replay only, and
+    the sign test's p. Two paths that differ only by chance give p ~ U(0, 1); the issue's check
+    (the real rate inside the replay's 95 % interval) fails by chance in ~16 % of cells near
+    p = 0.2 at 50 episodes, since both rates are noisy."""
+    if not replay_jsonl.exists():
+        return None
+    sim = {}
+    for line in replay_jsonl.read_text().splitlines():
+        if line.strip():
+            e = json.loads(line)
+            sim[int(e["seed"])] = bool(e["success"])
+    both = [(bool(e["success"]), sim[int(e["seed"])]) for e in real_episodes if int(e["seed"]) in sim]
+    b = sum(r and not s for r, s in both)
+    c = sum(s and not r for r, s in both)
+    return {"pairs": len(both), "real_only": b, "replay_only": c, "p_sign": sign_test(b, c)}
+
+
 def rows_of(args, name: str, h: int) -> list[dict]:
     work, rows = Path(args.work) / name, []
     for f in sorted(work.glob("real_*ms.json")):
@@ -154,6 +201,9 @@ def rows_of(args, name: str, h: int) -> list[dict]:
                  load_average=res.get("load_average"), source=str(f))
         rows.append(r)
         rep = work / f.name.replace("real_", "replay_").replace(".json", "") / "results.json"
+        pair = paired(eps, rep.with_name("episodes.jsonl"))
+        if pair is not None:
+            r["paired_with_replay"] = pair
         if rep.exists():
             sim = json.loads(rep.read_text())
             (c,) = sim["cells"]
@@ -167,7 +217,7 @@ def rows_of(args, name: str, h: int) -> list[dict]:
 
 
 def report(args, variants) -> dict:
-    rows, checks = [], []
+    rows, checks, pooled = [], [], []
     print(f"{'variant':<8} {'method':<7} {'inj':>5} {'d med':>5} {'starved':>7} {'under':>9}  "
           f"{'serve+robot':<20} {'replayed traces':<20}")
     for name, _, h in variants:
@@ -179,9 +229,12 @@ def report(args, variants) -> dict:
                       and x["method"] == r["method"] and x["injected_ms"] == r["injected_ms"]), None)
             overlap = s is not None and s["ci_low"] <= r["success"] <= s["ci_high"]
             sim_txt = "-" if s is None else f"{s['success']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
+            pr = r.get("paired_with_replay")
+            pair_txt = "" if pr is None else f"  paired {pr['real_only']}:{pr['replay_only']} p={pr['p_sign']:.2f}"
             print(f"{name:<8} {r['method']:<7} {r['injected_ms']:>3.0f}ms {r['d']!s:>5} {r['starved']:>7} "
                   f"{r['underestimates']:>4}/{r['queries']:<4}  {r['success']:.2f} [{r['ci_low']:.2f}, "
-                  f"{r['ci_high']:.2f}]   {sim_txt}{'' if s is None else ('  inside' if overlap else '  OUTSIDE')}")
+                  f"{r['ci_high']:.2f}]   {sim_txt}{'' if s is None else ('  inside' if overlap else '  OUTSIDE')}"
+                  f"{pair_txt}")
             if s is not None:
                 checks.append((f"{name} {r['method']} {r['injected_ms']:.0f} ms: real success inside the replay's "
                                "95 % interval", bool(overlap)))
@@ -190,6 +243,13 @@ def report(args, variants) -> dict:
             if r["queries"]:
                 checks.append((f"{name} {r['method']} {r['injected_ms']:.0f} ms: underestimates < 5 % "
                                f"({r['underestimates']}/{r['queries']})", r["underestimates"] < 0.05 * r["queries"]))
+        prs = [r["paired_with_replay"] for r in real_rows if r.get("paired_with_replay")]
+        if prs:  # every cell's episodes together: does the robot win (or lose) more often than chance?
+            b, c = sum(x["real_only"] for x in prs), sum(x["replay_only"] for x in prs)
+            print(f"{name}: over {len(prs)} cells, {b} episodes succeed on the robot only and {c} in the replay "
+                  f"only (sign test p = {sign_test(b, c):.3f})")
+            pooled.append({"variant": name, "cells": len(prs), "real_only": b, "replay_only": c,
+                           "p_sign": sign_test(b, c)})
         at75 = {r["method"]: r["success"] for r in real_rows if r["injected_ms"] == 75}
         if name == "dyn" and "naive" in at75 and len(at75) > 1:
             best = max(v for m, v in at75.items() if m != "naive")
@@ -197,7 +257,7 @@ def report(args, variants) -> dict:
                            best >= at75["naive"] + 0.20))
     for text, ok in checks:
         print(f"  [{'ok' if ok else 'NO'}] {text}")
-    return {"rows": rows, "checks": [{"check": t, "ok": ok} for t, ok in checks]}
+    return {"rows": rows, "checks": [{"check": t, "ok": ok} for t, ok in checks], "paired": pooled}
 
 
 def main() -> None:

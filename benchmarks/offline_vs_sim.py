@@ -370,13 +370,14 @@ def ensure_score(run_dir: Path, cells: list[dict], out: Path, samples: int, dry:
 
 def score_cells(run_dir: Path, cells: list[dict], out: Path, samples: int, dry: bool = False) -> list[dict]:
     """ensure_score for one run and h; when that fails (score stops at a method it cannot run,
-    e.g. a2c2), each method alone in OUT_<method>, so one method's failure leaves the others."""
+    e.g. a2c2), each method alone in OUT_<method>, so one method's failure leaves the others.
+    ``dry`` (--no-score) reads both layouts and computes neither."""
     s = ensure_score(run_dir, cells, out, samples, dry)
     methods = sorted({c["method"] for c in cells})
-    if "error" not in s or dry or len(methods) == 1:
+    if "error" not in s or len(methods) == 1:
         return [s]
     return [{**ensure_score(run_dir, [c for c in cells if c["method"] == m], out.with_name(f"{out.name}_{m}"),
-                            samples), "after": s["error"]} for m in methods]
+                            samples, dry), "after": s["error"]} for m in methods]
 
 
 def _is_run(p: Path) -> bool:

@@ -145,6 +145,20 @@ def test_score_cells_falls_back_to_one_method_at_a_time(ovs, monkeypatch, tmp_pa
     assert ["error" in g for g in got] == [True, False, False]
 
 
+def test_no_score_reads_the_one_method_folders_too(ovs, tmp_path):
+    """--no-score (dry) must reuse the per-method folders a failed combined score left, as a
+    scoring run does: before, dry mode stopped at the missing combined folder."""
+    sampler = {"num_steps": 5, "init": "prefix"}
+    cells = [{"method": m, "d": 2, "h": 4, "sampler": sampler} for m in ("a2c2", "naive")]
+    res = {"config": {"samples": 1, **sampler},
+           "cells": [{"method": "naive", "delay": 2, "horizon": 4, "l1": 0.5}]}
+    (tmp_path / "h4_naive").mkdir()
+    (tmp_path / "h4_naive" / "results.json").write_text(json.dumps(res))
+    got = ovs.score_cells(tmp_path, cells, tmp_path / "h4", 1, dry=True)
+    assert [Path(g["out"]).name for g in got] == ["h4_a2c2", "h4_naive"]
+    assert "error" in got[0] and got[1]["reused"] and got[1]["result"] == res
+
+
 def test_covers_checks_cells_and_settings(ovs):
     res = {"config": {"samples": 1, "num_steps": 5, "init": "prefix"},
            "cells": [{"method": "naive", "delay": 2, "horizon": 4, "l1": 0.5}]}

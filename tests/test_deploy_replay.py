@@ -1,0 +1,62 @@
+"""benchmarks/deploy_replay.py: which methods a run can serve, and how an A2C2 method is split
+between `serve` (the chunks of the method its head corrects) and `robot` (the head)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def dr():
+    spec = importlib.util.spec_from_file_location("deploy_replay_t", ROOT / "benchmarks" / "deploy_replay.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _policy(run: Path, role: str, kind: str | None = None) -> None:
+    (run / role).mkdir(parents=True)
+    (run / role / "config.json").write_text(json.dumps({"kind": kind} if kind else {}))
+
+
+def test_a2c2_is_served_as_the_method_its_head_corrects(dr):
+    assert dr.served_method("a2c2") == ("naive", ["method=a2c2"])
+    assert dr.served_method("remac+a2c2") == ("remac", ["method=remac+a2c2"])
+    assert dr.served_method("ttrtc+a2c2") == ("ttrtc", ["method=ttrtc+a2c2"])
+    assert dr.served_method("rtc") == ("rtc", [])
+
+
+def test_has_policy_needs_the_head_for_an_a2c2_method(dr, tmp_path):
+    run = tmp_path / "run"
+    _policy(run, "base")
+    assert dr.has_policy(str(run), "naive") is None
+    assert "no remac policy" in dr.has_policy(str(run), "remac")
+    why = dr.has_policy(str(run), "a2c2")
+    assert why is not None and "remac.method=a2c2" in why
+    _policy(run, "a2c2/base", kind="a2c2")
+    assert dr.has_policy(str(run), "a2c2") is None
+    _policy(run, "remac")
+    why = dr.has_policy(str(run), "remac+a2c2")  # the head on the base does not correct REMAC's chunks
+    assert why is not None and "a2c2.on=remac" in why
+    assert "not in this checkout" in dr.has_policy(str(run), "no_such_method")
+
+
+def test_sign_test_exact_values(dr):
+    assert dr.sign_test(0, 0) == 1.0
+    assert dr.sign_test(5, 0) == pytest.approx(2 / 32)
+    assert dr.sign_test(14, 4) == pytest.approx(2 * 4048 / 2 ** 18)  # sum_{k<=4} C(18, k) = 4048
+    assert dr.sign_test(3, 3) == 1.0
+
+
+def test_paired_counts_discordant_episodes_by_seed(dr, tmp_path):
+    real = [{"seed": s, "success": ok} for s, ok in [(1, True), (2, True), (3, False), (4, False), (9, True)]]
+    sim = [{"seed": s, "success": ok} for s, ok in [(4, True), (3, False), (2, False), (1, True)]]  # no seed 9
+    f = tmp_path / "episodes.jsonl"
+    f.write_text("".join(json.dumps(e) + "\n" for e in sim))
+    got = dr.paired(real, f)
+    assert got == {"pairs": 4, "real_only": 1, "replay_only": 1, "p_sign": 1.0}
+    assert dr.paired(real, tmp_path / "missing.jsonl") is None
