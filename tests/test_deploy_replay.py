@@ -1,21 +1,16 @@
 """benchmarks/deploy_replay.py: which methods a run can serve, and how an A2C2 method is split
 between `serve` (the chunks of the method its head corrects) and `robot` (the head)."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def dr():
-    spec = importlib.util.spec_from_file_location("deploy_replay_t", ROOT / "benchmarks" / "deploy_replay.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("deploy_replay")
 
 
 def _policy(run: Path, role: str, kind: str | None = None) -> None:

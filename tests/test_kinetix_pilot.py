@@ -6,22 +6,15 @@ mean over levels covers only what every level has."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("kinetix_pilot_t", ROOT / "benchmarks" / "kinetix_pilot.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("kinetix_pilot")
 
 
 kp = _load()

@@ -1,20 +1,17 @@
 """README's "which method" table is benchmarks/method_table.py's output on the committed
 results (editing one without the other fails here), and the generator's rule is auto's."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+from conftest import load_benchmark
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
 def mt():
-    spec = importlib.util.spec_from_file_location("method_table_t", ROOT / "benchmarks" / "method_table.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("method_table")
 
 
 def test_readme_block_is_the_generated_table(mt):

@@ -1,22 +1,17 @@
 """benchmarks/offline_vs_sim.py: the simulator cells it reads, how it pairs them with offline
 cells, and the sign of its agreement figure, on tiny synthetic inputs."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def ovs():
-    spec = importlib.util.spec_from_file_location("offline_vs_sim_t", ROOT / "benchmarks" / "offline_vs_sim.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("offline_vs_sim")
 
 
 def _write_eval(path: Path, ckpt: str, seed: int, cells: list[tuple], **cfg):
