@@ -246,10 +246,10 @@ def report(args, variants) -> dict:
         prs = [r["paired_with_replay"] for r in real_rows if r.get("paired_with_replay")]
         if prs:  # every cell's episodes together: does the robot win (or lose) more often than chance?
             b, c = sum(x["real_only"] for x in prs), sum(x["replay_only"] for x in prs)
-            print(f"{name}: over {len(prs)} cells, {b} episodes succeed on the robot only and {c} in the replay "
-                  f"only (sign test p = {sign_test(b, c):.3f})")
             pooled.append({"variant": name, "cells": len(prs), "real_only": b, "replay_only": c,
                            "p_sign": sign_test(b, c)})
+            print(f"{name}: over {len(prs)} cells, {b} episodes succeed on the robot only and {c} in the replay "
+                  f"only (sign test p = {pooled[-1]['p_sign']:.3f})")
         at75 = {r["method"]: r["success"] for r in real_rows if r["injected_ms"] == 75}
         if name == "dyn" and "naive" in at75 and len(at75) > 1:
             best = max(v for m, v in at75.items() if m != "naive")
