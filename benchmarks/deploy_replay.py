@@ -2,9 +2,17 @@
 latency), beside the simulator replaying each cell's recorded delay traces on the same
 placements (issue 29's measurement), in one command:
 
-    python benchmarks/deploy_replay.py --out benchmarks/results/deploy_replay.json
-    python benchmarks/deploy_replay.py --variant dyn=runs/flow_transfer_cube_dyn:4 \
-        --methods naive,rtc --latencies 0,0.075 --episodes 2 --episode-len 60    # a smoke run
+    # the delay-sensitive flow variant: the method_comparison / peers studies' seed-0 runs
+    python benchmarks/deploy_replay.py --variant dyn=runs/mc/moving_ref/best_anneal_s0:4 \
+        --methods naive,remac,ttrtc=ttrtc@runs/mc/moving_ref/ttrtc_s0,official=remac@runs/mc/moving_ref/official_s0,rtc,a2c2=a2c2@runs/mc/moving_ref/a2c2_s0 \
+        --out benchmarks/results/deploy_dyn.json
+    # the shipped flow transfer cube (`remac-ft fit recipe=flow_transfer_cube`, its ttrtc and a2c2
+    # finetunes, and the official preset finetuned into runs/flow_transfer_cube_official)
+    python benchmarks/deploy_replay.py --variant tc=runs/flow_transfer_cube:8 \
+        --methods naive,remac,official=remac@runs/flow_transfer_cube_official,ttrtc,a2c2,rtc \
+        --out benchmarks/results/deploy_tc.json
+    python benchmarks/deploy_replay.py --variant dyn=runs/mc/moving_ref/best_anneal_s0:4 \
+        --methods naive,rtc --latencies 0,0.075 --episodes 2 --episode-len 60 --work /tmp/dr   # a smoke run
 
 Per variant (``NAME=RUN:H``; default the delay-sensitive flow variant at P = 8, h = 4 and the
 shipped flow transfer cube at P = 16, h = 8), per method (a method the run has no policy
@@ -36,7 +44,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from deploy_realtime import _cli, _env, _port, start_server, stop  # noqa: E402  (one server launcher)
 
-DEFAULT_VARIANTS = ["dyn=runs/flow_transfer_cube_dyn:4", "tc=runs/flow_transfer_cube:8"]
+DEFAULT_VARIANTS = ["dyn=runs/mc/moving_ref/best_anneal_s0:4", "tc=runs/flow_transfer_cube:8"]
 
 
 def ms(lat: float) -> int:
@@ -49,7 +57,7 @@ def parse_variant(text: str) -> tuple[str, str, int]:
         ckpt, h = rest.rsplit(":", 1)
         return name, ckpt, int(h)
     except ValueError:
-        raise SystemExit(f"--variant {text!r}: expected NAME=RUN_DIR:H, e.g. dyn=runs/flow_transfer_cube_dyn:4") from None
+        raise SystemExit(f"--variant {text!r}: expected NAME=RUN_DIR:H, e.g. dyn=runs/mc/moving_ref/best_anneal_s0:4") from None
 
 
 def run_task(ckpt: str) -> dict:
@@ -76,7 +84,7 @@ def parse_method(text: str, run: str) -> tuple[str, str, str]:
 def has_policy(ckpt: str, method: str) -> str | None:
     """None when the run can serve ``method``, else why not. An A2C2 method (a2c2,
     remac+a2c2, ttrtc+a2c2) also needs its head, RUN/a2c2/<policy>."""
-    from remac_ft.a2c2.store import head_dir, is_head_dir
+    from remac_ft.a2c2.store import head_dir, is_head_dir, train_hint
     from remac_ft.execution.strategies import A2C2_METHODS, STRATEGIES, strategy_policy
 
     if method not in STRATEGIES and method not in A2C2_METHODS:
@@ -85,8 +93,7 @@ def has_policy(ckpt: str, method: str) -> str | None:
     if not (Path(ckpt) / role / "config.json").exists():
         return f"{ckpt} has no {role} policy"
     if method in A2C2_METHODS and not is_head_dir(head_dir(ckpt, role)):
-        on = "" if role == "base" else f" a2c2.on={role}"
-        return f"{ckpt} has no A2C2 head on its {role} policy (remac-ft fit ... remac.method=a2c2{on})"
+        return f"{ckpt} has no A2C2 head on its {role} policy ({train_hint(role, ckpt)})"
     return None
 
 

@@ -77,7 +77,7 @@ def _remac_entry(d: Path, run: LoadedRun) -> None:
 
 def _heads(p: Path, run: LoadedRun) -> None:
     """RUN/a2c2/<role> heads, each checked against the policy it was trained on."""
-    from remac_ft.a2c2.store import ROLES, head_dir, is_head_dir, load_head
+    from remac_ft.a2c2.store import ROLES, head_dir, is_head_dir, load_head, train_hint
     from remac_ft.checkpoint import weights_fingerprint
 
     for role in ROLES:
@@ -91,7 +91,7 @@ def _heads(p: Path, run: LoadedRun) -> None:
             raise CheckpointError(
                 f"A2C2 head {d} was trained on a {role} policy with fingerprint {cfg['policy_fingerprint']}, "
                 f"but the run's {role} policy has fingerprint {fp} (retrained or replaced); retrain the head "
-                f"with `remac-ft fit run_dir={p} remac.method=a2c2 a2c2.on={role}`"
+                f"with {train_hint(role, p, recipe=False)}"
             )
         run.a2c2[role] = (head, stats, cfg)
 

@@ -73,6 +73,9 @@ stages:
     eval_seed: test
     rows: [new_peers]
 reports:
+  # auto's rule (remac.preset=auto) over both validation stages: its choice at the recipe's scale,
+  # written to benchmarks/results/peers_select.json by `remac-ft study report peers`
+  select: {stages: [flow_select, flow_peers_select]}
   # issue 28: the best method at the largest d >= every peer - 0.01, and >= naive - 0.02 at every d
   targets: {method: "remac+a2c2", at_d: 4, sync_as: naive,
             peers: {naive: -0.01, te: -0.01, bid: -0.01, rtc: -0.01, ttrtc: -0.01, a2c2: -0.01, vlash: -0.01},

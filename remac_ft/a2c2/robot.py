@@ -18,12 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from remac_ft.a2c2.runner import HeadRunner
-from remac_ft.a2c2.store import head_dir, is_head_dir, load_head
+from remac_ft.a2c2.store import head_dir, is_head_dir, load_head, train_hint
 from remac_ft.checkpoint import CheckpointError
 from remac_ft.deploy.guard import DEFAULT_MAX_ACTION_Z, Bounds
 from remac_ft.execution.strategies import A2C2_METHODS, strategy_policy
-
-_ON = {"base": "", "remac": " a2c2.on=remac", "ttrtc": " a2c2.on=ttrtc"}
 
 
 class RobotHead:
@@ -60,7 +58,7 @@ class RobotHead:
             return (f"method={self.method}: the A2C2 head {self.path} was trained on the policy with fingerprint "
                     f"{self.fingerprint}, the server serves fingerprint {hello.fingerprint}; serve the run the head "
                     f"was trained on (`remac-ft serve ckpt={ckpt} method={self.serves}`) or retrain the head on the "
-                    f"served policy (`remac-ft fit run_dir=RUN remac.method=a2c2{_ON[self.runner.on]}`)")
+                    f"served policy ({train_hint(self.runner.on, recipe=False)})")
         if hello.method != self.serves:
             return (f"method={self.method} corrects the chunks of method {self.serves}, the server serves "
                     f"{hello.method}; start it with `remac-ft serve ckpt={ckpt} method={self.serves}`")
@@ -86,7 +84,7 @@ def load_robot_head(ckpt: str | Path, method: str, device: str = "cpu",
     d = p if is_head_dir(p) else head_dir(p, role)
     if not is_head_dir(d):
         raise CheckpointError(f"method={method} needs an A2C2 head trained on the {role} policy and {d} holds none; "
-                              f"train one with `remac-ft fit recipe=NAME run_dir={p} remac.method=a2c2{_ON[role]}`")
+                              f"train one with {train_hint(role, p)}")
     head, stats, cfg = load_head(d)
     if cfg.get("on", "base") != role:
         raise CheckpointError(f"{d} is an A2C2 head for the {cfg.get('on')} policy; method={method} corrects the "

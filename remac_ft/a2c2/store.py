@@ -28,6 +28,12 @@ ROLES = ("base", "remac", "ttrtc")
 METHOD_OF = {"base": "a2c2", "remac": "remac+a2c2", "ttrtc": "ttrtc+a2c2"}
 
 
+def train_hint(on: str, run_dir: str | Path = "RUN", recipe: bool = True) -> str:
+    """The command that trains the head on the ``on`` policy of ``run_dir`` (for error messages)."""
+    flag = "" if on == "base" else f" a2c2.on={on}"
+    return f"`remac-ft fit{' recipe=NAME' if recipe else ''} run_dir={run_dir} remac.method=a2c2{flag}`"
+
+
 def head_dir(run_dir: str | Path, on: str) -> Path:
     if on not in ROLES:
         raise ValueError(f"a2c2.on must be one of {', '.join(ROLES)}, got {on!r}")

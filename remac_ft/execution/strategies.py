@@ -284,9 +284,10 @@ def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunn
         role = strategy_policy(inner_name)
         head = (heads or {}).get(role)
         if head is None:
-            on = "" if role == "base" else f" a2c2.on={role}"
+            from remac_ft.a2c2.store import train_hint
+
             raise MissingPolicy(f"method {name!r} needs an A2C2 head trained on the {ROLE_NAMES[role]} policy: "
-                                f"train one with `remac-ft fit recipe=NAME run_dir=RUN remac.method=a2c2{on}`")
+                                f"train one with {train_hint(role)}")
         return CorrectedStrategy(name, inner, head)
     role = strategy_policy(name)
     _, cls, method = STRATEGIES[name]

@@ -108,6 +108,13 @@ def _print_report(spec: Spec, root: Path, stages: list[str]) -> None:
             pool = [r for r in json.loads(results_path(spec, root, spec.stages[s]).read_text())["rows"]
                     if all(r.get(k) == v for k, v in key.items())]
             print("\n".join(targets(pool, spec.targets)))
+    if spec.select is not None and set(spec.select.stages) & set(stages):
+        from remac_ft.studies import select
+        from remac_ft.studies.report import collect
+
+        res = select.report(spec, root, collect)
+        print(f"## auto over {', '.join(spec.select.stages)}\n" +
+              (select.markdown(res) if res else f"nothing measured yet ({spec.select.reference} has no rows)"))
 
 
 def main(argv: list[str], root: Path = Path(".")) -> int:

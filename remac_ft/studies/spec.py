@@ -26,6 +26,7 @@ Layout (every section but ``stages`` optional)::
     reports:
       targets: {method: remac_best, sync_as: naive, at_d: 4, peers: {naive: 0.2, rtc: 0.0},
                 every_d: {peer: naive, slack: 0.02}, drop: {peer: naive, fraction: 0.5, moonshot: 0.05}}
+      select: {stages: [NAME, ...], reference: naive, tolerance: 0.02, exclude: [sync]}  # auto's rule
 
 A ROW is ``{method, harness, finetune, sampling: [k=v], delays, hd_seeds, hd_delays, seeds,
 d0_seeds}``: the row's name in the results, the eval method, the finetune it runs on ("" =
@@ -208,6 +209,15 @@ class Targets:
 
 
 @dataclass(frozen=True)
+class Select:
+    """``reports.select``: auto's rule over these stages' rows (remac_ft.studies.select)."""
+    stages: tuple[str, ...]
+    reference: str = "naive"
+    tolerance: float = 0.02
+    exclude: tuple[str, ...] = ("sync",)
+
+
+@dataclass(frozen=True)
 class Spec:
     name: str
     path: Path
@@ -221,6 +231,7 @@ class Spec:
     results_dir: str = "benchmarks/results"
     comparison_file: str = "method_comparison.json"
     targets: Targets | None = None
+    select: Select | None = None
     base_variants: dict[str, tuple[str, ...]] = field(default_factory=dict)
     kinetix: dict[str, Kinetix] = field(default_factory=dict)
 
@@ -339,6 +350,28 @@ def _rows(items, row_sets: dict[str, tuple[Row, ...]], finetunes: dict, where: s
     return tuple(out)
 
 
+def _select(d: dict, stages: dict, where: str) -> Select:
+    _keys(d, ["stages", "reference", "tolerance", "exclude"], where, ("stages",))
+    names = d["stages"]
+    if not isinstance(names, list) or not names:
+        raise SpecError(f"{where}.stages: list the validation stages auto chooses over, e.g. [flow_select]")
+    for n in names:
+        _name(n, stages, "stage", f"{where}.stages")
+        if stages[n].results not in ("own", "comparison"):
+            raise SpecError(f"{where}.stages: stage {n} writes {stages[n].results!r} results; auto's rule needs "
+                            f"a stage of method rows (results: own or comparison)")
+    kw: dict = {"stages": tuple(str(n) for n in names)}
+    if "reference" in d:
+        kw["reference"] = _typed(d["reference"], str, f"{where}.reference")
+    if "tolerance" in d:
+        kw["tolerance"] = float(_typed(d["tolerance"], (int, float), f"{where}.tolerance"))
+    if "exclude" in d:
+        if not isinstance(d["exclude"], list):
+            raise SpecError(f"{where}.exclude: a list of methods that are not candidates, e.g. [sync]")
+        kw["exclude"] = tuple(str(m) for m in d["exclude"])
+    return Select(**kw)
+
+
 def _targets(d: dict, where: str) -> Targets:
     _keys(d, ["method", "at_d", "sync_as", "peers", "every_d", "drop"], where, ("method",))
     kw: dict = {"method": _typed(d["method"], str, f"{where}.method")}
@@ -433,7 +466,7 @@ def parse(raw, name: str, path: Path) -> Spec:
             if clash:
                 raise SpecError(f"{w}: bases.{b.name}.overrides: {', '.join(clash)} is set by kinetix.{b.kinetix}; "
                                 f"drop it from the base (or change the pipeline)")
-    reports = _keys(raw.get("reports") or {}, ["targets"], f"{w}: reports")
+    reports = _keys(raw.get("reports") or {}, ["targets", "select"], f"{w}: reports")
     return Spec(name=name, path=path, stages=stages, bases=bases, setups=setups, finetunes=finetunes,
                 note=_typed(raw.get("note", ""), str, f"{w}: note"),
                 runs=_typed(raw.get("runs", "runs/studies"), str, f"{w}: runs"),
@@ -442,6 +475,7 @@ def parse(raw, name: str, path: Path) -> Spec:
                 comparison_file=_typed(raw.get("comparison_file", "method_comparison.json"), str,
                                        f"{w}: comparison_file"),
                 targets=_targets(reports["targets"], f"{w}: reports.targets") if "targets" in reports else None,
+                select=_select(reports["select"], stages, f"{w}: reports.select") if "select" in reports else None,
                 base_variants=base_variants, kinetix=kinetix)
 
 
