@@ -203,7 +203,9 @@ def rows_of(args, name: str, h: int) -> list[dict]:
         r, eps = dict(res["rows"][0]), res["episodes"]
         r["method"] = res.get("label", r["method"])  # e.g. "official": remac on the official-preset run
         med = lambda key: float(sorted(e[key] for e in eps)[len(eps) // 2]) if eps else None  # noqa: E731
+        ds = [x for e in eps for x in e.get("measured_delays", [])]
         r.update(variant=f"{name}: serve+robot", latency_ms_p50=med("latency_ms_p50"),
+                 d_range=[min(ds), max(ds)] if ds else None,
                  compute_ms_p50=med("compute_ms_p50"), wall_s=res.get("wall_s"),
                  load_average=res.get("load_average"), source=str(f))
         rows.append(r)
@@ -267,6 +269,30 @@ def report(args, variants) -> dict:
     return {"rows": rows, "checks": [{"check": t, "ok": ok} for t, ok in checks], "paired": pooled}
 
 
+def markdown(res: dict) -> str:
+    """The results file's cells as docs/results/realtime.md's table (robot beside replay)."""
+    rows = res["rows"]
+    lines = ["| method | injected | d median (range) | latency p50 (compute) | starved robot / replay | under | "
+             "serve + robot | replay of its traces | paired (p) |", "|---|---|---|---|---|---|---|---|---|"]
+    ci = lambda r: f"{r['success']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]"  # noqa: E731
+    for r in (x for x in rows if x["variant"].endswith("serve+robot")):
+        s = next((x for x in rows if x["variant"].endswith("replaying the traces") and x["variant"].split(":")[0]
+                  == r["variant"].split(":")[0] and x["method"] == r["method"]
+                  and x["injected_ms"] == r["injected_ms"]), None)
+        pr = r.get("paired_with_replay")
+        paired = "" if pr is None else f"{pr['real_only']} : {pr['replay_only']} ({pr['p_sign']:.2f})"
+        under = f"{100 * r['underestimates'] / r['queries']:.1f} %" if r["queries"] else "-"
+        rng = f" ({r['d_range'][0]}-{r['d_range'][1]})" if r.get("d_range") else ""
+        lines.append(
+            f"| {r['method']} | {r['injected_ms']:.0f} ms | {r['d']}{rng} | {r['latency_ms_p50']:.0f} ms "
+            f"({r['compute_ms_p50']:.0f}) | {r['starved']} / {'-' if s is None else s['starved']} | {under} | "
+            f"{ci(r)} | {'-' if s is None else ci(s)} | {paired} |")
+    for p in res.get("paired", []):
+        lines.append(f"\n{p['variant']}: over {p['cells']} cells, {p['real_only']} episodes succeed on the robot only "
+                     f"and {p['replay_only']} in the replay only (sign test p = {p['p_sign']:.2f})")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variant", action="append", help="NAME=RUN_DIR:H (repeatable)")
@@ -280,7 +306,11 @@ def main() -> None:
     ap.add_argument("--max-load", type=float, default=1.5)
     ap.add_argument("--allow-load", action="store_true")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--markdown", metavar="FILE", help="print a results file (--out) as the docs' table and exit")
     args = ap.parse_args()
+    if args.markdown:
+        print(markdown(json.loads(Path(args.markdown).read_text())))
+        return
     args.lat = [float(v) for v in args.latencies.split(",") if v.strip()]
     variants = [parse_variant(v) for v in (args.variant or DEFAULT_VARIANTS)]
     skipped = []

@@ -61,6 +61,7 @@ def _finetuned(run: LoadedRun, remac_cfg: dict, entry: tuple, q_max: int) -> Non
         run.ttrtc, run.ttrtc_q_max = entry, q_max
     elif finetune_method(remac_cfg) == "vlash":
         run.vlash, run.vlash_q_max = entry, q_max
+        entry[0].vlash_state = str(remac_cfg.get("vlash_state", "action"))  # read by the vlash strategy
     else:
         run.remac, run.q_max = entry, q_max
 

@@ -11,7 +11,7 @@
 # The methods a2c2, vlash, remac+a2c2, ttrtc+a2c2 and the finetune keys remac.method=a2c2 (the
 # head on the base's chunks: RUN/a2c2/base), remac.method=vlash (RUN/vlash) and remac.a2c2=true
 # (after a remac or ttrtc finetune, the head on its chunks: RUN/a2c2/<method>) are issue 28's
-# implementation (remac_ft/a2c2, remac_ft/vlash; docs/design.md "Peers under delay"). Not run yet.
+# implementation (remac_ft/a2c2, remac_ft/vlash; docs/design.md "Peers under delay").
 note: issue 28, ALOHA part — A2C2, VLASH and remac-ft's stacks against the comparison's methods
 uses: method_comparison  # its bases, setups (flow, diffusion), finetunes and row sets
 runs: runs/mc  # the comparison's finetunes are shared, not retrained
@@ -20,6 +20,8 @@ num_envs: 15
 finetunes:
   a2c2: [remac.method=a2c2]  # the residual head on the frozen base's chunks
   vlash: [remac.method=vlash]  # training-time offsets (ALOHA: absolute joint targets)
+  # remac-ft's variant of VLASH's input: the measured qpos moved by the committed displacement
+  vlash_delta: [remac.method=vlash, remac.vlash_state=delta]
   best_a2c2: [remac.preset=best, remac.anneal_delays=true, remac.a2c2=true]  # the head on REMAC's chunks
   ttrtc_a2c2: [remac.method=ttrtc, remac.preset=paper, remac.a2c2=true]  # the head on ttrtc's chunks
 row_sets:
@@ -59,7 +61,11 @@ stages:
     eval_seed: validation
     cells: [[0, 2], [0, 4], [0, 8], [1, 1], [2, 2], [2, 4], [3, 3], [4, 4]]
     results: own
-    rows: [new_peers]
+    rows:
+      - new_peers
+      # VLASH with the measured position kept (remac.vlash_state=delta): a candidate, on
+      # validation seeds first (docs/results/peers_a2c2.md)
+      - {method: vlash_delta, harness: vlash, finetune: vlash_delta, delays: [0, 1, 2, 3, 4]}
   flow_peers:
     note: "A2C2, VLASH and the stacks on the calibrated flow variant, training seeds 0-2, test seeds"
     setup: flow

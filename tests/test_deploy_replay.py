@@ -55,3 +55,22 @@ def test_paired_counts_discordant_episodes_by_seed(dr, tmp_path):
     got = dr.paired(real, f)
     assert got == {"pairs": 4, "real_only": 1, "replay_only": 1, "p_sign": 1.0}
     assert dr.paired(real, tmp_path / "missing.jsonl") is None
+
+
+def test_markdown_puts_each_robot_cell_beside_its_own_replay(dr):
+    def row(variant, method, inj, success, starved, **kw):
+        return {"variant": variant, "method": method, "injected_ms": inj, "success": success, "ci_low": success - 0.1,
+                "ci_high": success + 0.05, "starved": starved, "d": 5, **kw}
+    real = dict(underestimates=3, queries=300, latency_ms_p50=90.4, compute_ms_p50=12.6)
+    res = {"rows": [row("dyn: serve+robot", "naive", 75.0, 0.38, 3981, **real, d_range=[5, 6],
+                        paired_with_replay={"real_only": 14, "replay_only": 6, "p_sign": 0.116}),
+                    row("dyn: serve+robot", "remac", 75.0, 0.88, 3905, **real),
+                    row("dyn: simulator replaying the traces", "remac", 75.0, 0.90, 3904),
+                    row("dyn: simulator replaying the traces", "naive", 75.0, 0.22, 3980),
+                    row("tc: simulator replaying the traces", "naive", 75.0, 0.99, 1)],
+           "paired": [{"variant": "dyn", "cells": 2, "real_only": 14, "replay_only": 6, "p_sign": 0.116}]}
+    lines = dr.markdown(res).splitlines()
+    assert lines[2] == ("| naive | 75 ms | 5 (5-6) | 90 ms (13) | 3981 / 3980 | 1.0 % | 0.38 [0.28, 0.43] | "
+                        "0.22 [0.12, 0.27] | 14 : 6 (0.12) |")
+    assert lines[3].startswith("| remac | 75 ms |") and "3905 / 3904" in lines[3] and lines[3].endswith("|  |")
+    assert lines[-1].startswith("dyn: over 2 cells, 14 episodes succeed on the robot only")

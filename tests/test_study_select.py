@@ -46,6 +46,15 @@ def test_the_rule_picks_the_best_mean_among_those_never_below_naive():
     assert "**steady**" in SEL.markdown(res)
 
 
+def test_sync_stands_for_naive_at_d0_where_a_study_measured_it_once():
+    rows = (_rows("naive", {(2, 4): 0.5}) + _rows("sync", {(0, 4): 0.95})
+            + _rows("loses_d0", {(0, 4): 0.80, (2, 4): 0.9}) + _rows("keeps_d0", {(0, 4): 0.94, (2, 4): 0.6}))
+    res = SEL.select(rows)
+    assert res["cells"] == [[0, 4], [2, 4]]
+    assert res["choice"] == "keeps_d0"  # without sync's d = 0, loses_d0 (0.15 below sync there) would win
+    assert SEL.select(rows, stands_for_reference=())["choice"] == "loses_d0"
+
+
 def test_without_the_reference_the_rule_says_what_to_add():
     with pytest.raises(ValueError, match="no naive rows"):
         SEL.select(_rows("a", {(0, 4): 1.0}))

@@ -45,6 +45,36 @@ def test_offset_batch_shifts_the_target_and_puts_the_committed_action_in_the_sta
     assert draw_offsets(pad, o_max).max() <= 1
 
 
+def test_delta_state_keeps_the_measured_position_and_moves_it_by_the_committed_displacement():
+    b, o_max = 3, 3
+    g = torch.Generator().manual_seed(1)
+    batch = {"state": torch.randn(b, S, generator=g), "actions_long": torch.randn(b, o_max + P, D, generator=g),
+             "is_pad_long": torch.zeros(b, o_max + P, dtype=torch.bool)}
+    o = torch.tensor([0, 1, 3])
+    out = offset_batch(batch, o, stats(), P, state="delta")
+    assert torch.equal(out["state"][0], batch["state"][0]) and torch.equal(out["state"][1], batch["state"][1])
+    st = stats()
+    raw = lambda a: a * st["action_std"] + st["action_mean"]  # noqa: E731
+    raw_q = batch["state"][2, :D] * st["state_std"][:D] + st["state_mean"][:D]
+    moved = raw_q + raw(batch["actions_long"][2, 2]) - raw(batch["actions_long"][2, 0])  # qpos_t + a_{t+2} - a_t
+    torch.testing.assert_close(out["state"][2, :D], (moved - st["state_mean"][:D]) / st["state_std"][:D])
+    assert torch.equal(out["state"][2, D:], batch["state"][2, D:])
+    with pytest.raises(ValueError, match="action or delta"):
+        offset_batch(batch, o, stats(), P, state="future")
+
+
+@pytest.mark.parametrize("d", [1, 3])
+def test_delta_vlash_queries_from_the_measured_state_moved_by_the_prefix(d):
+    pol = ClockPolicy(P, state_dim=S, action_dim=D)
+    pol.vlash_state = "delta"  # what remac_ft.runs sets from the finetune's remac.vlash_state
+    strat = make_strategy("vlash", vlash=PolicyRunner(pol, identity_stats(S, D)))
+    obs = {"state": np.full((2, S), 7.0, dtype=np.float32)}
+    prefix = np.random.default_rng(0).normal(size=(2, P, D)).astype(np.float32)
+    out = strat.propose(obs, prefix, np.array([d, d]), 4)
+    np.testing.assert_allclose(pol.calls[-1]["t"], 7.0 + prefix[:, d - 1, 0] - prefix[:, 0, 0], rtol=1e-6)
+    np.testing.assert_array_equal(out[:, :d], prefix[:, :d])
+
+
 @pytest.mark.parametrize("d", [1, 3])
 def test_vlash_queries_from_the_committed_state_and_shifts_its_chunk_by_the_delay(d):
     pol = ClockPolicy(P, state_dim=S, action_dim=D)  # chunk entry j = 100 * state[0] + j
@@ -63,6 +93,8 @@ def test_vlash_queries_from_the_committed_state_and_shifts_its_chunk_by_the_dela
 def test_vlash_refuses_kinetix():
     from remac_ft.config.loader import ConfigError, load_config
 
+    with pytest.raises(ConfigError, match="remac.vlash_state"):
+        load_config(["recipe=flow_transfer_cube", "remac.method=vlash", "remac.vlash_state=future"], command="fit")
     with pytest.raises(ConfigError, match="privileged information"):
         load_config(["recipe=flow_kinetix_h17_unicycle", "remac.method=vlash"], command="fit")
 
@@ -74,13 +106,16 @@ def test_fit_vlash_writes_the_adapter_and_eval_runs_it(tc_demos, tmp_path):
 
     args = ["recipe=flow_transfer_cube", "smoke=true", f"data.dir={tc_demos}", f"run_dir={tmp_path}",
             "logger=none", "data.episodes=2", "pretrain.max_steps=4", "remac.train.max_steps=4",
-            "remac.method=vlash", "remac.q_max=3", "eval.delays=2", "eval.horizons=4", "task.episode_len=30"]
+            "remac.method=vlash", "remac.vlash_state=delta", "remac.q_max=3", "eval.delays=2", "eval.horizons=4",
+            "task.episode_len=30"]
     res = run_fit(load_config(args, command="fit"))
     saved = json.loads((tmp_path / "vlash" / "config.json").read_text())
     assert saved["remac"]["method"] == "vlash" and saved["metrics"]["steps"] == 4
+    assert saved["remac"]["vlash_state"] == "delta"
     assert [c["method"] for c in res["results"]["cells"]] == ["naive", "vlash"]
     run = load_run(tmp_path)
     assert run.vlash is not None and run.remac is None and run.vlash_q_max == 3
+    assert run.vlash[0].vlash_state == "delta"  # the strategy reads it from the loaded policy
 
 
 def test_vlash_is_not_applicable_without_a_joint_position_in_the_state():

@@ -40,6 +40,7 @@ SAMPLING_INITS = ("prefix", "noise")
 DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max", "replay")
 EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc",
                 "a2c2", "remac+a2c2", "ttrtc+a2c2", "vlash")
+VLASH_STATES = ("action", "delta")  # remac_ft.vlash.offsets
 FINETUNE_METHODS = ("remac", "ttrtc", "a2c2", "vlash")  # a2c2: the correction head (remac_ft.a2c2)
 A2C2_ON = ("base", "remac", "ttrtc")
 AUTO_PRESET = "auto"  # remac.preset=auto: remac_ft.auto chooses among candidate finetunes
@@ -160,6 +161,7 @@ def validate(cfg: DictConfig) -> None:
     if r.a2c2 and r.method not in ("remac", "ttrtc"):
         raise ConfigError(f"remac.a2c2=true trains the A2C2 head after a remac or ttrtc finetune; with "
                           f"remac.method={r.method} drop it (remac.method=a2c2 a2c2.on=... trains a head alone)")
+    _one_of("remac.vlash_state", r.vlash_state, VLASH_STATES)
     if r.method == "vlash" and (is_kinetix_task(cfg.task.name) or cfg.task.obs == "symbolic"):
         raise ConfigError(
             "remac.method=vlash needs actions that are absolute joint targets in the state's units (ALOHA's "

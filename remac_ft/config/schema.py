@@ -117,6 +117,10 @@ class RemacConfig:
     # "uniform" (the above), or a `remac-ft robot out=` file: d drawn from the delays it measured,
     # clipped into [q, q_max] (remac_ft/remac/delay_dist.py)
     delay_dist: str = "uniform"
+    # remac.method=vlash, the state input of a chunk planned d ahead: "action" (VLASH's: the
+    # joint position := the last committed action) or "delta" (remac-ft's: the measured joint
+    # position moved by the committed displacement, qpos_t + a_{t+d-1} - a_t; remac_ft/vlash)
+    vlash_state: str = "action"
     # sigma schedule of the self-conditioned curriculum
     sigma_schedule: str = "piecewise_linear"  # piecewise_linear | linear | cosine | constant
     sigma_warmup: float = 0.2  # piecewise_linear: sigma = 1 until this fraction of training

@@ -202,7 +202,8 @@ class CorrectedStrategy(Strategy):
 
 class VlashStrategy(Strategy):
     """VLASH (``remac_ft.vlash``): the finetune plans from the state the robot will be in when
-    the chunk starts (qpos := the last committed action, prefix row d - 1); its chunk is meant
+    the chunk starts (qpos := the last committed action, prefix row d - 1; with the finetune's
+    remac.vlash_state=delta, qpos + prefix row d - 1 - prefix row 0); its chunk is meant
     for steps t_k + d onwards, so it is shifted right by the estimated delay d (rows < d keep
     the prefix; they are never executed from this chunk)."""
 
@@ -213,6 +214,8 @@ class VlashStrategy(Strategy):
             proprio_dims(sm.state_dim, sm.action_dim)
         except ValueError as ex:
             raise NotApplicable(f"{name} is not applicable to this policy: {ex}") from None
+        # the finetune's remac.vlash_state, set on the policy when the run is loaded (remac_ft.runs)
+        self.state_input = getattr(runner.policy, "vlash_state", "action")
 
     def propose(self, obs, prefix, delays, horizon):
         if prefix is None:
@@ -226,7 +229,10 @@ class VlashStrategy(Strategy):
             if d > 0:
                 k = proprio_dims(sub["state"].shape[1], prefix.shape[-1])
                 sub["state"] = np.array(sub["state"], dtype=np.float32, copy=True)
-                sub["state"][:, :k] = prefix[sel, d - 1]
+                if self.state_input == "delta":  # the measured qpos moved by the committed displacement
+                    sub["state"][:, :k] += prefix[sel, d - 1] - prefix[sel, 0]
+                else:  # VLASH's: qpos := the last committed action
+                    sub["state"][:, :k] = prefix[sel, d - 1]
             chunk = self._sample(sub, None, delays[sel], horizon)
             out[sel, d:] = chunk[:, : p - d]
         return out

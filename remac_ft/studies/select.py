@@ -19,14 +19,23 @@ from remac_ft.execution.report import write_json
 
 
 def select(rows: list[dict], reference: str = "naive", tolerance: float = 0.02,
-           exclude: tuple[str, ...] = ("sync",)) -> dict:
+           exclude: tuple[str, ...] = ("sync",), stands_for_reference: tuple[str, ...] = ("sync",)) -> dict:
     """Auto's rule over per-cell rows (``h`` an int; ``h = "mean"`` rows are ignored): one
-    candidate per method, its success keyed by the reference's (d, h) cells."""
+    candidate per method, its success keyed by the reference's (d, h) cells. A cell the
+    reference lacks is filled from a ``stands_for_reference`` row (sync: naive at d = 0 is sync,
+    which a study measures once as its own row)."""
     cells: dict[str, dict[tuple[int, int], float]] = {}
+    stand_in: dict[tuple[int, int], float] = {}
     for r in rows:
-        if r["h"] == "mean" or r["method"] in exclude:
+        if r["h"] == "mean":
             continue
-        cells.setdefault(r["method"], {})[(int(r["d"]), int(r["h"]))] = float(r["success"])
+        c = (int(r["d"]), int(r["h"]))
+        if r["method"] in stands_for_reference:
+            stand_in.setdefault(c, float(r["success"]))
+        if r["method"] not in exclude:
+            cells.setdefault(r["method"], {})[c] = float(r["success"])
+    if reference in cells:
+        cells[reference] = {**stand_in, **cells[reference]}
     if reference not in cells:
         raise ValueError(f"reports.select: no {reference} rows in the stages it names; "
                          f"add a {reference} row to one of them (every candidate is held to it)")
@@ -72,8 +81,8 @@ def report(spec, root: Path, collect) -> dict | None:
     rows = [r for st in s.stages for r in collect(spec, root, st)]
     if not any(r["method"] == s.reference for r in rows):
         return None
-    res = select(rows, s.reference, s.tolerance, s.exclude)
-    used = {c["candidate"] for c in res["candidates"]}
+    res = select(rows, s.reference, s.tolerance, s.exclude, s.stands_for_reference)
+    used = {c["candidate"] for c in res["candidates"]} | set(s.stands_for_reference)
     cells = {tuple(c) for c in res["cells"]}
     cmd = f"remac-ft study report {spec.name} stage={','.join(s.stages)}"
     write_json(Path(root) / spec.results_dir / f"{spec.name}_select.json",

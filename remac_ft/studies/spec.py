@@ -26,7 +26,8 @@ Layout (every section but ``stages`` optional)::
     reports:
       targets: {method: remac_best, sync_as: naive, at_d: 4, peers: {naive: 0.2, rtc: 0.0},
                 every_d: {peer: naive, slack: 0.02}, drop: {peer: naive, fraction: 0.5, moonshot: 0.05}}
-      select: {stages: [NAME, ...], reference: naive, tolerance: 0.02, exclude: [sync]}  # auto's rule
+      select: {stages: [NAME, ...], reference: naive, tolerance: 0.02, exclude: [sync],
+               stands_for_reference: [sync]}  # auto's rule over those stages' rows
 
 A ROW is ``{method, harness, finetune, sampling: [k=v], delays, hd_seeds, hd_delays, seeds,
 d0_seeds}``: the row's name in the results, the eval method, the finetune it runs on ("" =
@@ -215,6 +216,7 @@ class Select:
     reference: str = "naive"
     tolerance: float = 0.02
     exclude: tuple[str, ...] = ("sync",)
+    stands_for_reference: tuple[str, ...] = ("sync",)  # sync at d = 0 is naive at d = 0
 
 
 @dataclass(frozen=True)
@@ -351,7 +353,7 @@ def _rows(items, row_sets: dict[str, tuple[Row, ...]], finetunes: dict, where: s
 
 
 def _select(d: dict, stages: dict, where: str) -> Select:
-    _keys(d, ["stages", "reference", "tolerance", "exclude"], where, ("stages",))
+    _keys(d, ["stages", "reference", "tolerance", "exclude", "stands_for_reference"], where, ("stages",))
     names = d["stages"]
     if not isinstance(names, list) or not names:
         raise SpecError(f"{where}.stages: list the validation stages auto chooses over, e.g. [flow_select]")
@@ -365,10 +367,11 @@ def _select(d: dict, stages: dict, where: str) -> Select:
         kw["reference"] = _typed(d["reference"], str, f"{where}.reference")
     if "tolerance" in d:
         kw["tolerance"] = float(_typed(d["tolerance"], (int, float), f"{where}.tolerance"))
-    if "exclude" in d:
-        if not isinstance(d["exclude"], list):
-            raise SpecError(f"{where}.exclude: a list of methods that are not candidates, e.g. [sync]")
-        kw["exclude"] = tuple(str(m) for m in d["exclude"])
+    for k in ("exclude", "stands_for_reference"):
+        if k in d:
+            if not isinstance(d[k], list):
+                raise SpecError(f"{where}.{k}: a list of methods, e.g. [sync]")
+            kw[k] = tuple(str(m) for m in d[k])
     return Select(**kw)
 
 

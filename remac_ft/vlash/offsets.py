@@ -10,6 +10,16 @@ chunk (entry d - 1 of the prefix), the policy's chunk is meant for steps t + d o
 the executor's chunk (entry j for step t + j) is that chunk shifted right by d (its first d
 rows are the prefix: they are never executed from this chunk).
 
+``remac.vlash_state=delta`` (remac-ft's, not VLASH's) keeps the measured joint position in the
+input and moves it by what the committed actions command: qpos_t + (a_{t+o-1} - a_t) in
+training, qpos_t + (prefix[d-1] - prefix[0]) at inference. VLASH's input replaces the measured
+position by a commanded one, so the policy stops seeing where the arm actually is (the
+tracking error); with a short h it replans every few ticks from its own commands and drifts
+(flow variant, validation: 0.57 at h = d = 1 against naive's 0.88), and at o = 0, the 1 in
+o_max + 1 examples that keep the measured position, it meets an input whose meaning the
+others changed (0.64 at d = 0). The delta input is the measured position at o <= 1, so the
+small-delay cells see what the base saw, and the predicted future position beyond.
+
 This needs actions that are absolute joint targets in the same units as the state's
 proprioception (ALOHA's 14-D qpos and 14-D action). Kinetix's actions are motor commands:
 there the future state needs a simulator roll-forward (privileged information), which is
@@ -36,9 +46,10 @@ def action_as_state(action: torch.Tensor, stats: dict) -> torch.Tensor:
     return (raw - stats["state_mean"][:d]) / stats["state_std"][:d]
 
 
-def offset_batch(batch: dict, o: torch.Tensor, stats: dict, chunk_size: int) -> dict:
+def offset_batch(batch: dict, o: torch.Tensor, stats: dict, chunk_size: int, state: str = "action") -> dict:
     """The training batch at offsets ``o`` (B,): ``batch["actions_long"]`` (B, o_max + P, D)
-    holds the actions t..t+o_max+P-1 (``is_pad_long`` marks those past the episode end)."""
+    holds the actions t..t+o_max+P-1 (``is_pad_long`` marks those past the episode end);
+    ``state``: "action" (qpos := a_{t+o-1}) or "delta" (qpos += a_{t+o-1} - a_t)."""
     b = len(o)
     rows = torch.arange(b, device=o.device)[:, None]
     cols = o[:, None] + torch.arange(chunk_size, device=o.device)[None, :]
@@ -47,8 +58,14 @@ def offset_batch(batch: dict, o: torch.Tensor, stats: dict, chunk_size: int) -> 
     out["is_pad"] = batch["is_pad_long"][rows, cols]
     prev = batch["actions_long"][torch.arange(b, device=o.device), (o - 1).clamp(min=0)]
     d = prev.shape[-1]
-    state = batch["state"].clone()
+    st = batch["state"].clone()
     shifted = o > 0
-    state[shifted, :d] = action_as_state(prev[shifted], stats)
-    out["state"] = state
+    if state == "delta":  # normalized: (raw a_{t+o-1} - raw a_t) / state_std
+        moved = (prev - batch["actions_long"][:, 0]) * stats["action_std"] / stats["state_std"][:d]
+        st[shifted, :d] = st[shifted, :d] + moved[shifted]
+    elif state == "action":
+        st[shifted, :d] = action_as_state(prev[shifted], stats)
+    else:
+        raise ValueError(f"remac.vlash_state must be action or delta, got {state!r}")
+    out["state"] = st
     return out

@@ -60,7 +60,8 @@ class VlashModule(L.LightningModule):
         stats = {k: v.to(batch["state"].device) for k, v in self.stats.items()}
         o = draw_offsets(batch["is_pad_long"], self.o_max)
         policy = adapted_policy(self.peft)
-        return base_loss(policy, offset_batch(batch, o, stats, policy.chunk_size))[0]
+        batch = offset_batch(batch, o, stats, policy.chunk_size, str(self.cfg.get("vlash_state", "action")))
+        return base_loss(policy, batch)[0]
 
     def training_step(self, batch, batch_idx):
         loss = self.loss(batch)
@@ -84,7 +85,8 @@ def run_vlash(cfg, base_dir: Path | None = None) -> Path:
     extend_splits(dm, VlashDataset, o_max=int(cfg.remac.q_max))
     module = VlashModule(policy, cfg.remac, stats, int(tc.max_steps))
     n_train, n_total = trainable_fraction(module.peft)
-    print(f"[remac-ft] VLASH finetune of {base_dir}: offsets 0..{cfg.remac.q_max}, {n_train} trainable of "
+    print(f"[remac-ft] VLASH finetune of {base_dir}: offsets 0..{cfg.remac.q_max}, state input "
+          f"{cfg.remac.vlash_state}, {n_train} trainable of "
           f"{n_total} parameters, {tc.max_steps} steps")
     trainer, ckpt_dir = make_trainer(cfg, tc, run_dir, VLASH_DIR, validates=dm.val_set is not None)
     with Stopwatch() as sw:
