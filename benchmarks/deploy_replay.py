@@ -275,7 +275,9 @@ def markdown(res: dict) -> str:
     lines = ["| method | injected | d median (range) | latency p50 (compute) | starved robot / replay | under | "
              "serve + robot | replay of its traces | paired (p) |", "|---|---|---|---|---|---|---|---|---|"]
     ci = lambda r: f"{r['success']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]"  # noqa: E731
-    for r in (x for x in rows if x["variant"].endswith("serve+robot")):
+    real = [x for x in rows if x["variant"].endswith("serve+robot")]
+    order = {m: i for i, m in enumerate(dict.fromkeys(x["method"] for x in real))}
+    for r in sorted(real, key=lambda x: (x["variant"], order[x["method"]], x["injected_ms"])):
         s = next((x for x in rows if x["variant"].endswith("replaying the traces") and x["variant"].split(":")[0]
                   == r["variant"].split(":")[0] and x["method"] == r["method"]
                   and x["injected_ms"] == r["injected_ms"]), None)

@@ -65,11 +65,14 @@ def test_markdown_puts_each_robot_cell_beside_its_own_replay(dr):
     res = {"rows": [row("dyn: serve+robot", "naive", 75.0, 0.38, 3981, **real, d_range=[5, 6],
                         paired_with_replay={"real_only": 14, "replay_only": 6, "p_sign": 0.116}),
                     row("dyn: serve+robot", "remac", 75.0, 0.88, 3905, **real),
+                    row("dyn: serve+robot", "naive", 0.0, 0.96, 0, **real),  # listed before naive's 75 ms
                     row("dyn: simulator replaying the traces", "remac", 75.0, 0.90, 3904),
                     row("dyn: simulator replaying the traces", "naive", 75.0, 0.22, 3980),
                     row("tc: simulator replaying the traces", "naive", 75.0, 0.99, 1)],
            "paired": [{"variant": "dyn", "cells": 2, "real_only": 14, "replay_only": 6, "p_sign": 0.116}]}
     lines = dr.markdown(res).splitlines()
+    assert lines[2].startswith("| naive | 0 ms |")
+    del lines[2]
     assert lines[2] == ("| naive | 75 ms | 5 (5-6) | 90 ms (13) | 3981 / 3980 | 1.0 % | 0.38 [0.28, 0.43] | "
                         "0.22 [0.12, 0.27] | 14 : 6 (0.12) |")
     assert lines[3].startswith("| remac | 75 ms |") and "3905 / 3904" in lines[3] and lines[3].endswith("|  |")

@@ -24,7 +24,7 @@ def _touch(d: Path) -> None:
 def test_peers_finetune_jobs_wait_for_what_their_method_writes(tmp_path):
     spec = S.load("peers", ROOT)
     jobs = {j.key: j for j in G.all_jobs(spec) if j.kind == "finetune"}
-    want = {"a2c2": ["a2c2/base"], "vlash": ["vlash"], "best_a2c2": ["remac", "a2c2/remac"],
+    want = {"a2c2": ["a2c2/base"], "vlash": ["vlash"], "vlash_delta": ["vlash"], "best_a2c2": ["remac", "a2c2/remac"],
             "ttrtc_a2c2": ["ttrtc", "a2c2/ttrtc"], "best_anneal": ["remac"],
             "official": ["remac"], "paper": ["remac"], "ttrtc": ["ttrtc"]}  # flow_select's candidates
     seen = set()
