@@ -23,12 +23,17 @@ def stats():
             "action_mean": torch.tensor([1.0, -1.0]), "action_std": torch.tensor([0.5, 3.0])}
 
 
-def test_offset_batch_shifts_the_target_and_puts_the_committed_action_in_the_state():
-    b, o_max = 3, 3
-    g = torch.Generator().manual_seed(0)
+def _offset_inputs(seed: int, b: int = 3, o_max: int = 3):
+    """A random training batch with actions t..t+o_max+P-1, and offsets 0, 1, 3."""
+    g = torch.Generator().manual_seed(seed)
     batch = {"state": torch.randn(b, S, generator=g), "actions_long": torch.randn(b, o_max + P, D, generator=g),
              "is_pad_long": torch.zeros(b, o_max + P, dtype=torch.bool)}
-    o = torch.tensor([0, 1, 3])
+    return batch, torch.tensor([0, 1, 3])
+
+
+def test_offset_batch_shifts_the_target_and_puts_the_committed_action_in_the_state():
+    b, o_max = 3, 3
+    batch, o = _offset_inputs(0)
     out = offset_batch(batch, o, stats(), P)
     for r in range(b):
         assert torch.equal(out["actions"][r], batch["actions_long"][r, o[r]:o[r] + P])
@@ -46,11 +51,7 @@ def test_offset_batch_shifts_the_target_and_puts_the_committed_action_in_the_sta
 
 
 def test_delta_state_keeps_the_measured_position_and_moves_it_by_the_committed_displacement():
-    b, o_max = 3, 3
-    g = torch.Generator().manual_seed(1)
-    batch = {"state": torch.randn(b, S, generator=g), "actions_long": torch.randn(b, o_max + P, D, generator=g),
-             "is_pad_long": torch.zeros(b, o_max + P, dtype=torch.bool)}
-    o = torch.tensor([0, 1, 3])
+    batch, o = _offset_inputs(1)
     out = offset_batch(batch, o, stats(), P, state="delta")
     assert torch.equal(out["state"][0], batch["state"][0]) and torch.equal(out["state"][1], batch["state"][1])
     st = stats()
