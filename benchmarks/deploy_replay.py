@@ -225,6 +225,13 @@ def rows_of(args, name: str, h: int) -> list[dict]:
     return rows
 
 
+def replay_of(rows: list[dict], r: dict) -> dict | None:
+    """The replay row of the robot row ``r`` (same variant, method and injected latency)."""
+    name = r["variant"].split(":")[0]
+    return next((x for x in rows if x["variant"] == f"{name}: simulator replaying the traces"
+                 and x["method"] == r["method"] and x["injected_ms"] == r["injected_ms"]), None)
+
+
 def report(args, variants) -> dict:
     rows, checks, pooled = [], [], []
     print(f"{'variant':<8} {'method':<7} {'inj':>5} {'d med':>5} {'starved':>7} {'under':>9}  "
@@ -234,8 +241,7 @@ def report(args, variants) -> dict:
         rows += vrows
         real_rows = [r for r in vrows if r["variant"].endswith("serve+robot")]
         for r in real_rows:
-            s = next((x for x in vrows if x["variant"].endswith("replaying the traces")
-                      and x["method"] == r["method"] and x["injected_ms"] == r["injected_ms"]), None)
+            s = replay_of(vrows, r)
             overlap = s is not None and s["ci_low"] <= r["success"] <= s["ci_high"]
             sim_txt = "-" if s is None else f"{s['success']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
             pr = r.get("paired_with_replay")
@@ -278,9 +284,7 @@ def markdown(res: dict) -> str:
     real = [x for x in rows if x["variant"].endswith("serve+robot")]
     order = {m: i for i, m in enumerate(dict.fromkeys(x["method"] for x in real))}
     for r in sorted(real, key=lambda x: (x["variant"], order[x["method"]], x["injected_ms"])):
-        s = next((x for x in rows if x["variant"].endswith("replaying the traces") and x["variant"].split(":")[0]
-                  == r["variant"].split(":")[0] and x["method"] == r["method"]
-                  and x["injected_ms"] == r["injected_ms"]), None)
+        s = replay_of(rows, r)
         pr = r.get("paired_with_replay")
         paired = "" if pr is None else f"{pr['real_only']} : {pr['replay_only']} ({pr['p_sign']:.2f})"
         under = f"{100 * r['underestimates'] / r['queries']:.1f} %" if r["queries"] else "-"

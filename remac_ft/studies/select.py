@@ -34,12 +34,10 @@ def select(rows: list[dict], reference: str = "naive", tolerance: float = 0.02,
             stand_in.setdefault(c, float(r["success"]))
         if r["method"] not in exclude:
             cells.setdefault(r["method"], {})[c] = float(r["success"])
-    if reference in cells:
-        cells[reference] = {**stand_in, **cells[reference]}
     if reference not in cells:
         raise ValueError(f"reports.select: no {reference} rows in the stages it names; "
                          f"add a {reference} row to one of them (every candidate is held to it)")
-    ref = cells[reference]
+    ref = cells[reference] = {**stand_in, **cells[reference]}
     table = {reference: ref}
     incomplete = {}
     for m, sr in cells.items():
@@ -50,9 +48,7 @@ def select(rows: list[dict], reference: str = "naive", tolerance: float = 0.02,
             incomplete[m] = [list(c) for c in missing]
         else:
             table[m] = {c: sr[c] for c in ref}
-    per_d = {m: {d: sum(v for (dd, _), v in sr.items() if dd == d) / sum(1 for dd, _ in sr if dd == d)
-                 for d in sorted({d for d, _ in sr})} for m, sr in table.items()}
-    winner, table_rows = choose(per_d, tolerance)
+    winner, table_rows = choose({m: _per_delay(sr) for m, sr in table.items()}, tolerance)
     for r in table_rows:  # and the cells, as "d,h" (JSON keys)
         r["success_by_cell"] = {f"{d},{h}": v for (d, h), v in sorted(table[r["candidate"]].items())}
     return {"rule": f"per d the mean over the {reference} cells at that d; the mean over d; never more than "
@@ -60,6 +56,14 @@ def select(rows: list[dict], reference: str = "naive", tolerance: float = 0.02,
                     f"remac.preset=auto)",
             "cells": [list(c) for c in sorted(ref)], "choice": winner, "candidates": table_rows,
             "not_measured_at_every_cell": incomplete}
+
+
+def _per_delay(by_cell: dict[tuple[int, int], float]) -> dict[int, float]:
+    """Success per d: the mean over that d's cells (auto's per-d mean over h)."""
+    per: dict[int, list[float]] = {}
+    for (d, _), v in sorted(by_cell.items()):
+        per.setdefault(d, []).append(v)
+    return {d: sum(v) / len(v) for d, v in per.items()}
 
 
 def markdown(res: dict) -> str:

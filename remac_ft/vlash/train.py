@@ -60,7 +60,7 @@ class VlashModule(L.LightningModule):
         stats = {k: v.to(batch["state"].device) for k, v in self.stats.items()}
         o = draw_offsets(batch["is_pad_long"], self.o_max)
         policy = adapted_policy(self.peft)
-        batch = offset_batch(batch, o, stats, policy.chunk_size, str(self.cfg.get("vlash_state", "action")))
+        batch = offset_batch(batch, o, stats, policy.chunk_size, str(self.cfg.vlash_state))
         return base_loss(policy, batch)[0]
 
     def training_step(self, batch, batch_idx):
