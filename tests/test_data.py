@@ -55,6 +55,18 @@ def test_generate_resumes_and_is_deterministic(tiny_dataset, tmp_path):
                                   read_episode(out / "episode_0.hdf5").action)
 
 
+def test_generate_removes_staging_files_a_stopped_worker_left(tiny_dataset, tmp_path):
+    """pool.terminate() can stop a worker inside write_episode: its ``.part`` and ``.part.tmp`` go."""
+    src, m = tiny_dataset
+    out = tmp_path / "stale"
+    shutil.copytree(src, out)
+    (out / ".seed16.hdf5.part").write_bytes(b"half")
+    (out / ".seed17.hdf5.part.tmp").write_bytes(b"half")
+    generate(GenerateSpec(task="transfer_cube", episodes=3, seed=0, workers=1), out, progress=False)
+    assert not list(out.glob(".seed*"))
+    assert [f.name for f in episode_files(out)] == ["episode_0.hdf5", "episode_1.hdf5", "episode_2.hdf5"]
+
+
 def test_seed_ranges_disjoint():
     assert max(data_seed(19_999, 99_999), 0) < min(eval_seeds(0, 10))
 

@@ -190,7 +190,7 @@ def generate(spec: GenerateSpec, out: str | Path, progress: bool = True) -> dict
         )
     m["spec"] = {**asdict(spec), "cameras": list(spec.cameras), "image_size": list(spec.image_size),
                  "strategies": list(spec.strategies)}
-    for stale in out.glob(".seed*.part"):
+    for stale in out.glob(".seed*.part*"):  # also a staging file's own .tmp, left when terminate() stops a worker mid-write
         stale.unlink()
     kept = []
     for i, s in enumerate(m["kept"]):  # the longest run of episode files still on disk
@@ -232,7 +232,7 @@ def generate(spec: GenerateSpec, out: str | Path, progress: bool = True) -> dict
                     pool.terminate()
                     break
     bar.close()
-    for stale in out.glob(".seed*.part"):
+    for stale in out.glob(".seed*.part*"):  # also a staging file's own .tmp, left when terminate() stops a worker mid-write
         stale.unlink()
     m["kept"] = kept
     m["wall_time_s"] = m.get("wall_time_s", 0.0) + (time.time() - t_start)
