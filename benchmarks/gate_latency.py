@@ -3,9 +3,10 @@
     python benchmarks/gate_latency.py [--recipes flow_transfer_cube_dyn,act_transfer_cube] [--out FILE]
 
 For each recipe's policy (fresh weights; latency does not depend on them) it times one
-prefix-held chunk (d = 2) of: the base, the gated adapter as evaluation runs it (peft layers
-plus the gate's hooks), and the merged-ungated checkpoint `remac-ft merge` writes (the base's
-cost). Medians of repeated runs; the load average is printed with them, since the figures
+prefix-held chunk (d = 2) of: the base, the gated adapter as training runs it (peft layers
+plus the gate's hooks), the same folded per row as evaluation and `serve` run it
+(`remac_ft/remac/fused.py`, equal outputs), and the merged-ungated checkpoint `remac-ft merge`
+writes (the base's cost, not equal with a held prefix). Medians of repeated runs; the load average is printed with them, since the figures
 only mean something on a quiet machine. Not a test.
 """
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 import torch
 from omegaconf import OmegaConf
@@ -23,6 +25,7 @@ from remac_ft.envs.factory import action_dim as task_action_dim
 from remac_ft.envs.factory import state_dim as task_state_dim
 from remac_ft.policies.base import ShapeMeta
 from remac_ft.policies.registry import build_policy
+from remac_ft.remac.fused import fuse_gated
 from remac_ft.remac.gate import merge_ungated
 from remac_ft.remac.module import RemacModule
 
@@ -40,9 +43,13 @@ def measure(recipe: str, repeats: int) -> dict:
     pcfg = OmegaConf.to_container(cfg.policy, resolve=True)
     ptype = pcfg.pop("type")
     base = build_policy(ptype, pcfg, sm).eval()
-    module = RemacModule(build_policy(ptype, pcfg, sm), cfg.remac,
-                         num_steps=int(cfg.sampling.num_steps))
-    module.policy.load_state_dict(base.state_dict(), strict=False)
+    def adapted():
+        torch.manual_seed(0)
+        m = RemacModule(build_policy(ptype, pcfg, sm), cfg.remac, num_steps=int(cfg.sampling.num_steps))
+        m.policy.load_state_dict(base.state_dict(), strict=False)
+        return m
+
+    module = adapted()
     gated = module.policy.eval()
     obs = {"state": torch.randn(1, sm.state_dim)}
     prefix = torch.randn(1, base.chunk_size, base.action_dim)
@@ -50,10 +57,14 @@ def measure(recipe: str, repeats: int) -> dict:
     run = lambda p: (lambda: p.predict_chunk(obs, prefix, 2, method="hold", num_steps=n))  # noqa: E731
     t_base = median_ms(run(base), repeats)
     t_gated = median_ms(run(gated), repeats)
+    other = adapted()
+    fused = fuse_gated(other.peft, other.gate)
+    t_fused = median_ms(run(fused), repeats)
     merged = merge_ungated(module.peft, module.gate).eval()
     t_merged = median_ms(run(merged), repeats)
     return {"recipe": recipe, "policy": cfg.policy.type, "base_ms": round(t_base, 3), "gated_ms": round(t_gated, 3),
-            "merged_ungated_ms": round(t_merged, 3), "gated_over_base": round(t_gated / t_base, 3),
+            "fused_ms": round(t_fused, 3), "merged_ungated_ms": round(t_merged, 3),
+            "gated_over_base": round(t_gated / t_base, 3), "fused_over_base": round(t_fused / t_base, 3),
             "merged_over_base": round(t_merged / t_base, 3)}
 
 
@@ -68,12 +79,13 @@ def main(argv=None) -> int:
     rows = [measure(r, a.repeats) for r in a.recipes.split(",")]
     for r in rows:
         print(f"{r['recipe']:<26} base {r['base_ms']:7.2f} ms  gated {r['gated_ms']:7.2f} ms "
-              f"({r['gated_over_base']:.2f}x)  merged-ungated {r['merged_ungated_ms']:7.2f} ms "
+              f"({r['gated_over_base']:.2f}x)  fused {r['fused_ms']:7.2f} ms ({r['fused_over_base']:.2f}x)  "
+              f"merged-ungated {r['merged_ungated_ms']:7.2f} ms "
               f"({r['merged_over_base']:.2f}x)")
     print(f"load average at the start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     if a.out:
         with open(a.out, "w") as f:
-            json.dump({"command": "python benchmarks/gate_latency.py " + " ".join(argv or []),
+            json.dump({"command": "python benchmarks/gate_latency.py " + " ".join(sys.argv[1:] if argv is None else argv),
                        "load_average": list(load), "rows": rows}, f, indent=2)
     return 0
 

@@ -130,3 +130,11 @@ def weights_fingerprint(state_dict: dict) -> str:
         h.update(str(tuple(t.shape)).encode())
         h.update(t.float().numpy().tobytes())
     return h.hexdigest()[:16]
+
+
+def policy_fingerprint(policy) -> str:
+    """The fingerprint a loaded policy is known by (the server's handshake, an A2C2 head's
+    ``policy_fingerprint``): its weights', or, for an inference layout built from other
+    weights (``remac.fused``: the gated adapter folded), the fingerprint of those weights."""
+    fp = policy.__dict__.get("source_fingerprint")
+    return fp if fp is not None else weights_fingerprint(policy.state_dict())

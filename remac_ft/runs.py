@@ -79,7 +79,7 @@ def _remac_entry(d: Path, run: LoadedRun) -> None:
 def _heads(p: Path, run: LoadedRun) -> None:
     """RUN/a2c2/<role> heads, each checked against the policy it was trained on."""
     from remac_ft.a2c2.store import ROLES, head_dir, is_head_dir, load_head, train_hint
-    from remac_ft.checkpoint import weights_fingerprint
+    from remac_ft.checkpoint import policy_fingerprint
 
     for role in ROLES:
         d = head_dir(p, role)
@@ -87,7 +87,7 @@ def _heads(p: Path, run: LoadedRun) -> None:
         if not is_head_dir(d) or entry is None:
             continue
         head, stats, cfg = load_head(d)
-        fp = weights_fingerprint(entry[0].state_dict())
+        fp = policy_fingerprint(entry[0])
         if fp != cfg["policy_fingerprint"]:
             raise CheckpointError(
                 f"A2C2 head {d} was trained on a {role} policy with fingerprint {cfg['policy_fingerprint']}, "

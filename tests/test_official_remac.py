@@ -229,12 +229,23 @@ def test_ema_weights_are_saved_and_evaluated(official_run):
     for k in some:
         sk = next(s for s in saved if s.replace(".weight", "") in k.replace(".default", ""))
         assert torch.allclose(saved[sk], ema_state[k]) and (saved[sk] - last[k]).abs().max() > 1e-4
-    # evaluation loads the gated adapter (not merged) with the saved gate weights
+    # evaluation loads the gated adapter (not merged) with the saved gate weights, folded per row
+    from remac_ft.remac.export import load_remac
+
     gate = load_file(str(run / "remac" / "adapter" / GATE_FILE))
-    pol = load_run(run).remac[0]
-    assert hasattr(pol, "row_gate")
+    model, _, _, _ = load_remac(run / "remac")
+    hooked = model.base_model.model
     for k, v in gate.items():
-        assert torch.equal(pol.row_gate.state_dict()[k], v)
+        assert torch.equal(hooked.row_gate.state_dict()[k], v)
+    pol = load_run(run).remac[0]
+    assert "row_mask" in pol.__dict__ and not _lora_layers(pol)
+    obs = {"state": torch.randn(2, pol.shape_meta.state_dim)}
+    prefix = torch.randn(2, pol.chunk_size, pol.shape_meta.action_dim)
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    with torch.no_grad():
+        a = hooked.eval().predict_chunk(obs, prefix, 2, method="hold", generator=g())
+        b = pol.predict_chunk(obs, prefix, 2, method="hold", generator=g())
+    assert torch.allclose(a, b, atol=1e-5)
 
 
 def test_merge_writes_the_merged_ungated_checkpoint_equal_at_d0(official_run, tmp_path, capsys):
@@ -273,6 +284,41 @@ def test_merge_ungated_folds_mask_proj_into_the_bias():
         got = merged.predict_chunk(obs, None, 0, method="none", generator=g())
     assert torch.allclose(want, got, atol=1e-5)
     assert not _lora_layers(merged) and "row_gate" not in merged.__dict__
+
+
+@pytest.mark.parametrize("kind", ["flow", "act", "mixer"])
+def test_fused_gated_adapter_gives_the_hooked_outputs_and_keeps_the_fingerprint(kind):
+    """remac.fused: the per-row folded layers give the hooked gated adapter's chunks (held
+    prefix, per-sample delays, no prefix), without peft or hooks, under the same fingerprint."""
+    from remac_ft.checkpoint import policy_fingerprint, weights_fingerprint
+    from remac_ft.remac.fused import RowGatedLinear, fuse_gated
+
+    module = RemacModule(tiny(kind), official(**({"prefix_input": "clean"} if kind == "act" else {})),
+                         num_steps=2, total_steps=10)
+    with torch.no_grad():
+        for lin in module.gate.proj.values():
+            lin.bias.normal_(0, 0.5)  # a mask projection that matters
+    policy = module.policy.eval()
+    obs, prefix = {"state": torch.randn(2, S)}, torch.randn(2, P, D)
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    calls = [(prefix, 3), (prefix, torch.tensor([0, 5])), (None, 0)]
+
+    def chunks(pol):
+        with torch.no_grad():
+            return [pol.predict_chunk(obs, pre, d, method="hold" if pre is not None else "none", generator=g())
+                    for pre, d in calls]
+
+    want = chunks(policy)
+    fp = weights_fingerprint(policy.state_dict())
+    fused = fuse_gated(module.peft, module.gate, source_fingerprint=fp)
+    assert not _lora_layers(fused) and "row_gate" not in fused.__dict__
+    gated = [n for n, m in fused.named_modules() if isinstance(m, RowGatedLinear)]
+    assert sorted(gated) == sorted(module.gate.layout)
+    for w, got in zip(want, chunks(fused)):
+        assert torch.allclose(w, got, atol=1e-5), (w - got).abs().max()
+    if kind != "act":
+        assert torch.equal(want[0][:, :3], prefix[:, :3])  # the held rows stay the prefix
+    assert policy_fingerprint(fused) == fp != weights_fingerprint(fused.state_dict())
 
 
 def test_mixer_backbone_is_the_released_network_behind_the_same_contract():

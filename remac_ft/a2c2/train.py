@@ -29,7 +29,7 @@ from omegaconf import OmegaConf
 from remac_ft.a2c2.data import A2C2Dataset
 from remac_ft.a2c2.head import A2C2Head
 from remac_ft.a2c2.store import METHOD_OF, head_dir, save_head
-from remac_ft.checkpoint import CONFIG_FILE, CheckpointError, weights_fingerprint
+from remac_ft.checkpoint import CONFIG_FILE, CheckpointError, policy_fingerprint
 from remac_ft.data.dataset import batch_obs, extend_splits
 from remac_ft.training.common import Stopwatch, make_trainer, resolved, resume_path
 from remac_ft.training.optim import build_optimizer
@@ -158,6 +158,6 @@ def run_a2c2(cfg) -> Path:
     if trainer.is_global_zero:
         metrics = {"wall_time_s": round(sw.seconds, 1), "steps": int(trainer.global_step),
                    "parameters": n_params, "policy_parameters": sum(p.numel() for p in policy.parameters())}
-        save_head(out, head, stats, on, weights_fingerprint(policy.state_dict()), metrics, resolved(cfg))
+        save_head(out, head, stats, on, policy_fingerprint(policy), metrics, resolved(cfg))
         print(f"[remac-ft] A2C2 head written to {out} ({metrics['wall_time_s']} s); evaluated as `{METHOD_OF[on]}`")
     return out

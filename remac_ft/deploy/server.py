@@ -295,7 +295,7 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     """Load ``ckpt`` (anything ``remac_ft.runs.load_run`` accepts) and build ``method``'s strategy
     with the run's sampling settings, as ``remac-ft eval`` does; ``max_input_z`` /
     ``max_action_z`` are the value bounds of ``guard.Bounds``."""
-    from remac_ft.checkpoint import weights_fingerprint
+    from remac_ft.checkpoint import policy_fingerprint
     from remac_ft.deploy.wire import served_layout
     from remac_ft.execution.strategies import make_strategy
     from remac_ft.policies.runner import PolicyRunner
@@ -321,7 +321,7 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     sm = strategy.runner.policy.shape_meta
     layout, period = served_layout(run)  # task.name=dataset: the dataset's features and fps
     return ServedPolicy(strategy, layout, period,
-                        weights_fingerprint(strategy.runner.policy.state_dict()),
+                        policy_fingerprint(strategy.runner.policy),
                         tuple(sm.cameras), tuple(sm.image_size) if sm.cameras else (),
                         {id(remac): run.q_max, id(ttrtc): getattr(run, "ttrtc_q_max", None),
                          id(vlash): getattr(run, "vlash_q_max", None)}.get(

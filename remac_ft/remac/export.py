@@ -120,9 +120,14 @@ def is_gated(remac_cfg: dict) -> bool:
 
 def load_remac_merged(path: Path):
     """The adapted policy for evaluation: (policy, stats, cfg). Merged into plain weights,
-    except a delay-gated adapter, which is kept (merging would change the prefix rows)."""
+    except a delay-gated adapter (merging would change the prefix rows), which is folded
+    into per-row layers (``fused.fuse_gated``: the gated outputs at about the base's cost)."""
     model, stats, cfg, _ = load_remac(path)
     if is_gated(cfg["remac"]):
-        return adapted_policy(model).eval(), stats, cfg
+        from remac_ft.remac.fused import fuse_gated
+
+        gated = adapted_policy(model)
+        fp = weights_fingerprint(gated.state_dict())  # the trained weights' name, kept by the fused layout
+        return fuse_gated(model, gated.row_gate, source_fingerprint=fp), stats, cfg
     return merge(model).eval(), stats, cfg
 

@@ -21,7 +21,8 @@ prefix is held, ``training_terms``' ``delay``); no prefix means m = 1 in every r
 as d = 0.
 
 A gated adapter cannot be folded into plain weights without changing the prefix rows. Two
-exports: the gated model kept at inference (``load_remac`` rebuilds it), and
+exports: the gated model kept at inference (``load_remac`` rebuilds it; evaluation and
+``serve`` run it folded per row, ``remac/fused.py``: the same chunks at about the base's cost), and
 ``merge_ungated``: the adapter with m = 1 everywhere folded in (W + s B A, bias + s B A
 mask_proj(1)), exact at d = 0 and the "no extra cost" checkpoint the paper implies.
 """
@@ -47,6 +48,83 @@ def _key(name: str) -> str:
     return name.replace(".", "__")
 
 
+class RowMask:
+    """The row mask of the current call, shared by every gated layer of one policy (the hooks
+    of ``RowGate`` and the layers of ``fused.fuse_gated``): m per token of a layer's input.
+    The tokens of a call are built once per layout and length, not once per layer."""
+
+    def __init__(self, chunk_size: int):
+        self.chunk_size = int(chunk_size)
+        self.mask: torch.Tensor | None = None  # (B, P) of the current call; None = every row on
+        self._cache: dict = {}
+
+    def tokens(self, x: torch.Tensor, kind: str) -> torch.Tensor:
+        """(B, T, 1): m for each token of ``x`` (B, T, F)."""
+        if x.dim() != 3:
+            raise ValueError(f"a gated layer needs (B, T, F) inputs, got {tuple(x.shape)}")
+        b, t = x.shape[:2]
+        key = (kind, b, t, x.dtype, x.device)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        p = self.chunk_size
+        m = torch.ones(b, p, device=x.device, dtype=x.dtype) if self.mask is None else self.mask.to(x.device, x.dtype)
+        if m.shape[0] != b:
+            m = m.expand(b, -1) if m.shape[0] == 1 else None
+            if m is None:
+                raise ValueError(f"row mask batch {self.mask.shape[0]} does not match the input's {b}")
+        if kind == "rows":
+            if t != p:
+                raise ValueError(f"layout 'rows' needs {p} tokens, the input has {t}")
+            out = m[..., None]
+        else:
+            if t < p:
+                raise ValueError(f"layout 'tail' needs at least {p} tokens, the input has {t}")
+            out = torch.cat([torch.ones(b, t - p, device=x.device, dtype=x.dtype), m], 1)[..., None]
+        self._cache[key] = out
+        return out
+
+    def on(self, x: torch.Tensor, kind: str) -> torch.Tensor:
+        """(B, T, 1) bool: the tokens of ``x`` whose adapter is on (m = 1)."""
+        key = ("on", kind, *x.shape[:2], x.device)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache[key] = self.tokens(x, kind) > 0.5
+        return hit
+
+    @contextlib.contextmanager
+    def rows(self, mask: torch.Tensor | None):
+        prev, prev_cache = self.mask, self._cache
+        self.mask, self._cache = mask, {}
+        try:
+            yield
+        finally:
+            self.mask, self._cache = prev, prev_cache
+
+
+def route_delay(policy, holder: RowMask) -> None:
+    """Route the policy contract's delay into ``holder``: ``predict_chunk`` (when the prefix
+    is held) and ``training_terms`` set the row mask of their call."""
+    predict, terms = policy.predict_chunk, policy.training_terms
+    p = int(policy.chunk_size)
+
+    def predict_chunk(obs, prefix=None, delay=0, *, method="hold", **kw):
+        held = prefix is not None and method == "hold"
+        b = obs["state"].shape[0]
+        mask = delay_mask(delay if torch.is_tensor(delay) else int(delay), p, b,
+                          device=obs["state"].device) if held else None
+        with holder.rows(mask):
+            return predict(obs, prefix, delay, method=method, **kw)
+
+    def training_terms(obs, actions, **kw):
+        d = kw.get("delay")
+        with holder.rows(None if d is None else delay_mask(d.to(actions.device), p)):
+            return terms(obs, actions, **kw)
+
+    # plain instance attributes (not submodules)
+    policy.__dict__.update(predict_chunk=predict_chunk, training_terms=training_terms)
+
+
 class RowGate(nn.Module):
     """mask_proj per gated layer and the hooks that apply the gate (and the dropout after A)."""
 
@@ -63,13 +141,13 @@ class RowGate(nn.Module):
                 f"remac.adapter_gate=mask: none of the LoRA layers ({sorted(lora)[:4]}...) is a per-row layer of "
                 f"{type(policy).__name__}.gate_layout(); target the action-row layers (remac.target_modules)")
         self.chunk_size = int(policy.chunk_size)
+        self.row_mask = RowMask(self.chunk_size)
         self.dropout = float(dropout)
         self.proj = nn.ModuleDict()
         if mask_proj:
             for n in self.layout:
                 lin = nn.Linear(1, lora[n].in_features)
                 self.proj[_key(n)] = lin.to(lora[n].lora_A[ADAPTER].weight.device)
-        self.mask: torch.Tensor | None = None  # (B, P) of the current call; None = every row on
         self._handles = []
         for n, kind in self.layout.items():
             layer = lora[n]
@@ -85,26 +163,6 @@ class RowGate(nn.Module):
                 layer.lora_B[ADAPTER].register_forward_hook(self._post_b(kind)),
             ]
 
-    # --- the row mask aligned to a layer's tokens --------------------------------------
-    def _tokens(self, x: torch.Tensor, kind: str) -> torch.Tensor:
-        """(B, T, 1): m for each token of ``x`` (B, T, F)."""
-        if x.dim() != 3:
-            raise ValueError(f"a gated layer needs (B, T, F) inputs, got {tuple(x.shape)}")
-        b, t = x.shape[:2]
-        p = self.chunk_size
-        m = torch.ones(b, p, device=x.device, dtype=x.dtype) if self.mask is None else self.mask.to(x.dtype)
-        if m.shape[0] != b:
-            m = m.expand(b, -1) if m.shape[0] == 1 else None
-            if m is None:
-                raise ValueError(f"row mask batch {self.mask.shape[0]} does not match the input's {b}")
-        if kind == "rows":
-            if t != p:
-                raise ValueError(f"layout 'rows' needs {p} tokens, the input has {t}")
-            return m[..., None]
-        if t < p:
-            raise ValueError(f"layout 'tail' needs at least {p} tokens, the input has {t}")
-        return torch.cat([torch.ones(b, t - p, device=x.device, dtype=x.dtype), m], 1)[..., None]
-
     def _pre_a(self, name: str, kind: str):
         key = _key(name)
 
@@ -112,21 +170,16 @@ class RowGate(nn.Module):
             if key not in self.proj:
                 return None
             (x,) = args
-            return (x + self.proj[key](self._tokens(x, kind)),)
+            return (x + self.proj[key](self.row_mask.tokens(x, kind)),)
         return hook
 
     def _post_b(self, kind: str):
         def hook(module, args, out):
-            return out * self._tokens(out, kind)
+            return out * self.row_mask.tokens(out, kind)
         return hook
 
-    @contextlib.contextmanager
     def rows(self, mask: torch.Tensor | None):
-        prev, self.mask = self.mask, mask
-        try:
-            yield
-        finally:
-            self.mask = prev
+        return self.row_mask.rows(mask)
 
     def remove(self) -> None:
         for h in self._handles:
@@ -153,24 +206,8 @@ def attach_gate(policy, mask_proj: bool = True, dropout: float = 0.0) -> RowGate
     """Gate ``policy``'s LoRA layers and route the contract's delay into the gate: the
     policy's ``predict_chunk`` / ``training_terms`` set the row mask of their call."""
     gate = RowGate(policy, mask_proj, dropout)
-    predict, terms = policy.predict_chunk, policy.training_terms
-    p = int(policy.chunk_size)
-
-    def predict_chunk(obs, prefix=None, delay=0, *, method="hold", **kw):
-        held = prefix is not None and method == "hold"
-        b = obs["state"].shape[0]
-        mask = delay_mask(delay if torch.is_tensor(delay) else int(delay), p, b,
-                          device=obs["state"].device) if held else None
-        with gate.rows(mask):
-            return predict(obs, prefix, delay, method=method, **kw)
-
-    def training_terms(obs, actions, **kw):
-        d = kw.get("delay")
-        with gate.rows(None if d is None else delay_mask(d.to(actions.device), p)):
-            return terms(obs, actions, **kw)
-
-    # plain instance attributes (not submodules: the gate's weights are saved on their own)
-    policy.__dict__.update(predict_chunk=predict_chunk, training_terms=training_terms, row_gate=gate)
+    route_delay(policy, gate.row_mask)
+    policy.__dict__["row_gate"] = gate  # not a submodule: the gate's weights are saved on their own
     return gate
 
 
