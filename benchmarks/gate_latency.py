@@ -6,8 +6,9 @@ For each recipe's policy (fresh weights; latency does not depend on them) it tim
 prefix-held chunk (d = 2) of: the base, the gated adapter as training runs it (peft layers
 plus the gate's hooks), the same folded per row as evaluation and `serve` run it
 (`remac_ft/remac/fused.py`, equal outputs), and the merged-ungated checkpoint `remac-ft merge`
-writes (the base's cost, not equal with a held prefix). Medians of repeated runs; the load average is printed with them, since the figures
-only mean something on a quiet machine. Not a test.
+writes (the base's cost, not equal with a held prefix). Medians of repeated runs; the load
+average is printed with them, since the figures only mean something on a quiet machine.
+Not a test.
 """
 
 from __future__ import annotations

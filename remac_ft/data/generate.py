@@ -32,6 +32,8 @@ from remac_ft.data.episodes import Episode, write_episode
 from remac_ft.seeds import data_seed
 
 MANIFEST = "manifest.json"
+# a worker's staging file and its own .tmp (left when pool.terminate() stops a worker mid-write)
+STAGING_GLOB = ".seed*.part*"
 
 
 @dataclass
@@ -190,7 +192,7 @@ def generate(spec: GenerateSpec, out: str | Path, progress: bool = True) -> dict
         )
     m["spec"] = {**asdict(spec), "cameras": list(spec.cameras), "image_size": list(spec.image_size),
                  "strategies": list(spec.strategies)}
-    for stale in out.glob(".seed*.part*"):  # also a staging file's own .tmp, left when terminate() stops a worker mid-write
+    for stale in out.glob(STAGING_GLOB):
         stale.unlink()
     kept = []
     for i, s in enumerate(m["kept"]):  # the longest run of episode files still on disk
@@ -232,7 +234,7 @@ def generate(spec: GenerateSpec, out: str | Path, progress: bool = True) -> dict
                     pool.terminate()
                     break
     bar.close()
-    for stale in out.glob(".seed*.part*"):  # also a staging file's own .tmp, left when terminate() stops a worker mid-write
+    for stale in out.glob(STAGING_GLOB):
         stale.unlink()
     m["kept"] = kept
     m["wall_time_s"] = m.get("wall_time_s", 0.0) + (time.time() - t_start)

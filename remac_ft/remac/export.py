@@ -121,7 +121,7 @@ def is_gated(remac_cfg: dict) -> bool:
 def load_remac_merged(path: Path):
     """The adapted policy for evaluation: (policy, stats, cfg). Merged into plain weights,
     except a delay-gated adapter (merging would change the prefix rows), which is folded
-    into per-row layers (``fused.fuse_gated``: the gated outputs at about the base's cost)."""
+    into per-row layers (``fused.fuse_gated``: the gated outputs at half the hooked cost)."""
     model, stats, cfg, _ = load_remac(path)
     if is_gated(cfg["remac"]):
         from remac_ft.remac.fused import fuse_gated

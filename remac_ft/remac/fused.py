@@ -1,4 +1,4 @@
-"""The delay-gated adapter folded for inference: the same outputs at about the base's cost.
+"""The delay-gated adapter folded for inference: the same outputs at half the hooked cost.
 
 Evaluated through peft's layers and the gate's hooks (``gate.RowGate``), the released REMAC's
 adapter costs ~3x the base at batch 1 on CPU (benchmarks/gate_latency.py): every gated layer
@@ -34,7 +34,7 @@ from remac_ft.remac.gate import ADAPTER, RowGate, RowMask, _key
 
 class RowGatedLinear(nn.Linear):
     """``weight``/``bias``: the base's map (the held rows); ``weight_on``/``bias_on``: the
-    adapted map (every other token). Tokens are chosen by ``holder.tokens(x, kind)``."""
+    adapted map (every other token). Tokens are chosen by ``holder.on(x, kind)``."""
 
     def __init__(self, weight: torch.Tensor, bias: torch.Tensor | None, weight_on: torch.Tensor,
                  bias_on: torch.Tensor, kind: str, holder: RowMask):

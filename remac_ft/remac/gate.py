@@ -22,7 +22,7 @@ as d = 0.
 
 A gated adapter cannot be folded into plain weights without changing the prefix rows. Two
 exports: the gated model kept at inference (``load_remac`` rebuilds it; evaluation and
-``serve`` run it folded per row, ``remac/fused.py``: the same chunks at about the base's cost), and
+``serve`` run it folded per row, ``remac/fused.py``: the same chunks at half the hooked cost), and
 ``merge_ungated``: the adapter with m = 1 everywhere folded in (W + s B A, bias + s B A
 mask_proj(1)), exact at d = 0 and the "no extra cost" checkpoint the paper implies.
 """
