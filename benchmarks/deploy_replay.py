@@ -207,7 +207,9 @@ def rows_of(args, name: str, h: int) -> list[dict]:
         r.update(variant=f"{name}: serve+robot", latency_ms_p50=med("latency_ms_p50"),
                  d_range=[min(ds), max(ds)] if ds else None,
                  compute_ms_p50=med("compute_ms_p50"), wall_s=res.get("wall_s"),
-                 load_average=res.get("load_average"), source=str(f))
+                 load_average=res.get("load_average"), source=str(f),
+                 # the robot's delay-estimate settings (no "rank": recorded before the predictive rank)
+                 estimator=eps[0].get("estimator") if eps else None)
         rows.append(r)
         rep = work / f.name.replace("real_", "replay_").replace(".json", "") / "results.json"
         pair = paired(eps, rep.with_name("episodes.jsonl"))

@@ -38,21 +38,63 @@ def test_cold_start_spike_is_forgotten():
 
 
 def test_quantile_of_the_window():
-    est = DelayEstimator(window=20, quantile=0.95, cold_start=0)
+    # the window's own (empirical) quantile, the rule before the prediction bound
+    est = DelayEstimator(window=20, quantile=0.95, cold_start=0, rank="empirical")
     for d in [2] * 18 + [5, 9]:
         est.observe(d)
     assert est.estimate() == 5  # p95 of 20 values: the 19th smallest; the one spike (9) is not it
     assert est.upper() == 9  # the schedule still plans for it
     est.observe(9)
     assert est.estimate() == 9  # two large ones in the last 20: now it is
-    est = DelayEstimator(window=40, quantile=0.9, cold_start=0)
+    est = DelayEstimator(window=40, quantile=0.9, cold_start=0, rank="empirical")
     for d in list(range(1, 41)):
         est.observe(d)
     assert est.estimate() == 36  # 0.9 * 40 = 36: the 36th smallest
-    est = DelayEstimator(window=4, quantile=0.5, cold_start=0)
+    est = DelayEstimator(window=4, quantile=0.5, cold_start=0, rank="empirical")
     for d in (10, 10, 10, 10, 1, 1, 1, 2):
         est.observe(d)
     assert est.estimate() == 1  # the window moved past the 10s: median of 1, 1, 1, 2
+
+
+def test_predictive_rank_of_the_window():
+    # the default: of n delays the ceil(q (n + 1))-th smallest (the max while q (n + 1) > n)
+    est = DelayEstimator(quantile=0.95, cold_start=0)
+    assert est.window == 40 and est.rank == "predictive"
+    for d in [2] * 18 + [5, 9]:
+        est.observe(d)
+    assert est.estimate() == 9  # 20 delays: ceil(0.95 * 21) = 20, the largest
+    for d in [2] * 20:
+        est.observe(d)
+    assert est.estimate() == 5  # 40 delays: ceil(0.95 * 41) = 39, the second largest; one spike is not it
+    est = DelayEstimator(window=40, quantile=0.9, cold_start=0)
+    for d in list(range(1, 41)):
+        est.observe(d)
+    assert est.estimate() == 37  # ceil(0.9 * 41) = 37
+    est = DelayEstimator(window=9, quantile=0.9, cold_start=0)
+    for d in list(range(1, 10)):
+        est.observe(d)
+    assert est.estimate() == 9  # 0.9 * 10 = 9 exactly (in floating point a hair above): the 9th
+    assert DelayEstimator(window=3, rank="predictive").settings()["rank"] == "predictive"
+
+
+@pytest.mark.parametrize("rank,bound", [("predictive", 0.05), ("empirical", None)])
+def test_predictive_rank_is_exceeded_at_most_one_in_twenty(rank, bound):
+    # i.i.d. jittery integer delays (a rounded log-normal, as measured round trips look): the
+    # next delay exceeds the predictive p95 in <= 5 % of queries; the window's empirical p95
+    # (20 delays: the second largest) is exceeded about twice as often
+    rng = np.random.default_rng(7)
+    delays = np.ceil(np.exp(rng.normal(1.0, 0.45, size=20000))).astype(int)
+    est = DelayEstimator(window=40 if rank == "predictive" else 20, quantile=0.95, cold_start=0, rank=rank)
+    under = 0
+    for k, d in enumerate(delays):
+        if k >= 40:
+            under += int(d > est.estimate())
+        est.observe(int(d))
+    rate = under / (len(delays) - 40)
+    if bound is not None:
+        assert rate <= bound, rate
+    else:
+        assert rate > 0.06, rate  # the old rule misses the 5 % on the same stream
 
 
 def test_consumption_bound_and_padded_prefix():
@@ -72,7 +114,8 @@ def test_consumption_bound_and_padded_prefix():
     assert query.estimate_raw == 7 and query.estimate == 2 and query.prefix_len == 2
 
 
-@pytest.mark.parametrize("bad", [{"window": 0}, {"quantile": 0.0}, {"quantile": 1.5}, {"cold_start": -1}])
+@pytest.mark.parametrize("bad", [{"window": 0}, {"quantile": 0.0}, {"quantile": 1.5}, {"cold_start": -1},
+                                 {"rank": "median"}])
 def test_bad_estimator_settings_are_refused(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         DelayEstimator(**bad)
@@ -127,6 +170,27 @@ def _replay(tmp_path, delays, h, adaptive=True, steps=120, method="remac", margi
     log = run_episodes(env, _strategy(method, pol), [1], horizon=h, delay=0, episode_len=steps,
                        delay_model="replay", trace=trace)[0]
     return log, env.actions[:, 0, 0]
+
+
+@pytest.mark.parametrize("rank", [None, "empirical", "predictive"])
+def test_replay_estimates_with_the_rank_the_trace_recorded(tmp_path, rank):
+    # the replayed robot is told what the recorded robot's estimator told it: the trace's rank,
+    # and the window's own quantile for a trace recorded before the predictive rank existed
+    delays = [3] + [2] * 18 + [4, 3] + [2] * 20
+    settings = {} if rank is None else {"rank": rank}
+    trace = _trace_file(tmp_path, [(1, delays, 3)], **settings)
+    env, pol = ClockEnv(), ClockPolicy(P)
+    log = run_episodes(env, _strategy("remac", pol), [1], horizon=4, delay=0, episode_len=170,
+                       delay_model="replay", trace=trace)[0]
+    est = DelayEstimator(window=20, quantile=0.95, cold_start=1, prior=3, rank=rank or "empirical")
+    want = []
+    for k in range(len(log.queries) - 1):  # a trace shorter than the episode repeats
+        want.append(est.estimate())
+        est.observe(delays[k % len(delays)])
+    got = [q[2] for q in log.queries[1:]]
+    assert got == want
+    # after the two late ones (4, 3) the predictive p95 of 20 is their max (4), the empirical the 19th smallest (3)
+    assert got[21] == (4 if rank == "predictive" else 3)
 
 
 def test_schedule_never_starves_on_delays_up_to_half_the_chunk(tmp_path):

@@ -27,8 +27,8 @@ SERVE_KEYS = {
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
     "episodes": (int, 1), "seed": (int, 0), "h": (int, None), "injected_latency": (float, 0.0),
-    "window": (int, 20), "quantile": (float, 0.95), "cold_start": (int, 1), "adaptive": (bool, True),
-    "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
+    "window": (int, 40), "quantile": (float, 0.95), "rank": (str, "predictive"), "cold_start": (int, 1),
+    "adaptive": (bool, True), "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
     "action_noise_std": (float, 0.0), "method": (str, None), "ckpt": (str, None),
@@ -90,7 +90,10 @@ keys:
   seed=0                  evaluation seed block (remac_ft/seeds.py)
   h=N                     query every h ticks (default P/2)
   injected_latency=0.0    seconds added to every reply (0.075, 0.150: the paper's injections)
-  window=20 quantile=0.95 delay estimate = that quantile of the last `window` measured delays
+  window=40 quantile=0.95 delay estimate = that quantile of the last `window` measured delays
+  rank=predictive         as a prediction bound (the ceil(q (n + 1))-th smallest of n: the next
+                          delay exceeds it at most 1 - q of the time); empirical: the window's
+                          own quantile (exceeded more often; the rule before issue 29's fix)
   cold_start=1            first measured delays kept out of the estimate (warm-up spikes)
   adaptive=true margin=1  query early enough that the reply is due before the chunk runs out
                           (h shortened to P - recent max delay - margin); false: every h ticks
@@ -270,7 +273,7 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
     try:
         client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"],
                              window=cfg["window"], quantile=cfg["quantile"], cold_start=cfg["cold_start"],
-                             adaptive=cfg["adaptive"], margin=cfg["margin"],
+                             rank=cfg["rank"], adaptive=cfg["adaptive"], margin=cfg["margin"],
                              injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
                              deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"], head=head)
     except ValueError as ex:  # the estimator's settings

@@ -150,7 +150,8 @@ def _keepalive(ref, closing: threading.Event) -> None:
 
 class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
-                 horizon: int | None = None, window: int = 20, quantile: float = 0.95, cold_start: int = 1,
+                 horizon: int | None = None, window: int = 40, quantile: float = 0.95, cold_start: int = 1,
+                 rank: str = "predictive",
                  adaptive: bool = True, margin: int = 1,
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
@@ -159,7 +160,8 @@ class RobotClient:
         self.address, self.spec = address, spec
         self.dt = float(spec.control_period_s)
         self.metadata = ((TOKEN_KEY, token),) if token else ()
-        self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start)}
+        self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start),
+                             "rank": str(rank)}
         DelayEstimator(**self.estimator_kw)  # bad settings fail here, before any connection
         self.adaptive, self.margin = bool(adaptive), int(margin)
         self.injected = injected_latency

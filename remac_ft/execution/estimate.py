@@ -6,10 +6,17 @@ last few measured delays, never forgets a slow first query (a cold start: JIT, c
 the first gRPC call) while it is in the window, and under-estimates as soon as the delay
 drifts above what the window saw. ``DelayEstimator`` is:
 
-* a high quantile (default p95) of the last ``window`` measured delays, the empirical one
-  (``method="inverted_cdf"``: the smallest measured delay that at least that fraction of
-  the window does not exceed; a measured value, never an interpolated one; with 20 delays,
-  p95 is the second largest, so one spike in 20 does not set the estimate),
+* a high quantile (default p95) of the last ``window`` (default 40) measured delays, as a
+  *prediction* bound (``rank="predictive"``, the default): of n measured delays, the
+  ceil(q (n + 1))-th smallest. For delays that are exchangeable (no drift) the next one
+  exceeds it with probability at most 1 - q, whatever their distribution (the rank of a new
+  draw among n + 1 is uniform); the window's empirical quantile (``rank="empirical"``,
+  ``np.quantile(method="inverted_cdf")``, the rule before) is exceeded more often than that:
+  with 20 delays its p95 is the second largest, exceeded by the next delay with probability
+  2 / 21 = 9.5 % (fewer with ties), which is what the real path measured (up to 5.6 % of
+  queries, issue 29). With 40 delays the predictive p95 is the second largest (39 / 41 =
+  95.1 % covered), so one spike in 40 does not set the estimate; while fewer than 19 are
+  measured it is their maximum. Always a measured value, never an interpolated one;
 * with the first ``cold_start`` measurements kept out of the window (they only stand in as
   the estimate until a real one exists), and the ``prior`` (the first chunk's latency in
   ticks, say) used before anything was measured at all;
@@ -27,6 +34,7 @@ simulator use this one class (through ``execution.schedule.ChunkQueue``).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -35,13 +43,19 @@ import numpy as np
 class DelayEstimator:
     """``estimate()`` before a query, ``observe(d)`` once its delay is measured."""
 
-    def __init__(self, window: int = 20, quantile: float = 0.95, cold_start: int = 1, prior: int = 0):
+    RANKS = ("predictive", "empirical")
+
+    def __init__(self, window: int = 40, quantile: float = 0.95, cold_start: int = 1, prior: int = 0,
+                 rank: str = "predictive"):
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
         if not 0.0 < quantile <= 1.0:
             raise ValueError(f"quantile must be in (0, 1], got {quantile}")
         if cold_start < 0:
             raise ValueError(f"cold_start must be >= 0, got {cold_start}")
+        if rank not in self.RANKS:
+            raise ValueError(f"rank must be one of {', '.join(self.RANKS)}, got {rank!r}")
+        self.rank = rank
         self.window, self.quantile, self.cold_start = int(window), float(quantile), int(cold_start)
         self.prior = int(prior)
         self.history: deque[int] = deque(maxlen=self.window)
@@ -50,11 +64,16 @@ class DelayEstimator:
         self.latest: int | None = None
 
     def settings(self) -> dict:
-        return {"window": self.window, "quantile": self.quantile, "cold_start": self.cold_start}
+        return {"window": self.window, "quantile": self.quantile, "cold_start": self.cold_start, "rank": self.rank}
 
     def estimate(self) -> int:
         if self.history:
-            return int(np.quantile(np.fromiter(self.history, dtype=np.int64), self.quantile, method="inverted_cdf"))
+            seen = np.fromiter(self.history, dtype=np.int64)
+            if self.rank == "empirical":
+                return int(np.quantile(seen, self.quantile, method="inverted_cdf"))
+            n = len(seen)
+            k = min(n, math.ceil(self.quantile * (n + 1) - 1e-9))  # 1-based rank; the max when q (n + 1) > n
+            return int(np.partition(seen, k - 1)[k - 1])
         return self.prior if self.latest is None else self.latest
 
     def observe(self, measured: int) -> None:
@@ -80,7 +99,7 @@ class WindowMax(DelayEstimator):
     """Delay estimate = max of the last ``window`` measured delays (RTC's real-robot rule)."""
 
     def __init__(self, window: int = 5, initial: int = 0):
-        super().__init__(window, quantile=1.0, cold_start=0, prior=initial)
+        super().__init__(window, quantile=1.0, cold_start=0, prior=initial, rank="empirical")
 
     @property
     def initial(self) -> int:

@@ -244,7 +244,8 @@ def _replay_queries(strategy: Strategy, tracks: list[_Track], active, obs: dict,
     live = [i for i in np.flatnonzero(active)]
     if t == 0:  # the first chunk of every episode, no prefix, before the clock
         chunks = np.asarray(strategy.propose(_rows(obs, live), None, np.zeros(len(live), dtype=np.int64), h))
-        kw = {k: settings[k] for k in ("window", "quantile", "cold_start") if k in settings}
+        kw = {k: settings[k] for k in ("window", "quantile", "cold_start", "rank") if k in settings}
+        kw.setdefault("rank", "empirical")  # a trace recorded before the predictive rank (issue 29)
         for row, i in enumerate(live):
             tr = tracks[i]
             tr.cq = ChunkQueue(p, h, DelayEstimator(**kw), adaptive=bool(settings.get("adaptive", True)),

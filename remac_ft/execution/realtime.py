@@ -226,8 +226,9 @@ class _ThreadLink:
 
 
 class RealtimeRunner:
-    def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 20,
-                 quantile: float = 0.95, cold_start: int = 1, adaptive: bool = True, margin: int = 1,
+    def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 40,
+                 quantile: float = 0.95, cold_start: int = 1, rank: str = "predictive", adaptive: bool = True,
+                 margin: int = 1,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
@@ -236,7 +237,8 @@ class RealtimeRunner:
             raise ValueError(f"horizon must be in [1, P={strategy.chunk_size}], got {horizon}")
         self.robot, self.strategy, self.h = robot, strategy, int(horizon)
         self.dt, self.injected, self.timeout = float(dt), float(injected_latency), float(timeout_s)
-        self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start)}
+        self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start),
+                             "rank": str(rank)}
         self.adaptive, self.margin, self.seed = bool(adaptive), int(margin), int(seed)
 
     def _infer(self, requests: queue.Queue, results: queue.Queue) -> None:
