@@ -193,6 +193,44 @@ def test_replay_estimates_with_the_rank_the_trace_recorded(tmp_path, rank):
     assert got[21] == (4 if rank == "predictive" else 3)
 
 
+def test_estimator_state_round_trips():
+    est = DelayEstimator(window=5, cold_start=1)
+    for d in (9, 2, 3, 4, 2, 3, 6):
+        est.observe(d)
+    again = DelayEstimator(window=5, cold_start=1).load(json.loads(json.dumps(est.state())))
+    assert again.state() == est.state()
+    assert (again.estimate(), again.upper()) == (est.estimate(), est.upper())
+    for d in (1, 1, 1):
+        est.observe(d)
+        again.observe(d)
+        assert (again.estimate(), again.upper()) == (est.estimate(), est.upper())
+    fresh = DelayEstimator(window=5, cold_start=1)
+    fresh.observe(9)
+    assert fresh.estimate() == 9  # a fresh one takes the first delay as its cold start
+    carried = DelayEstimator(window=5, cold_start=1).load(est.state())
+    carried.observe(9)
+    assert carried.estimate() == 9 and carried.history[-1] == 9  # a carried one does not: it is measured
+
+
+def test_replay_starts_each_episode_from_the_carried_state(tmp_path):
+    # the robot's second episode started from the delays its first measured (carry=true):
+    # the replay's estimates start there, not from the prior
+    delays = [2] * 10
+    trace = _trace_file(tmp_path, [(1, delays, 2)], window=40, rank="predictive",
+                        carried={"history": [6] * 30, "recent": [6] * 30, "seen": 31, "latest": 6})
+    assert trace.episodes[0].carried["seen"] == 31
+    env, pol = ClockEnv(), ClockPolicy(P)
+    log = run_episodes(env, _strategy("remac", pol), [1], horizon=4, delay=0, episode_len=30,
+                       delay_model="replay", trace=trace)[0]
+    assert [q[2] for q in log.queries[1:4]] == [6, 6, 6]  # 30 sixes in the window: p95 is 6
+    plain = _trace_file(tmp_path, [(1, delays, 2)], window=40, rank="predictive")
+    log = run_episodes(ClockEnv(), _strategy("remac", ClockPolicy(P)), [1], horizon=4, delay=0, episode_len=30,
+                       delay_model="replay", trace=plain)[0]
+    assert [q[2] for q in log.queries[1:4]] == [2, 2, 2]
+    with pytest.raises(TraceError, match="carried"):
+        _trace_file(tmp_path, [(1, delays, 2)], carried={"history": [-1]})
+
+
 def test_schedule_never_starves_on_delays_up_to_half_the_chunk(tmp_path):
     # h <= P / 2: every query goes out by entry P / 2, so no delay <= P / 2 can starve the
     # robot, estimate right or wrong (the estimator under-estimates some of these jitters)

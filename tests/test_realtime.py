@@ -53,6 +53,25 @@ def test_chunks_switch_at_measured_delay_with_injected_latency():
     assert call["delay"] == log.queries[1]["estimate"] and tq >= 8
 
 
+@pytest.mark.parametrize("carry", [True, False])
+def test_the_next_episode_continues_from_the_delays_the_last_one_measured(carry):
+    # one robot, two episodes: with carry the second starts from the first's window (and
+    # records it, for the replay); without, from its prior, the cold start excluded again
+    pol = ClockPolicy(16)
+    runner = RealtimeRunner(TickRobot(), _strategy("remac", pol), horizon=8, injected_latency=0.1, carry=carry)
+    first = runner.run(40)
+    measured = [q["delay"] for q in first.queries[1:]]
+    assert len(measured) >= 2 and "carried" not in first.estimator
+    runner.robot = TickRobot()
+    second = runner.run(40)
+    if carry:
+        assert second.estimator["carried"]["seen"] == len(measured)
+        assert second.estimator["carried"]["history"] == measured[1:]  # the first episode's cold start is out
+        assert second.estimator["carried"]["recent"] == measured
+    else:
+        assert "carried" not in second.estimator
+
+
 def test_sim_robot_runs_on_the_clock():
     env = AlohaEnv("transfer_cube")
     pol = ClockPolicy(8, state_dim=state_dim("transfer_cube", "state"), action_dim=14, clock=0.0)

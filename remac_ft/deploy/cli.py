@@ -27,7 +27,7 @@ SERVE_KEYS = {
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
     "episodes": (int, 1), "seed": (int, 0), "h": (int, None), "injected_latency": (float, 0.0),
-    "window": (int, 40), "quantile": (float, 0.95), "rank": (str, "predictive"), "cold_start": (int, 1),
+    "window": (int, 40), "quantile": (float, 0.95), "rank": (str, "predictive"), "carry": (bool, True), "cold_start": (int, 1),
     "adaptive": (bool, True), "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
@@ -94,6 +94,8 @@ keys:
   rank=predictive         as a prediction bound (the ceil(q (n + 1))-th smallest of n: the next
                           delay exceeds it at most 1 - q of the time); empirical: the window's
                           own quantile (exceeded more often; the rule before issue 29's fix)
+  carry=true              each episode continues from the delays the last one measured (false:
+                          a fresh estimate every episode, the cold start excluded each time)
   cold_start=1            first measured delays kept out of the estimate (warm-up spikes)
   adaptive=true margin=1  query early enough that the reply is due before the chunk runs out
                           (h shortened to P - recent max delay - margin); false: every h ticks
@@ -273,7 +275,7 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
     try:
         client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"],
                              window=cfg["window"], quantile=cfg["quantile"], cold_start=cfg["cold_start"],
-                             rank=cfg["rank"], adaptive=cfg["adaptive"], margin=cfg["margin"],
+                             rank=cfg["rank"], carry=cfg["carry"], adaptive=cfg["adaptive"], margin=cfg["margin"],
                              injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
                              deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"], head=head)
     except ValueError as ex:  # the estimator's settings

@@ -151,7 +151,7 @@ def _keepalive(ref, closing: threading.Event) -> None:
 class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 40, quantile: float = 0.95, cold_start: int = 1,
-                 rank: str = "predictive",
+                 rank: str = "predictive", carry: bool = True,
                  adaptive: bool = True, margin: int = 1,
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
@@ -164,6 +164,7 @@ class RobotClient:
                              "rank": str(rank)}
         DelayEstimator(**self.estimator_kw)  # bad settings fail here, before any connection
         self.adaptive, self.margin = bool(adaptive), int(margin)
+        self.carry, self.carried = bool(carry), None  # the last episode's estimator
         self.injected = injected_latency
         self.retry_after, self.deadline = float(retry_after_s), float(deadline_s)
         self.backoff0, self.backoff_max = float(backoff[0]), float(backoff[1])
@@ -314,7 +315,8 @@ class RobotClient:
         log = self.log = DeployLog()
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
         self.cq = start_queue(log, chunk, latency, self.dt, self.horizon, self.estimator_kw, self.adaptive,
-                              self.margin, compute_s=compute)
+                              self.margin, carried=self.carried if self.carry else None, compute_s=compute)
+        self.carried = self.cq.estimator  # the next episode continues from its delays (carry=True)
         self._calls: list[dict] = []   # open calls, oldest first
         self._ready: list[tuple] = []  # answered, not yet usable: (available_at, tick, chunk, latency, compute)
         self._retry_at, self._wait = 0.0, self.backoff0

@@ -20,6 +20,12 @@ drifts above what the window saw. ``DelayEstimator`` is:
 * with the first ``cold_start`` measurements kept out of the window (they only stand in as
   the estimate until a real one exists), and the ``prior`` (the first chunk's latency in
   ticks, say) used before anything was measured at all;
+* carried from one episode to the next by the robot (``state()`` / ``load()``; the robot
+  client's and the real-time runner's ``carry=True``, the default): the delays to one server
+  do not change at an episode's reset, and a fresh window spends each episode's first ~20
+  queries on the maximum of a few delays, where most underestimates were (RTC on the
+  transfer cube at 150 ms: 9 % of the first 19 queries of an episode, 2 % after). The trace
+  records the carried state, so the replay starts each episode from it too;
 * ``upper()`` is the conservative value the *schedule* uses (the max of the last ``window``
   measurements, cold start included: querying early costs a policy call, querying late
   starves the robot);
@@ -85,6 +91,23 @@ class DelayEstimator:
         self.recent.append(measured)
         if self.seen > self.cold_start:
             self.history.append(measured)
+
+    def state(self) -> dict:
+        """What it has measured (JSON-ready): ``load`` gives a fresh estimator the same state."""
+        return {"history": list(self.history), "recent": list(self.recent), "seen": self.seen, "latest": self.latest}
+
+    def load(self, state: dict) -> "DelayEstimator":
+        """Continue from ``state`` (another estimator's, or a trace's record of one): the next
+        episode of one robot keeps the delays it measured, since the round trip to its server
+        did not change at the reset."""
+        self.history.clear()
+        self.recent.clear()
+        self.history.extend(int(v) for v in state.get("history", ()))
+        self.recent.extend(int(v) for v in state.get("recent", ()))
+        self.seen = int(state.get("seen", 0))
+        latest = state.get("latest")
+        self.latest = None if latest is None else int(latest)
+        return self
 
     def upper(self) -> int:
         """A conservative delay for scheduling: max(estimate, the last ``window`` measurements)."""

@@ -248,7 +248,10 @@ def _replay_queries(strategy: Strategy, tracks: list[_Track], active, obs: dict,
         kw.setdefault("rank", "empirical")  # a trace recorded before the predictive rank (issue 29)
         for row, i in enumerate(live):
             tr = tracks[i]
-            tr.cq = ChunkQueue(p, h, DelayEstimator(**kw), adaptive=bool(settings.get("adaptive", True)),
+            est = DelayEstimator(**kw)
+            if tr.replay.carried:  # what the robot had measured in its earlier episodes (carry=true)
+                est.load(tr.replay.carried)
+            tr.cq = ChunkQueue(p, h, est, adaptive=bool(settings.get("adaptive", True)),
                                margin=int(settings.get("margin", 1)))
             tr.cq.start(chunks[row], prior=tr.replay.prior)
             tr.log.queries.append((0, 0, 0))

@@ -118,14 +118,21 @@ def first_record(latency_s: float, **extra) -> dict:
 
 
 def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt: float, horizon: int,
-                estimator_kw: dict, adaptive: bool, margin: int, **record) -> ChunkQueue:
+                estimator_kw: dict, adaptive: bool, margin: int, carried: DelayEstimator | None = None,
+                **record) -> ChunkQueue:
     """The episode's queue from its first chunk (computed before the clock; its latency in
-    ticks is the estimator's prior), with the first record and the settings in ``log``."""
+    ticks is the estimator's prior), with the first record and the settings in ``log``;
+    ``carried``: the previous episode's estimator, whose measured delays this one continues
+    from (recorded in the settings as ``carried``, for the replay)."""
     estimator = DelayEstimator(**estimator_kw)
+    if carried is not None:
+        estimator.load(carried.state())
     cq = ChunkQueue(len(first_chunk), horizon, estimator, adaptive=adaptive, margin=margin)
     cq.start(first_chunk, prior=math.ceil(latency_s / dt))
     log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": bool(adaptive),
                      "margin": int(margin), "h": int(horizon)}
+    if carried is not None:
+        log.estimator["carried"] = estimator.state()
     log.queries.append(first_record(latency_s, **record))
     return cq
 
@@ -228,7 +235,7 @@ class _ThreadLink:
 class RealtimeRunner:
     def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 40,
                  quantile: float = 0.95, cold_start: int = 1, rank: str = "predictive", adaptive: bool = True,
-                 margin: int = 1,
+                 margin: int = 1, carry: bool = True,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
@@ -240,6 +247,7 @@ class RealtimeRunner:
         self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start),
                              "rank": str(rank)}
         self.adaptive, self.margin, self.seed = bool(adaptive), int(margin), int(seed)
+        self.carry, self.carried = bool(carry), None  # the last episode's estimator (carry=True)
 
     def _infer(self, requests: queue.Queue, results: queue.Queue) -> None:
         while True:
@@ -275,7 +283,9 @@ class RealtimeRunner:
             if isinstance(item, BaseException):
                 raise RuntimeError(f"policy inference failed: {item!r}") from item
             _, actions, latency, _ = item
-            cq = start_queue(log, actions, latency, self.dt, self.h, self.estimator_kw, self.adaptive, self.margin)
+            cq = start_queue(log, actions, latency, self.dt, self.h, self.estimator_kw, self.adaptive, self.margin,
+                             carried=self.carried if self.carry else None)
+            self.carried = cq.estimator
             run_ticks(self.robot, steps, cq, _ThreadLink(requests, results), self.dt, log,
                       correct=getattr(self.strategy, "correct", None))
         finally:

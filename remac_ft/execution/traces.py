@@ -27,6 +27,7 @@ class TraceEpisode:
     seed: int | None
     delays: list[int]  # the measured delay of each query after the first chunk, in order
     prior: int = 0  # the estimate before any delay was measured (the first chunk's latency in ticks)
+    carried: dict | None = None  # the estimator's state carried in from the robot's earlier episodes
 
     def delay(self, k: int) -> int:
         """Query k's delay (k = 0: the first query after the first chunk); a replay longer than
@@ -80,5 +81,16 @@ def load_trace(path) -> Trace:
         e = ep.get("estimator") or {}
         est = est or e
         seed = ep.get("seed")
-        out.append(TraceEpisode(None if seed is None else int(seed), delays, int(e.get("prior", delays[0]))))
+        carried = e.get("carried")
+        if carried is not None:
+            try:
+                bad = not isinstance(carried, dict) or any(
+                    int(v) < 0 for k in ("history", "recent") for v in carried.get(k, ()))
+            except (TypeError, ValueError):
+                bad = True
+            if bad:
+                raise TraceError(f"trace={path}: episode {i}'s estimator 'carried' state is not lists of "
+                                 f"non-negative integer delays under 'history' and 'recent'; {how}")
+        out.append(TraceEpisode(None if seed is None else int(seed), delays, int(e.get("prior", delays[0])),
+                                carried))
     return Trace(str(p), out, dict(est))
