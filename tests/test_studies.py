@@ -131,8 +131,9 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
                 data["note"] = "stale"
         elif name == "kinetix":  # every row is rebuilt from the experts' and policies' sections
             data["rows"], data["projection"] = [], {}
-        else:
-            data["rows"] = [r for r in data["rows"] if r["h"] != "mean"]
+        else:  # the study's own mean rows; another study's rows in the shared file are its to pool
+            own = set(S.load(name, ROOT).stages)
+            data["rows"] = [r for r in data["rows"] if r["h"] != "mean" or r.get("stage", next(iter(own))) not in own]
         (res / f).write_text(json.dumps(data, indent=1))
     spec = S.load(name, tmp_path)  # the repository's spec (studies/ of the package)
     assert sum(len(report(spec, tmp_path, s)) for s in spec.stages) > 100  # rows rebuilt from the copy
