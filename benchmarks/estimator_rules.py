@@ -28,7 +28,8 @@ RULES = {
 
 
 def score(episodes: list[dict], settings: dict, carry: bool = False) -> tuple[int, int, list[int]]:
-    """(underestimates, queries, estimates sent) of one rule over a recording's episodes;
+    """(underestimates, queries, estimates sent) of one rule (``settings``: DelayEstimator's
+    keys, the recording's cold start where it names none) over a recording's episodes;
     ``carry``: one estimator for the whole recording (its window kept across episodes, the
     cold start only the recording's first queries) instead of a fresh one per episode."""
     under = queries = 0
@@ -36,10 +37,10 @@ def score(episodes: list[dict], settings: dict, carry: bool = False) -> tuple[in
     est = None
     for ep in episodes:
         rec = ep["trace"]
-        est_s = ep.get("estimator", {})
-        kw = {"cold_start": int(est_s.get("cold_start", 1)), "prior": int(est_s.get("prior", 0)), **settings}
+        recorded = ep.get("estimator") or {}
         if est is None or not carry:
-            est = DelayEstimator(**kw)
+            est = DelayEstimator.recorded({"cold_start": recorded.get("cold_start", 1), **settings})
+            est.prior = int(recorded.get("prior", 0))
         for q in rec[1:]:  # record 0: the episode's first chunk, before the clock
             e = est.estimate()
             sent.append(e)
@@ -62,7 +63,6 @@ def main(argv: list[str] | None = None) -> int:
         res = json.loads(Path(f).read_text())
         eps = res["episodes"]
         ran = {k: v for k, v in eps[0]["estimator"].items() if k in ("window", "quantile", "rank", "cold_start")}
-        ran.setdefault("rank", "empirical")
         ran_carry = any("carried" in (ep.get("estimator") or {}) for ep in eps)
         recorded = sum(int(q.get("underestimate", False)) for ep in eps for q in ep["trace"][1:])
         u, n, _ = score(eps, ran, carry=ran_carry)

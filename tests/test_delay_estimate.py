@@ -227,8 +227,9 @@ def test_replay_starts_each_episode_from_the_carried_state(tmp_path):
     log = run_episodes(ClockEnv(), _strategy("remac", ClockPolicy(P)), [1], horizon=4, delay=0, episode_len=30,
                        delay_model="replay", trace=plain)[0]
     assert [q[2] for q in log.queries[1:4]] == [2, 2, 2]
-    with pytest.raises(TraceError, match="carried"):
-        _trace_file(tmp_path, [(1, delays, 2)], carried={"history": [-1]})
+    for bad in ({"history": [-1]}, {"history": "3"}, {"seen": "x"}, {"latest": -2}):
+        with pytest.raises(TraceError, match="carried"):
+            _trace_file(tmp_path, [(1, delays, 2)], carried=bad)
 
 
 def test_schedule_never_starves_on_delays_up_to_half_the_chunk(tmp_path):

@@ -133,7 +133,7 @@ def test_study_report_rewrites_the_committed_results_byte_identical(tmp_path, na
             data["rows"], data["projection"] = [], {}
         else:  # the study's own mean rows; another study's rows in the shared file are its to pool
             own = set(S.load(name, ROOT).stages)
-            data["rows"] = [r for r in data["rows"] if r["h"] != "mean" or r.get("stage", next(iter(own))) not in own]
+            data["rows"] = [r for r in data["rows"] if r["h"] != "mean" or ("stage" in r and r["stage"] not in own)]
         (res / f).write_text(json.dumps(data, indent=1))
     spec = S.load(name, tmp_path)  # the repository's spec (studies/ of the package)
     assert sum(len(report(spec, tmp_path, s)) for s in spec.stages) > 100  # rows rebuilt from the copy

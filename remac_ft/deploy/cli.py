@@ -27,8 +27,9 @@ SERVE_KEYS = {
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
     "episodes": (int, 1), "seed": (int, 0), "h": (int, None), "injected_latency": (float, 0.0),
-    "window": (int, 40), "quantile": (float, 0.95), "rank": (str, "predictive"), "carry": (bool, True), "cold_start": (int, 1),
-    "adaptive": (bool, True), "margin": (int, 1), "token": (str, None), "out": (str, None), "episode_len": (int, 400),
+    "window": (int, 40), "quantile": (float, 0.95), "rank": (str, "predictive"), "carry": (bool, True),
+    "cold_start": (int, 1), "adaptive": (bool, True), "margin": (int, 1), "token": (str, None), "out": (str, None),
+    "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
     "action_noise_std": (float, 0.0), "method": (str, None), "ckpt": (str, None),

@@ -315,8 +315,8 @@ class RobotClient:
         log = self.log = DeployLog()
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
         self.cq = start_queue(log, chunk, latency, self.dt, self.horizon, self.estimator_kw, self.adaptive,
-                              self.margin, carried=self.carried if self.carry else None, compute_s=compute)
-        self.carried = self.cq.estimator  # the next episode continues from its delays (carry=True)
+                              self.margin, carried=self.carried, compute_s=compute)
+        self.carried = self.cq.estimator if self.carry else None  # the next episode continues from its delays
         self._calls: list[dict] = []   # open calls, oldest first
         self._ready: list[tuple] = []  # answered, not yet usable: (available_at, tick, chunk, latency, compute)
         self._retry_at, self._wait = 0.0, self.backoff0

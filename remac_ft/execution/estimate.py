@@ -109,6 +109,15 @@ class DelayEstimator:
         self.latest = None if latest is None else int(latest)
         return self
 
+    @classmethod
+    def recorded(cls, settings: dict, carried: dict | None = None) -> "DelayEstimator":
+        """The estimator a recorded robot ran, from its trace's settings (a trace recorded before
+        the predictive rank has no ``rank``: the window's empirical quantile) and the state it
+        carried in from earlier episodes, if any."""
+        kw = {k: settings[k] for k in ("window", "quantile", "cold_start") if k in settings}
+        est = cls(**kw, rank=settings.get("rank", "empirical"))
+        return est.load(carried) if carried else est
+
     def upper(self) -> int:
         """A conservative delay for scheduling: max(estimate, the last ``window`` measurements)."""
         return max(self.estimate(), max(self.recent) if self.recent else self.prior)

@@ -244,13 +244,9 @@ def _replay_queries(strategy: Strategy, tracks: list[_Track], active, obs: dict,
     live = [i for i in np.flatnonzero(active)]
     if t == 0:  # the first chunk of every episode, no prefix, before the clock
         chunks = np.asarray(strategy.propose(_rows(obs, live), None, np.zeros(len(live), dtype=np.int64), h))
-        kw = {k: settings[k] for k in ("window", "quantile", "cold_start", "rank") if k in settings}
-        kw.setdefault("rank", "empirical")  # a trace recorded before the predictive rank (issue 29)
         for row, i in enumerate(live):
             tr = tracks[i]
-            est = DelayEstimator(**kw)
-            if tr.replay.carried:  # what the robot had measured in its earlier episodes (carry=true)
-                est.load(tr.replay.carried)
+            est = DelayEstimator.recorded(settings, tr.replay.carried)  # carried: the robot's earlier episodes
             tr.cq = ChunkQueue(p, h, est, adaptive=bool(settings.get("adaptive", True)),
                                margin=int(settings.get("margin", 1)))
             tr.cq.start(chunks[row], prior=tr.replay.prior)

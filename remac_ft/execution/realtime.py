@@ -284,8 +284,8 @@ class RealtimeRunner:
                 raise RuntimeError(f"policy inference failed: {item!r}") from item
             _, actions, latency, _ = item
             cq = start_queue(log, actions, latency, self.dt, self.h, self.estimator_kw, self.adaptive, self.margin,
-                             carried=self.carried if self.carry else None)
-            self.carried = cq.estimator
+                             carried=self.carried)
+            self.carried = cq.estimator if self.carry else None
             run_ticks(self.robot, steps, cq, _ThreadLink(requests, results), self.dt, log,
                       correct=getattr(self.strategy, "correct", None))
         finally:

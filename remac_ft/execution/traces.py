@@ -54,6 +54,18 @@ class Trace:
         return int(np.median(self.delays))
 
 
+def _valid_carried(state) -> bool:
+    """A carried estimator state (``DelayEstimator.state()``) that ``load`` can take."""
+    if not isinstance(state, dict):
+        return False
+    lists = [state.get(k, []) for k in ("history", "recent")]
+    try:
+        return (all(isinstance(v, list) for v in lists) and all(int(d) >= 0 for v in lists for d in v)
+                and int(state.get("seen", 0)) >= 0 and (state.get("latest") is None or int(state["latest"]) >= 0))
+    except (TypeError, ValueError):
+        return False
+
+
 def load_trace(path) -> Trace:
     p = Path(path)
     how = "record one with `remac-ft robot server=HOST:PORT out=FILE.json`"
@@ -82,15 +94,10 @@ def load_trace(path) -> Trace:
         est = est or e
         seed = ep.get("seed")
         carried = e.get("carried")
-        if carried is not None:
-            try:
-                bad = not isinstance(carried, dict) or any(
-                    int(v) < 0 for k in ("history", "recent") for v in carried.get(k, ()))
-            except (TypeError, ValueError):
-                bad = True
-            if bad:
-                raise TraceError(f"trace={path}: episode {i}'s estimator 'carried' state is not lists of "
-                                 f"non-negative integer delays under 'history' and 'recent'; {how}")
+        if carried is not None and not _valid_carried(carried):
+            raise TraceError(f"trace={path}: episode {i}'s estimator 'carried' state is not lists of "
+                             f"non-negative integer delays under 'history' and 'recent' (and integer 'seen', "
+                             f"'latest'); {how}")
         out.append(TraceEpisode(None if seed is None else int(seed), delays, int(e.get("prior", delays[0])),
                                 carried))
     return Trace(str(p), out, dict(est))
