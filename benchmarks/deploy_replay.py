@@ -13,6 +13,9 @@ placements (issue 29's measurement), in one command:
         --out benchmarks/results/deploy_tc.json
     python benchmarks/deploy_replay.py --variant dyn=runs/mc/moving_ref/best_anneal_s0:4 \
         --methods naive,rtc --latencies 0,0.075 --episodes 2 --episode-len 60 --work /tmp/dr   # a smoke run
+    # pipelined robots (three queries in flight, chained prefixes), under their own labels
+    python benchmarks/deploy_replay.py --variant dyn=runs/mc/moving_ref/best_anneal_s0:4 \
+        --methods rtc_pipe=rtc --latencies 0.04 --robot inflight=3 --out benchmarks/results/deploy_pipe.json
 
 Per variant (``NAME=RUN:H``; default the delay-sensitive flow variant at P = 8, h = 4 and the
 shipped flow transfer cube at P = 16, h = 8), per method (a method the run has no policy
@@ -132,7 +135,7 @@ def real(args, name: str, ckpt: str, h: int, task: dict, method: str, label: str
             cmd = _cli() + ["robot", f"server=127.0.0.1:{port}", f"task={task['name']}", f"obs={task['obs']}",
                             f"episodes={args.episodes}", f"episode_len={args.episode_len or task['episode_len']}",
                             f"h={h}", f"injected_latency={lat}", f"action_noise_std={task['action_noise_std']}",
-                            "seed=0", f"out={out.with_suffix('.tmp.json')}", *robot_keys]
+                            "seed=0", f"out={out.with_suffix('.tmp.json')}", *robot_keys, *args.robot]
             load0 = _load_ok(args)
             print(f"[{name}] real {label} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
             t0 = time.time()
@@ -307,6 +310,9 @@ def main() -> None:
     ap.add_argument("--methods", default="naive,rtc,ttrtc,remac,official=remac@{run}_official,a2c2",
                     help="METHOD or LABEL=METHOD@RUN ({run}: the variant's run directory)")
     ap.add_argument("--latencies", default="0,0.04,0.075,0.15")
+    ap.add_argument("--robot", action="append", default=[], metavar="KEY=VALUE",
+                    help="a `remac-ft robot` key for every cell of this run, e.g. inflight=3 (repeatable; give "
+                         "the methods their own labels: cells are found by label in --work)")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--episode-len", type=int, default=None, help="ticks per episode (default: the run's)")
     ap.add_argument("--work", default="runs/deploy_replay")

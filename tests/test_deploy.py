@@ -177,6 +177,8 @@ def test_malformed_requests_get_errors_and_the_server_keeps_serving(server):
         "prefix: shape (3, 2)": req(prefix=encode(np.zeros((3, D))), prefix_len=3, delay=1),
         "delay: 9, must be in [0, P - horizon = 8]": req(prefix=good_prefix, prefix_len=8, delay=9),
         "horizon: 0": req(horizon=0),
+        "chain_tick: 5, must be 0 or in (0, tick = 5)": req(prefix=good_prefix, prefix_len=8, delay=2, chain_tick=5),
+        "chain_tick: 3, must be 0 or in (0, tick = 5) and come with a prefix": req(chain_tick=3),
         "unknown session": req(session_id="nope"),
     }
     for msg, r in cases.items():
@@ -254,11 +256,12 @@ def test_a_robot_over_max_sessions_is_refused_with_a_message():
         srv.stop(None)
 
 
-def test_server_killed_in_process_client_holds_and_resumes(server):
+@pytest.mark.parametrize("inflight", [1, 3])
+def test_server_killed_in_process_client_holds_and_resumes(server, inflight):
     srv, _ = server()
     port = srv.port
     robot = TickRobot()
-    c = client(srv, horizon=4, retry_after_s=0.3, backoff=(0.05, 0.2))
+    c = client(srv, horizon=4, retry_after_s=0.3, backoff=(0.05, 0.2), inflight=inflight)
     out = {}
     th = threading.Thread(target=lambda: out.setdefault("log", c.run(robot, 150, seed=0)))
     th.start()

@@ -28,7 +28,8 @@ ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
     "episodes": (int, 1), "seed": (int, 0), "h": (int, None), "injected_latency": (float, 0.0),
     "window": (int, 40), "quantile": (float, 0.95), "rank": (str, "predictive"), "carry": (bool, True),
-    "cold_start": (int, 1), "adaptive": (bool, True), "margin": (int, 1), "token": (str, None), "out": (str, None),
+    "cold_start": (int, 1), "adaptive": (bool, True), "margin": (int, 1), "inflight": (int, 1),
+    "token": (str, None), "out": (str, None),
     "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
     "fingerprint": (str, ""), "cameras": (str, "top"), "image_size": (str, "120x160"),
@@ -100,6 +101,9 @@ keys:
   cold_start=1            first measured delays kept out of the estimate (warm-up spikes)
   adaptive=true margin=1  query early enough that the reply is due before the chunk runs out
                           (h shortened to P - recent max delay - margin); false: every h ticks
+  inflight=1              queries unanswered at once; 2-3: pipelined (a query every h ticks
+                          whatever the last delay; the server chains its prefix onto the
+                          chunks it sent), so two long delays in a row do not empty the chunk
   token=SECRET            the server's token; prefer $REMAC_FT_TOKEN (token= shows in ps)
   fingerprint=HEX         refuse a server whose policy fingerprint differs
   episode_len=400         ticks per episode
@@ -277,6 +281,7 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
         client = RobotClient(cfg["server"], spec, token=_token(cfg["token"]), horizon=cfg["h"],
                              window=cfg["window"], quantile=cfg["quantile"], cold_start=cfg["cold_start"],
                              rank=cfg["rank"], carry=cfg["carry"], adaptive=cfg["adaptive"], margin=cfg["margin"],
+                             inflight=cfg["inflight"],
                              injected_latency=cfg["injected_latency"], retry_after_s=cfg["retry_after"],
                              deadline_s=cfg["deadline"], connect_timeout_s=cfg["connect_timeout"], head=head)
     except ValueError as ex:  # the estimator's settings
@@ -367,6 +372,8 @@ def cmd_robot(args: list[str]) -> int:
         raise ConfigError("injected_latency= must be >= 0 (seconds)")
     if cfg["margin"] < 0:
         raise ConfigError("margin= must be >= 0 (ticks)")
+    if cfg["inflight"] < 1:
+        raise ConfigError("inflight= must be >= 1 (queries unanswered at once)")
     _need_grpc()
     stop = threading.Event()
 

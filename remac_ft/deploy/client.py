@@ -17,6 +17,10 @@ plugs in unchanged.
   re-handshakes when the server no longer knows the session (it restarted), and resumes
   with the next chunk that arrives. Each outage is logged: first failed tick, the tick the
   next chunk was used, the ticks held, the seconds to recover.
+* ``inflight`` (default 1): how many queries may be unanswered at once. Above 1 a query
+  goes out every h_eff ticks whether or not the last was answered, naming the oldest
+  unanswered one (``chain_tick``): the server builds its prefix from the chunks it sent
+  (``execution.chain``), so two long delays in a row no longer empty the chunk.
 * A query unanswered after ``retry_after_s`` is re-sent with a fresh observation while the
   old call stays open (up to ``max_outstanding``); a reply for an observation older than
   the chunk being executed is a *late chunk*: discarded, never executed (``late``).
@@ -152,7 +156,7 @@ class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 40, quantile: float = 0.95, cold_start: int = 1,
                  rank: str = "predictive", carry: bool = True,
-                 adaptive: bool = True, margin: int = 1,
+                 adaptive: bool = True, margin: int = 1, inflight: int = 1,
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
                  connect_timeout_s: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
@@ -164,6 +168,9 @@ class RobotClient:
                              "rank": str(rank)}
         DelayEstimator(**self.estimator_kw)  # bad settings fail here, before any connection
         self.adaptive, self.margin = bool(adaptive), int(margin)
+        self.inflight = int(inflight)
+        if self.inflight < 1:
+            raise ValueError(f"inflight={inflight}: at least 1 query in flight")
         self.carry, self.carried = bool(carry), None  # the last episode's estimator
         self.injected = injected_latency
         self.retry_after, self.deadline = float(retry_after_s), float(deadline_s)
@@ -248,9 +255,10 @@ class RobotClient:
         self.channel.close()
 
     # ------------------------------------------------------------------------------ queries
-    def _request(self, tick: int, obs: dict, prefix, plen: int, est: int, horizon: int) -> pb.ChunkRequest:
+    def _request(self, tick: int, obs: dict, prefix, plen: int, est: int, horizon: int,
+                 chain: int = 0) -> pb.ChunkRequest:
         req = pb.ChunkRequest(session_id=self.hello.session_id, tick=int(tick), state=encode(obs["state"]),
-                              prefix_len=int(plen), delay=int(est), horizon=int(horizon))
+                              prefix_len=int(plen), delay=int(est), horizon=int(horizon), chain_tick=int(chain))
         if obs.get("images") is not None:
             req.images.CopyFrom(encode(obs["images"], "uint8"))
         if prefix is not None:
@@ -315,7 +323,8 @@ class RobotClient:
         log = self.log = DeployLog()
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
         self.cq = start_queue(log, chunk, latency, self.dt, self.horizon, self.estimator_kw, self.adaptive,
-                              self.margin, carried=self.carried, compute_s=compute)
+                              self.margin, carried=self.carried, inflight=min(self.inflight, self.chunk_size),
+                              compute_s=compute)
         self.carried = self.cq.estimator if self.carry else None  # the next episode continues from its delays
         self._calls: list[dict] = []   # open calls, oldest first
         self._ready: list[tuple] = []  # answered, not yet usable: (available_at, tick, chunk, latency, compute)
@@ -404,20 +413,24 @@ class RobotClient:
         return [(tick, arr, {"latency_s": lat, "compute_s": comp}) for _, tick, arr, lat, comp in usable]
 
     def can_send(self, t: int, cq: ChunkQueue) -> bool:
-        """On schedule once the last query is answered, or again when it is overdue."""
+        """On schedule while fewer than ``inflight`` queries are unanswered (one: once the last
+        is answered), or again when the last one sent is overdue (a retry)."""
         now, pending = self._now, cq.pending  # sent, not yet usable (in the server or "in the network")
-        overdue = pending and now - self._last_sent > self.retry_after
-        ok = (self.hello is not None and now >= self._retry_at
-              and (not pending or (overdue and pending < self.max_outstanding)))
-        if ok and pending:
-            self.log.retries += 1
+        if self.hello is None or now < self._retry_at:
+            return False
+        if self._calls and now - self._calls[0]["sent"] > self.retry_after:  # the oldest open call stalls
             self._fail(now, "no reply (server stalled?)")
-        return ok
+        if cq.can_pipeline:
+            return True
+        if now - self._last_sent > self.retry_after and pending < self.max_outstanding:
+            self.log.retries += 1
+            return True
+        return False
 
     def send(self, q, obs: dict) -> None:
-        req = self._request(q.tick, obs, q.prefix, q.prefix_len, q.estimate, q.horizon)
+        req = self._request(q.tick, obs, q.prefix, q.prefix_len, q.estimate, q.horizon, q.chain)
         self.log.sent.append({"tick": q.tick, "delay": q.estimate, "prefix_len": q.prefix_len, "horizon": q.horizon,
-                              "prefix": q.prefix})
+                              "chain": q.chain, "prefix": q.prefix})
         self._calls.append(self._send(req, self._n_sent))
         self._last_sent = self._calls[-1]["sent"]
         self._n_sent += 1

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1cremac_ft/deploy/policy.proto\x12\x12remac_ft.deploy.v1\"4\n\x06Tensor\x12\r\n\x05\x64type\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\x03\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"\xc1\x01\n\tRobotSpec\x12\x12\n\naction_dim\x18\x01 \x01(\x05\x12\x11\n\tstate_dim\x18\x02 \x01(\x05\x12\x14\n\x0cstate_layout\x18\x03 \x01(\t\x12\x18\n\x10\x63ontrol_period_s\x18\x04 \x01(\x01\x12\x0f\n\x07\x63\x61meras\x18\x05 \x03(\t\x12\x12\n\nimage_size\x18\x06 \x03(\x05\x12\x12\n\nchunk_size\x18\x07 \x01(\x05\x12\x13\n\x0b\x66ingerprint\x18\x08 \x01(\t\x12\x0f\n\x07horizon\x18\t \x01(\x05\"l\n\x0cHelloRequest\x12\x10\n\x08protocol\x18\x01 \x01(\x05\x12,\n\x05robot\x18\x02 \x01(\x0b\x32\x1d.remac_ft.deploy.v1.RobotSpec\x12\x0c\n\x04seed\x18\x03 \x01(\x04\x12\x0e\n\x06\x63lient\x18\x04 \x01(\t\"\xc3\x02\n\nHelloReply\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x13\n\x0b\x66ingerprint\x18\x02 \x01(\t\x12\x0e\n\x06method\x18\x03 \x01(\t\x12\x13\n\x0bpolicy_type\x18\x04 \x01(\t\x12\x12\n\naction_dim\x18\x05 \x01(\x05\x12\x11\n\tstate_dim\x18\x06 \x01(\x05\x12\x12\n\nchunk_size\x18\x07 \x01(\x05\x12\x14\n\x0cstate_layout\x18\x08 \x01(\t\x12\x18\n\x10\x63ontrol_period_s\x18\t \x01(\x01\x12\x19\n\x11max_message_bytes\x18\n \x01(\x05\x12\x11\n\tmax_delay\x18\x0b \x01(\x05\x12\r\n\x05q_max\x18\x0c \x01(\x05\x12\x10\n\x08protocol\x18\r \x01(\x05\x12\x16\n\x0esession_idle_s\x18\x0e \x01(\x01\x12\x15\n\rmax_tick_step\x18\x0f \x01(\x03\"\xe7\x01\n\x0c\x43hunkRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04tick\x18\x02 \x01(\x03\x12)\n\x05state\x18\x03 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12*\n\x06images\x18\x04 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12*\n\x06prefix\x18\x05 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12\x12\n\nprefix_len\x18\x06 \x01(\x05\x12\r\n\x05\x64\x65lay\x18\x07 \x01(\x05\x12\x0f\n\x07horizon\x18\x08 \x01(\x05\"\x8f\x01\n\nChunkReply\x12\x0c\n\x04tick\x18\x01 \x01(\x03\x12)\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12\x11\n\tcompute_s\x18\x03 \x01(\x01\x12\x12\n\nsuperseded\x18\x04 \x01(\x08\x12\r\n\x05\x64\x65lay\x18\x05 \x01(\x05\x12\x12\n\nprefix_len\x18\x06 \x01(\x05\" \n\nByeRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\n\n\x08\x42yeReply\"&\n\x10KeepaliveRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"(\n\x0eKeepaliveReply\x12\x16\n\x0esession_idle_s\x18\x01 \x01(\x01\x32\xc7\x02\n\rPolicyService\x12M\n\tHandshake\x12 .remac_ft.deploy.v1.HelloRequest\x1a\x1e.remac_ft.deploy.v1.HelloReply\x12K\n\x07Predict\x12 .remac_ft.deploy.v1.ChunkRequest\x1a\x1e.remac_ft.deploy.v1.ChunkReply\x12\x43\n\x03\x42ye\x12\x1e.remac_ft.deploy.v1.ByeRequest\x1a\x1c.remac_ft.deploy.v1.ByeReply\x12U\n\tKeepalive\x12$.remac_ft.deploy.v1.KeepaliveRequest\x1a\".remac_ft.deploy.v1.KeepaliveReplyb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1cremac_ft/deploy/policy.proto\x12\x12remac_ft.deploy.v1\"4\n\x06Tensor\x12\r\n\x05\x64type\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\x03\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"\xc1\x01\n\tRobotSpec\x12\x12\n\naction_dim\x18\x01 \x01(\x05\x12\x11\n\tstate_dim\x18\x02 \x01(\x05\x12\x14\n\x0cstate_layout\x18\x03 \x01(\t\x12\x18\n\x10\x63ontrol_period_s\x18\x04 \x01(\x01\x12\x0f\n\x07\x63\x61meras\x18\x05 \x03(\t\x12\x12\n\nimage_size\x18\x06 \x03(\x05\x12\x12\n\nchunk_size\x18\x07 \x01(\x05\x12\x13\n\x0b\x66ingerprint\x18\x08 \x01(\t\x12\x0f\n\x07horizon\x18\t \x01(\x05\"l\n\x0cHelloRequest\x12\x10\n\x08protocol\x18\x01 \x01(\x05\x12,\n\x05robot\x18\x02 \x01(\x0b\x32\x1d.remac_ft.deploy.v1.RobotSpec\x12\x0c\n\x04seed\x18\x03 \x01(\x04\x12\x0e\n\x06\x63lient\x18\x04 \x01(\t\"\xc3\x02\n\nHelloReply\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x13\n\x0b\x66ingerprint\x18\x02 \x01(\t\x12\x0e\n\x06method\x18\x03 \x01(\t\x12\x13\n\x0bpolicy_type\x18\x04 \x01(\t\x12\x12\n\naction_dim\x18\x05 \x01(\x05\x12\x11\n\tstate_dim\x18\x06 \x01(\x05\x12\x12\n\nchunk_size\x18\x07 \x01(\x05\x12\x14\n\x0cstate_layout\x18\x08 \x01(\t\x12\x18\n\x10\x63ontrol_period_s\x18\t \x01(\x01\x12\x19\n\x11max_message_bytes\x18\n \x01(\x05\x12\x11\n\tmax_delay\x18\x0b \x01(\x05\x12\r\n\x05q_max\x18\x0c \x01(\x05\x12\x10\n\x08protocol\x18\r \x01(\x05\x12\x16\n\x0esession_idle_s\x18\x0e \x01(\x01\x12\x15\n\rmax_tick_step\x18\x0f \x01(\x03\"\xfb\x01\n\x0c\x43hunkRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04tick\x18\x02 \x01(\x03\x12)\n\x05state\x18\x03 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12*\n\x06images\x18\x04 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12*\n\x06prefix\x18\x05 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12\x12\n\nprefix_len\x18\x06 \x01(\x05\x12\r\n\x05\x64\x65lay\x18\x07 \x01(\x05\x12\x0f\n\x07horizon\x18\x08 \x01(\x05\x12\x12\n\nchain_tick\x18\t \x01(\x03\"\x8f\x01\n\nChunkReply\x12\x0c\n\x04tick\x18\x01 \x01(\x03\x12)\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x1a.remac_ft.deploy.v1.Tensor\x12\x11\n\tcompute_s\x18\x03 \x01(\x01\x12\x12\n\nsuperseded\x18\x04 \x01(\x08\x12\r\n\x05\x64\x65lay\x18\x05 \x01(\x05\x12\x12\n\nprefix_len\x18\x06 \x01(\x05\" \n\nByeRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\n\n\x08\x42yeReply\"&\n\x10KeepaliveRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"(\n\x0eKeepaliveReply\x12\x16\n\x0esession_idle_s\x18\x01 \x01(\x01\x32\xc7\x02\n\rPolicyService\x12M\n\tHandshake\x12 .remac_ft.deploy.v1.HelloRequest\x1a\x1e.remac_ft.deploy.v1.HelloReply\x12K\n\x07Predict\x12 .remac_ft.deploy.v1.ChunkRequest\x1a\x1e.remac_ft.deploy.v1.ChunkReply\x12\x43\n\x03\x42ye\x12\x1e.remac_ft.deploy.v1.ByeRequest\x1a\x1c.remac_ft.deploy.v1.ByeReply\x12U\n\tKeepalive\x12$.remac_ft.deploy.v1.KeepaliveRequest\x1a\".remac_ft.deploy.v1.KeepaliveReplyb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -40,17 +40,17 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_HELLOREPLY']._serialized_start=413
   _globals['_HELLOREPLY']._serialized_end=736
   _globals['_CHUNKREQUEST']._serialized_start=739
-  _globals['_CHUNKREQUEST']._serialized_end=970
-  _globals['_CHUNKREPLY']._serialized_start=973
-  _globals['_CHUNKREPLY']._serialized_end=1116
-  _globals['_BYEREQUEST']._serialized_start=1118
-  _globals['_BYEREQUEST']._serialized_end=1150
-  _globals['_BYEREPLY']._serialized_start=1152
-  _globals['_BYEREPLY']._serialized_end=1162
-  _globals['_KEEPALIVEREQUEST']._serialized_start=1164
-  _globals['_KEEPALIVEREQUEST']._serialized_end=1202
-  _globals['_KEEPALIVEREPLY']._serialized_start=1204
-  _globals['_KEEPALIVEREPLY']._serialized_end=1244
-  _globals['_POLICYSERVICE']._serialized_start=1247
-  _globals['_POLICYSERVICE']._serialized_end=1574
+  _globals['_CHUNKREQUEST']._serialized_end=990
+  _globals['_CHUNKREPLY']._serialized_start=993
+  _globals['_CHUNKREPLY']._serialized_end=1136
+  _globals['_BYEREQUEST']._serialized_start=1138
+  _globals['_BYEREQUEST']._serialized_end=1170
+  _globals['_BYEREPLY']._serialized_start=1172
+  _globals['_BYEREPLY']._serialized_end=1182
+  _globals['_KEEPALIVEREQUEST']._serialized_start=1184
+  _globals['_KEEPALIVEREQUEST']._serialized_end=1222
+  _globals['_KEEPALIVEREPLY']._serialized_start=1224
+  _globals['_KEEPALIVEREPLY']._serialized_end=1264
+  _globals['_POLICYSERVICE']._serialized_start=1267
+  _globals['_POLICYSERVICE']._serialized_end=1594
 # @@protoc_insertion_point(module_scope)

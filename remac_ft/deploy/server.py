@@ -184,6 +184,9 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             raise WireError(f"delay: {request.delay} without a prefix (a query without prefix has delay 0)")
         elif request.prefix_len != 0:
             raise WireError(f"prefix_len: {request.prefix_len} without a prefix (must be 0)")
+        if request.chain_tick and (prefix is None or not 0 < request.chain_tick < request.tick):
+            raise WireError(f"chain_tick: {request.chain_tick}, must be 0 or in (0, tick = {request.tick}) and "
+                            "come with a prefix (the tick of the robot's oldest unanswered query)")
         self.sessions.admit(session, int(request.tick))
         # last: the values are well-formed; are they sane? (the rows the strategy uses: P - horizon)
         self.bounds.check_input("state", obs["state"])
@@ -211,13 +214,16 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             self.log(f"{what} in session {request.session_id[:8]}: {ex}")
             self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, "observation" if value else None,
                          f"{'observation out of range' if value else 'malformed request'}: {ex}")
-        self.sessions.commit(session, int(request.tick))
+        self.sessions.commit(session, int(request.tick), int(request.chain_tick))
         strat = self.served.strategy
         with self.model_lock:
-            if session.latest_tick > request.tick:  # a newer observation of this robot is waiting
+            if self.sessions.superseded(session, int(request.tick)):  # a newer observation is waiting
                 return pb.ChunkReply(tick=request.tick, superseded=True, delay=delay,
                                      prefix_len=request.prefix_len)
             t0 = time.perf_counter()
+            # a pipelined robot's prefix: the rows of the chunks this session was sent and the robot
+            # is still waiting for replace its own (execution.chain)
+            prefix = session.plan.prefix(int(request.tick), int(request.chain_tick), prefix)
             try:
                 strat.generator = session.generator
                 batch = {k: v[None] for k, v in obs.items()}
@@ -238,6 +244,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
                 self._refuse(context, grpc.StatusCode.INTERNAL, "chunk",
                              f"chunk not sent: {problem}; hold the last action and query again")
             session.served += 1
+            session.plan.record(int(request.tick), delay, chunk)
             if self.record:
                 self.received.setdefault(request.session_id, []).append(
                     {"tick": int(request.tick), "delay": delay, "horizon": horizon,

@@ -13,8 +13,8 @@ robots out. The policy (documented in docs/design.md and the proto):
   Nothing lets one token holder keep a slot without sending traffic.
 * **Ticks**: a request's tick must be in [0, 2^53] and at most ``max_tick_step`` beyond the
   session's newest (default 100000: over half an hour at 50 Hz). A tick older than the
-  newest is answered ``superseded`` (a retried query's first call can arrive late); it is
-  not an error. The newest tick and the idle clock change only when a request has passed
+  newest is answered ``superseded`` (a retried query's first call can arrive late), unless
+  the newest chains onto it (a pipelined robot waits for both); it is not an error. The newest tick and the idle clock change only when a request has passed
   every check (``admit`` refuses, ``commit`` records), so a refused request changes nothing.
 """
 
@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import torch
 
 from remac_ft.deploy.wire import WireError
+from remac_ft.execution.chain import PlanChain
 
 DEFAULT_IDLE_S = 5.0
 DEFAULT_MAX_TICK_STEP = 100_000
@@ -47,6 +48,10 @@ class Session:
     last_seen: float = field(default_factory=time.monotonic)
     served: int = 0
     refused_chunks: int = 0
+    # pipelined robots: the chunks sent (chained prefixes, execution.chain) and the newest
+    # request's chain tick (a query it chains onto is never answered superseded)
+    plan: PlanChain = field(default_factory=PlanChain)
+    latest_chain: int = 0
 
 
 class SessionTable:
@@ -110,8 +115,14 @@ class SessionTable:
             raise WireError(f"tick: {tick} is more than max_tick_step={self.max_tick_step} beyond the session's "
                             f"newest ({session.latest_tick}); a new run of ticks needs a new session (handshake)")
 
-    def commit(self, session: Session, tick: int) -> None:
-        """Record an accepted request: the newest tick and the idle clock."""
+    def commit(self, session: Session, tick: int, chain: int = 0) -> None:
+        """Record an accepted request: the newest tick (and its chain tick) and the idle clock."""
         with self.lock:
-            session.latest_tick = max(session.latest_tick, int(tick))
+            if int(tick) >= session.latest_tick:
+                session.latest_tick, session.latest_chain = int(tick), int(chain)
             session.last_seen = time.monotonic()
+
+    @staticmethod
+    def superseded(session: Session, tick: int) -> bool:
+        """A newer observation of the robot is waiting and does not chain onto this query."""
+        return session.latest_tick > tick and not 0 < session.latest_chain <= tick

@@ -20,7 +20,7 @@ import numpy as np
 from remac_ft.deploy import policy_pb2 as pb
 
 DTYPES = {"float32": np.dtype("<f4"), "uint8": np.dtype("u1")}
-PROTOCOL = 1
+PROTOCOL = 2
 DEFAULT_MAX_MESSAGE_BYTES = 16 * 1024 * 1024  # two 480x640 RGB cameras fit with room to spare
 MAX_RANK = 8
 LOG_FIELD_CHARS = 200     # client-supplied text in a log line or an error message, at most

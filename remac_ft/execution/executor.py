@@ -23,7 +23,8 @@ drawn for (o_{s+1} is the first observation that shows it).
 ``trace`` (``delay_model="replay"``): the true delay of every query comes from a recorded
 trace (``execution.traces``), with no d <= min(h, P - h) limit, and each episode runs on
 ``execution.schedule.ChunkQueue``, the rules of the real-time loops: estimate from
-``DelayEstimator`` (the trace's settings), adaptive schedule, one query in flight, a chunk
+``DelayEstimator`` (the trace's settings), adaptive schedule, the trace's ``inflight``
+queries at once (chained prefixes: ``execution.chain``), a chunk
 that runs out holds the last action (counted ``starved``) and the reply is spliced at the
 arrival tick at entry min(d, actions executed). On a constant trace with d <= min(h, P - h)
 it is the fixed protocol above, step for step.
@@ -42,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from remac_ft.envs.aloha import SUCCESS_REWARD
+from remac_ft.execution.chain import PlanChain
 from remac_ft.execution.delays import DelayModel, check_pair
 from remac_ft.execution.estimate import DelayEstimator
 from remac_ft.execution.schedule import ChunkQueue
@@ -88,6 +90,7 @@ class _Track:
         self.log = EpisodeLog(seed)
         self.replay = replay  # replay: the episode's recorded delays, and its queue
         self.cq: ChunkQueue | None = None
+        self.plan: PlanChain | None = None  # replay: the chunks answered (chained queries' prefixes)
         self.arrivals: list[tuple[int, int, np.ndarray]] = []  # (tick usable, query tick, chunk)
 
     def splice(self, t: int) -> None:
@@ -248,21 +251,24 @@ def _replay_queries(strategy: Strategy, tracks: list[_Track], active, obs: dict,
             tr = tracks[i]
             est = DelayEstimator.recorded(settings, tr.replay.carried)  # carried: the robot's earlier episodes
             tr.cq = ChunkQueue(p, h, est, adaptive=bool(settings.get("adaptive", True)),
-                               margin=int(settings.get("margin", 1)))
+                               margin=int(settings.get("margin", 1)), inflight=int(settings.get("inflight", 1)))
             tr.cq.start(chunks[row], prior=tr.replay.prior)
+            tr.plan = PlanChain()
             tr.log.queries.append((0, 0, 0))
     for i in live:
         tracks[i].splice(t)
-    due = [i for i in live if tracks[i].cq.scheduled(t) and not tracks[i].cq.pending]
+    due = [i for i in live if tracks[i].cq.scheduled(t) and tracks[i].cq.can_pipeline]
     queries = {i: tracks[i].cq.query(t) for i in due}
+    prefixes = {i: tracks[i].plan.prefix(t, queries[i].chain, queries[i].prefix) for i in due}
     for key in sorted({(queries[i].prefix is None, queries[i].horizon) for i in due}):
         sel = [i for i in due if (queries[i].prefix is None, queries[i].horizon) == key]
-        prefix = None if key[0] else np.stack([queries[i].prefix for i in sel])
+        prefix = None if key[0] else np.stack([prefixes[i] for i in sel])
         est = np.array([queries[i].estimate for i in sel], dtype=np.int64)
         chunks = np.asarray(strategy.propose(_rows(obs, sel), prefix, est, key[1]))
         for row, i in enumerate(sel):
             tr = tracks[i]
             d = tr.replay.delay(len(tr.log.queries) - 1)
+            tr.plan.record(t, queries[i].estimate, chunks[row])
             tr.arrivals.append((t + d, t, chunks[row]))
             tr.log.queries.append((t, int(d), int(queries[i].estimate)))
     for i in due:

@@ -14,9 +14,12 @@ schedule, starvation); a link is only a transport: ``poll(t, tick_time)`` -> usa
 A chunk counts as arrived for tick t when it is done by tick t's *scheduled* time; the
 measured delay d is the number of ticks from the query to that tick (the action of the
 query tick itself comes from the old chunk, so d = ceil(latency / dt) on a loop that keeps
-its schedule). ``injected_latency`` (seconds) is added to every inference, to emulate a
-slower model or a network hop (e.g. 0.075, 0.150). Ticks started more than a period late
-are ``overruns``; ticks on which the chunk had run out (last action held) are ``starved``.
+its schedule). ``injected_latency`` (seconds) delays every reply's availability, to emulate
+a network hop (e.g. 0.075, 0.150): the policy is free for the next query meanwhile, as a
+server is. ``inflight`` (default 1) is how many queries may be unanswered at once; above 1
+the schedule is pipelined and each query's prefix chained onto the pending chunks
+(``execution.schedule``, ``execution.chain``). Ticks started more than a period late are
+``overruns``; ticks on which the chunk had run out (last action held) are ``starved``.
 
 A2C2 methods (a strategy with ``correct``; in ``remac-ft robot``, the client's head) correct
 every tick's action in the control loop, from an observation read that tick (one small MLP:
@@ -40,6 +43,7 @@ from typing import Protocol
 import numpy as np
 
 from remac_ft.envs.aloha import AlohaEnv, state_vector
+from remac_ft.execution.chain import PlanChain
 from remac_ft.execution.clock import TickClock
 from remac_ft.execution.estimate import DelayEstimator
 from remac_ft.execution.schedule import ChunkQueue, Query
@@ -119,7 +123,7 @@ def first_record(latency_s: float, **extra) -> dict:
 
 def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt: float, horizon: int,
                 estimator_kw: dict, adaptive: bool, margin: int, carried: DelayEstimator | None = None,
-                **record) -> ChunkQueue:
+                inflight: int = 1, **record) -> ChunkQueue:
     """The episode's queue from its first chunk (computed before the clock; its latency in
     ticks is the estimator's prior), with the first record and the settings in ``log``;
     ``carried``: the previous episode's estimator, whose measured delays this one continues
@@ -127,10 +131,10 @@ def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt:
     estimator = DelayEstimator(**estimator_kw)
     if carried is not None:
         estimator.load(carried.state())
-    cq = ChunkQueue(len(first_chunk), horizon, estimator, adaptive=adaptive, margin=margin)
+    cq = ChunkQueue(len(first_chunk), horizon, estimator, adaptive=adaptive, margin=margin, inflight=inflight)
     cq.start(first_chunk, prior=math.ceil(latency_s / dt))
     log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": bool(adaptive),
-                     "margin": int(margin), "h": int(horizon)}
+                     "margin": int(margin), "h": int(horizon), "inflight": int(inflight)}
     if carried is not None:
         log.estimator["carried"] = estimator.state()
     log.queries.append(first_record(latency_s, **record))
@@ -223,10 +227,10 @@ class _ThreadLink:
         return [(tick, chunk, {"latency_s": latency}) for tick, chunk, latency, _ in ready]
 
     def can_send(self, t, q):
-        return not q.pending
+        return q.can_pipeline
 
     def send(self, query, obs):
-        self.requests.put((query.tick, obs, query.prefix, query.estimate, query.horizon))
+        self.requests.put((query.tick, obs, query.prefix, query.estimate, query.horizon, query.chain))
 
     def spliced(self, t, record):
         pass
@@ -235,7 +239,7 @@ class _ThreadLink:
 class RealtimeRunner:
     def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 40,
                  quantile: float = 0.95, cold_start: int = 1, rank: str = "predictive", adaptive: bool = True,
-                 margin: int = 1, carry: bool = True,
+                 margin: int = 1, carry: bool = True, inflight: int = 1,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
@@ -247,26 +251,31 @@ class RealtimeRunner:
         self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start),
                              "rank": str(rank)}
         self.adaptive, self.margin, self.seed = bool(adaptive), int(margin), int(seed)
+        self.inflight = int(inflight)
+        ChunkQueue(strategy.chunk_size, self.h, inflight=self.inflight)  # bad settings fail here
         self.carry, self.carried = bool(carry), None  # the last episode's estimator (carry=True)
 
     def _infer(self, requests: queue.Queue, results: queue.Queue) -> None:
+        plan = PlanChain()  # the chunks answered this episode (chained queries' prefixes)
         while True:
             req = requests.get()
             if req is None:
                 return
-            tick, obs, prefix, est, horizon = req
+            tick, obs, prefix, est, horizon, chain = req
             t0 = time.perf_counter()
             try:
+                prefix = plan.prefix(tick, chain, prefix)
                 batch = {k: np.asarray(v)[None] for k, v in obs.items()}
                 chunk = self.strategy.propose(batch, None if prefix is None else prefix[None],
                                               np.array([est]), horizon)[0]
-                if self.injected > 0:
-                    time.sleep(self.injected)
             except BaseException as ex:  # hand the failure to the control loop
                 results.put(ex)
                 continue
-            done = time.perf_counter()
-            results.put((tick, chunk, done - t0, done))
+            plan.record(tick, est, chunk)
+            # the injected latency delays the reply's availability (a network hop, as the robot
+            # client's): the thread is free for the next query meanwhile
+            ready = time.perf_counter() + self.injected
+            results.put((tick, chunk, ready - t0, ready))
 
     def run(self, steps: int) -> RealtimeLog:
         log = RealtimeLog()
@@ -275,7 +284,7 @@ class RealtimeRunner:
         worker.start()
         self.strategy.reset(self.seed)
         try:
-            requests.put((0, self.robot.get_observation(), None, 0, self.h))
+            requests.put((0, self.robot.get_observation(), None, 0, self.h, 0))
             try:
                 item = results.get(timeout=self.timeout)
             except queue.Empty:
@@ -284,7 +293,7 @@ class RealtimeRunner:
                 raise RuntimeError(f"policy inference failed: {item!r}") from item
             _, actions, latency, _ = item
             cq = start_queue(log, actions, latency, self.dt, self.h, self.estimator_kw, self.adaptive, self.margin,
-                             carried=self.carried)
+                             carried=self.carried, inflight=self.inflight)
             self.carried = cq.estimator if self.carry else None
             run_ticks(self.robot, steps, cq, _ThreadLink(requests, results), self.dt, log,
                       correct=getattr(self.strategy, "correct", None))

@@ -13,8 +13,9 @@ in-process ``RealtimeRunner`` and the networked ``RobotClient``, both through
   real length, and the delay estimate under the consumption bound
   (``DelayEstimator.bounded``): never more than the remaining entries.
 * **Splice.** A reply for the query at tick q used first at tick t has the measured delay
-  d = t - q (what the estimator learns). It is spliced at entry min(d, prefix_len): the
-  actions the robot actually executed from the prefix since the observation. While the
+  d = t - q (what the estimator learns). It is spliced at entry min(d, n), n = the actions
+  the robot actually executed since the observation (the executing chunk's entries up to
+  tick t from tick q; one query in flight: the prefix's real length). While the
   robot did not starve that is d (time-aligned, RTC's protocol); when it ran out it held,
   and the new chunk continues from the entry after the last one it executed. A reply for
   a query older than the executing chunk is *late* (discarded).
@@ -24,15 +25,23 @@ in-process ``RealtimeRunner`` and the networked ``RobotClient``, both through
   tick above the recent max is the commonest surprise): its reply is then due before tick
   offset + P, when the chunk runs out. Under a fixed delay d <= P - h - margin this is the
   protocol's every-h schedule (margin=0: for every d <= P - h).
-  With one query in flight (the prefix of a second one would need the rows of the chunk
-  still being computed) the next query cannot go out before the reply to the last one,
-  at entry d_k, so its reply is used by entry max(d_k, h_eff) + d_{k+1}. Hence: with
-  h <= P / 2, no trace whose delays stay <= P / 2 ever starves, whatever the estimates;
-  with a longer h, the shortening keeps it so while the recent max + margin bounds the next
-  delay.
-  Delays beyond P / 2 (consecutive d_k + d_{k+1} > P) cannot be kept fed by one query in
-  flight: the robot holds and the ticks are counted. ``adaptive=False`` keeps the fixed
-  every-h schedule (the old behaviour).
+  With one query in flight (``inflight=1``) the next query cannot go out before the reply
+  to the last one, at entry d_k, so its reply is used by entry max(d_k, h_eff) + d_{k+1}.
+  Hence: with h <= P / 2, no trace whose delays stay <= P / 2 ever starves, whatever the
+  estimates; with a longer h, the shortening keeps it so while the recent max + margin
+  bounds the next delay. Consecutive delays with d_k + d_{k+1} > P cannot be kept fed by
+  one query in flight: the robot holds and the ticks are counted. ``adaptive=False`` keeps
+  the fixed every-h schedule (the old behaviour).
+* **Pipelined (``inflight`` = n > 1).** A query goes out every h_eff ticks after the last
+  one *sent*, with up to n unanswered. Its prefix is the robot's rows and it names the
+  oldest unanswered query (``Query.chain``): the policy side replaces the rows the pending
+  chunks will replace (``execution.chain.PlanChain``). Its consumption bound and horizon
+  count from the newest pending query (whose chunk the robot will be executing). The
+  reply to query k+1 is then used by entry h_eff + d_{k+1} of chunk k, whatever d_k was:
+  no starving while d_{k+1} <= P - h_eff (the recent max + margin bounds it) and n >=
+  ceil(d / h_eff) queries may be in flight. It needs a policy side that answers queries in
+  order faster than one per h_eff ticks (compute < h_eff ticks); the delay it removes is
+  the transport's (network, queueing), not a model slower than the query rate.
 """
 
 from __future__ import annotations
@@ -53,6 +62,7 @@ class Query:
     estimate_raw: int  # the estimator's value before the bound
     horizon: int  # the strategy's horizon argument: it holds at most P - horizon prefix rows
     retry: bool = False  # sent while an earlier query was still unanswered
+    chain: int = 0  # pipelined: the tick of the oldest unanswered query (its rows are the policy side's)
 
 
 def held_prefix(chunk: np.ndarray, s: int) -> tuple[np.ndarray | None, int]:
@@ -70,7 +80,7 @@ def held_prefix(chunk: np.ndarray, s: int) -> tuple[np.ndarray | None, int]:
 
 class ChunkQueue:
     def __init__(self, chunk_size: int, horizon: int, estimator: DelayEstimator | None = None, *,
-                 adaptive: bool = True, margin: int = 1):
+                 adaptive: bool = True, margin: int = 1, inflight: int = 1):
         if not 1 <= int(horizon) <= int(chunk_size):
             raise ValueError(f"horizon must be in [1, P={chunk_size}], got {horizon}")
         self.p, self.h = int(chunk_size), int(horizon)
@@ -78,6 +88,9 @@ class ChunkQueue:
         self.adaptive, self.margin = bool(adaptive), int(margin)
         if self.margin < 0:
             raise ValueError(f"margin must be >= 0 ticks, got {margin}")
+        self.inflight = int(inflight)
+        if not 1 <= self.inflight <= self.p:
+            raise ValueError(f"inflight must be in [1, P={self.p}] queries, got {inflight}")
         self.in_flight: dict[int, Query] = {}
         self.cur: np.ndarray | None = None
         self.cur_tick = self.offset = self.cur_id = 0
@@ -110,6 +123,11 @@ class ChunkQueue:
         one may go out while another is unanswered)."""
         return t >= self.next_query
 
+    @property
+    def can_pipeline(self) -> bool:
+        """Whether another query may go out on schedule while some are unanswered."""
+        return self.pending < self.inflight
+
     # ------------------------------------------------------------------ the three events
     def query(self, t: int) -> Query:
         s = t - self.offset
@@ -118,10 +136,16 @@ class ChunkQueue:
         if prefix is None:
             q = Query(t, None, 0, 0, raw, self.p, bool(self.in_flight))
         else:
+            chain = min(self.in_flight) if self.in_flight and self.inflight > 1 else 0
+            if chain:  # the plan continues with the newest pending chunk (entry 0 at its tick)
+                newest = max(self.in_flight)
+                plen, s = newest + self.p - t, t - newest
             horizon = min(max(s, 1), self.p)
             est = min(self.estimator.bounded(plen), self.p - horizon)
-            q = Query(t, prefix, plen, est, raw, horizon, bool(self.in_flight))
+            q = Query(t, prefix, plen, est, raw, horizon, bool(self.in_flight), chain)
         self.in_flight[t] = q
+        if self.inflight > 1:
+            self.next_query = t + self.effective_horizon()
         return q
 
     def drop(self, q_tick: int) -> None:
@@ -135,16 +159,22 @@ class ChunkQueue:
         if q is None or q_tick <= self.cur_tick:
             return None
         d = int(t - q_tick)
-        entry = min(d, q.prefix_len)
+        entry = min(d, max(self.offset + self.p - int(q_tick), 0))  # the entries executed since q_tick
         self.cur, self.cur_tick, self.offset, self.cur_id = np.asarray(chunk), int(q_tick), t - entry, self.cur_id + 1
         for k in [k for k in self.in_flight if k < q_tick]:  # older questions are moot now
             del self.in_flight[k]
         self.estimator.observe(d)
         under = d > q.estimate_raw
         self.underestimates += under
-        self.next_query = self.offset + self.effective_horizon()
-        return {"tick": int(q_tick), "used": int(t), "delay": d, "entry": int(entry), "estimate": q.estimate,
-                "estimate_raw": q.estimate_raw, "prefix_len": q.prefix_len, "underestimate": bool(under)}
+        if self.inflight > 1 and self.in_flight:  # newer queries pending: the schedule follows the newest
+            self.next_query = max(self.in_flight) + self.effective_horizon()
+        else:
+            self.next_query = self.offset + self.effective_horizon()
+        rec = {"tick": int(q_tick), "used": int(t), "delay": d, "entry": int(entry), "estimate": q.estimate,
+               "estimate_raw": q.estimate_raw, "prefix_len": q.prefix_len, "underestimate": bool(under)}
+        if q.chain:
+            rec["chain"] = int(q.chain)
+        return rec
 
     def action(self, t: int) -> tuple[np.ndarray, int, bool]:
         """(the action for tick t, the chunk it comes from, starved)."""

@@ -98,6 +98,10 @@ def load_trace(path) -> Trace:
             raise TraceError(f"trace={path}: episode {i}'s estimator 'carried' state is not lists of "
                              f"non-negative integer delays under 'history' and 'recent' (and integer 'seen', "
                              f"'latest'); {how}")
+        inflight = e.get("inflight", 1)
+        if isinstance(inflight, bool) or not isinstance(inflight, int) or inflight < 1:
+            raise TraceError(f"trace={path}: episode {i}'s estimator 'inflight' is {inflight!r}, not a number of "
+                             f"queries >= 1; {how}")
         out.append(TraceEpisode(None if seed is None else int(seed), delays, int(e.get("prior", delays[0])),
                                 carried))
     return Trace(str(p), out, dict(est))

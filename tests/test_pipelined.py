@@ -1,0 +1,187 @@
+"""Pipelined queries (``inflight`` > 1) and chained prefixes (issue 29: chunks that never run out).
+
+With one query in flight a chunk of P actions runs out whenever two consecutive delays sum
+past P; with several in flight the next query goes out on schedule and the policy side
+builds its prefix from the chunks it already answered (``execution.chain``). Synthetic
+traces and the toy clock policy (entry j of the chunk queried at tick q is 100 q + j, so an
+action names the query behind it); the served test goes over loopback gRPC.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from remac_ft.execution.chain import PlanChain
+from remac_ft.execution.executor import run_episodes
+from remac_ft.execution.schedule import ChunkQueue
+from remac_ft.execution.strategies import make_strategy
+from remac_ft.execution.toy import ClockEnv, ClockPolicy, TickRobot, identity_stats
+from remac_ft.execution.traces import TraceError, load_trace
+from remac_ft.policies.runner import PolicyRunner
+
+P = 8
+
+
+def _strategy(name, pol):
+    r = PolicyRunner(pol, identity_stats(1, pol.action_dim))
+    return make_strategy(name, r, r)
+
+
+def _trace(tmp_path, delays, **settings):
+    rec = [{"tick": 0, "used": 0, "delay": 0}] + [{"tick": 0, "used": 0, "delay": d} for d in delays]
+    est = {"window": 20, "quantile": 0.95, "cold_start": 1, "adaptive": True, "prior": delays[0], **settings}
+    path = tmp_path / "trace.json"
+    path.write_text(json.dumps({"episodes": [{"seed": 1, "trace": rec, "estimator": est}]}))
+    return load_trace(path)
+
+
+def _replay(tmp_path, delays, h=4, steps=120, method="remac", **settings):
+    env, pol = ClockEnv(), ClockPolicy(P)
+    log = run_episodes(env, _strategy(method, pol), [1], horizon=h, delay=0, episode_len=steps,
+                       delay_model="replay", trace=_trace(tmp_path, delays, **settings))[0]
+    return log, env.actions[:, 0, 0], pol
+
+
+def test_plan_chain_replaces_the_rows_the_pending_chunks_will_replace():
+    plan = PlanChain()
+    robot = np.arange(10, 18, dtype=float)[:, None]  # the robot's rows for ticks 10..17 (P = 8)
+    plan.record(4, 3, np.full((P, 1), -1.0))  # answered, older than the chain: the robot has it
+    plan.record(6, 5, 600 + np.arange(P, dtype=float)[:, None])  # pending: switch at tick 6 + 5 = 11
+    plan.record(9, 4, 900 + np.arange(P, dtype=float)[:, None])  # pending: switch at 13
+    out = plan.prefix(10, 6, robot)
+    # tick 10: the robot's row; 11, 12: chunk 6's entries 5, 6; 13..16: chunk 9's entries 4..7; 17: past
+    # chunk 9's last entry, its last action (what the robot holds)
+    np.testing.assert_array_equal(out[:, 0], [10, 605, 606, 904, 905, 906, 907, 907])
+    np.testing.assert_array_equal(robot[:, 0], np.arange(10, 18))  # the robot's rows are not changed
+    assert plan.prefix(10, 0, robot) is robot  # no chain: the robot's rows are the plan
+    assert plan.prefix(10, 6, None) is None
+    # a pending query never answered here (superseded, lost) is skipped: its rows stay the older plan's
+    out = plan.prefix(10, 7, robot)
+    np.testing.assert_array_equal(out[:, 0], [10, 11, 12, 904, 905, 906, 907, 907])
+
+
+def test_queue_chains_pipelined_queries_and_bounds_them_by_the_newest_pending():
+    cq = ChunkQueue(P, 4, inflight=2)
+    cq.start(np.arange(P, dtype=float)[:, None], prior=3)
+    assert cq.scheduled(4) and not cq.scheduled(3)
+    q1 = cq.query(4)
+    assert q1.chain == 0 and q1.prefix_len == 4 and cq.can_pipeline
+    assert cq.next_query == 4 + cq.effective_horizon()  # due again whether or not q1 is answered
+    q2 = cq.query(6)
+    assert q2.chain == 4  # it names the oldest unanswered query
+    assert q2.prefix_len == 4 + P - 6 and q2.horizon == 2  # counted from the newest pending chunk
+    assert not cq.can_pipeline  # two unanswered: full
+    rec = cq.arrive(7, 4, 100 + np.arange(P, dtype=float)[:, None])
+    assert rec["delay"] == 3 and rec["entry"] == 3 and cq.pending == 1
+    rec = cq.arrive(9, 6, 200 + np.arange(P, dtype=float)[:, None])
+    assert rec["chain"] == 4 and rec["entry"] == 3
+    one = ChunkQueue(P, 4)  # one in flight: no chain, whatever is pending
+    one.start(np.zeros((P, 1)), prior=3)
+    one.query(4)
+    assert not one.can_pipeline and one.query(5).chain == 0
+    with pytest.raises(ValueError, match="inflight"):
+        ChunkQueue(P, 4, inflight=0)
+
+
+@pytest.mark.parametrize("delays", [[5] * 20, [4, 5] * 10, [5, 3, 4, 5, 3, 4] * 4])
+def test_pipelined_replay_never_starves_where_one_in_flight_must(tmp_path, delays):
+    # P = 8, h = 4: consecutive delays summing past 8 empty the chunk with one query in flight;
+    # three in flight keep it fed while each delay stays within the recent max (the first is the largest)
+    single, _, _ = _replay(tmp_path, delays)
+    piped, acts, _ = _replay(tmp_path, delays, inflight=3)
+    assert single.starved > 0 and piped.starved == 0, (single.starved, piped.starved)
+    assert [q[1] for q in piped.queries[1:]] == [delays[k % len(delays)] for k in range(len(piped.queries) - 1)]
+    # every action is an entry of the latest arrived chunk: (a - t) / 99 names its query tick
+    src = (acts - np.arange(len(acts))) / 99
+    assert np.array_equal(src, np.round(src))
+
+
+def test_a_chained_prefix_is_what_the_robot_executes_while_it_waits(tmp_path):
+    # the point of the chain: the rows the policy holds are the actions the robot commands
+    # between the observation and the reply, though some come from chunks it had not received
+    delays = [5] * 30
+    log, acts, pol = _replay(tmp_path, delays, steps=100, inflight=3)
+    assert log.starved == 0
+    chained = 0
+    for call in pol.calls[1:]:
+        t = int(call["t"][0])
+        d = int(call["delay"][0]) if np.ndim(call["delay"]) else int(call["delay"])
+        k = next(i for i, q in enumerate(log.queries) if q[0] == t)
+        true = log.queries[k][1]
+        if t + true > len(acts) or call["prefix"] is None:
+            continue
+        rows = call["prefix"][0, :true, 0].numpy()
+        np.testing.assert_array_equal(rows, acts[t:t + true], err_msg=f"query at tick {t}")
+        chained += d > 0 and any((rows[i] - (t + i)) / 99 > (t - P) for i in range(true))
+    assert chained > 5
+    # without the chain the robot's own rows would be stale: a query sent 2 ticks after the
+    # last one, whose reply is not in yet, holds rows of the chunk before it
+    assert max(np.diff([q[0] for q in log.queries[1:]])) <= 3
+
+
+def test_a_trace_records_and_replays_its_inflight(tmp_path):
+    with pytest.raises(TraceError, match="inflight"):
+        _trace(tmp_path, [3, 3], inflight=0)
+    with pytest.raises(TraceError, match="inflight"):
+        _trace(tmp_path, [3, 3], inflight="2")
+    assert _trace(tmp_path, [3, 3], inflight=2).estimator["inflight"] == 2
+
+
+def test_runner_pipelines_and_chains_in_process():
+    from remac_ft.execution.realtime import RealtimeRunner
+
+    robot, pol = TickRobot(), ClockPolicy(16)
+    log = RealtimeRunner(robot, _strategy("remac", pol), horizon=4, injected_latency=0.1, inflight=3).run(60)
+    assert log.estimator["inflight"] == 3
+    assert len(robot.sent) == 60
+    chained = [q for q in log.queries if q.get("chain")]
+    assert chained  # 0.1 s = 5 ticks > h = 4: the next query went out before the last reply
+    for q in chained:
+        assert q["chain"] < q["tick"]
+    with pytest.raises(ValueError, match="inflight"):
+        RealtimeRunner(TickRobot(), _strategy("remac", ClockPolicy(16)), horizon=4, inflight=0)
+
+
+# ------------------------------------------------------------------------------ over gRPC
+
+grpc = pytest.importorskip("grpc")
+
+
+def test_server_chains_a_pipelined_robots_prefix_onto_the_chunks_it_sent():
+    from remac_ft.checkpoint import weights_fingerprint
+    from remac_ft.deploy import policy_pb2 as pb
+    from remac_ft.deploy.client import RobotClient
+    from remac_ft.deploy.server import PolicyServer, ServedPolicy
+
+    p, dim = 16, 2
+    pol = ClockPolicy(p, state_dim=1, action_dim=dim)
+    runner = PolicyRunner(pol, identity_stats(1, dim))
+    sp = ServedPolicy(make_strategy("remac", runner, runner), "toy:clock(1)", 0.02,
+                      weights_fingerprint(pol.state_dict()), max_input_z=None, max_action_z=None)
+    srv = PolicyServer(sp, "127.0.0.1", 0, log=lambda m: None)
+    srv.servicer.record = True
+    spec = pb.RobotSpec(action_dim=dim, state_dim=1, state_layout="toy:clock(1)", control_period_s=0.02)
+    c = RobotClient(srv.address, spec, horizon=8, injected_latency=0.2, inflight=3, connect_timeout_s=10.0)
+    try:
+        log = c.run(TickRobot(), 90, seed=0)
+        got = srv.servicer.received[c.hello.session_id][1:]
+    finally:
+        c.close()
+        srv.stop(None)
+    sent = {s["tick"]: s for s in log.sent}
+    chained = [r for r in got if sent[r["tick"]]["chain"]]
+    assert chained  # 0.2 s = 10 ticks > P - h: queries went out with others unanswered
+    rewritten = 0
+    for r in chained:
+        s = sent[r["tick"]]
+        mine, given = s["prefix"].astype(np.float32), r["prefix"]
+        # rows the server replaced name a query at or after the chain (the pending chunks it sent);
+        # the others are the robot's own
+        t = r["tick"]
+        for i in range(p):
+            if given[i, 0] != mine[i, 0]:
+                src = (given[i, 0] - (t + i)) / 99
+                assert src >= s["chain"] or given[i, 0] == given[i - 1, 0], (t, i)
+                rewritten += 1
+    assert rewritten > 0  # (a chain tick that is not earlier, or without a prefix: tests/test_deploy.py)
