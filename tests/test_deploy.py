@@ -201,17 +201,20 @@ def test_malformed_requests_get_errors_and_the_server_keeps_serving(server):
     c.close()
 
 
-def test_late_chunk_is_discarded(server):
+@pytest.mark.parametrize("inflight", [1, 3])
+def test_late_chunk_is_discarded(server, inflight):
     srv, _ = server()
     # the reply to query 1 (the first after the initial chunk) is held back 0.6 s "in the network";
-    # after retry_after the client asks again and executes that answer; the held one then arrives late
-    c = client(srv, horizon=4, retry_after_s=0.15, injected_latency=lambda n: 0.6 if n == 1 else 0.0)
+    # one in flight: after retry_after the client asks again and executes that answer; pipelined:
+    # the next queries go out on schedule; either way the held one then arrives late
+    c = client(srv, horizon=4, retry_after_s=0.15, injected_latency=lambda n: 0.6 if n == 1 else 0.0,
+               inflight=inflight)
     robot = TickRobot()
     try:
         log = c.run(robot, 60, seed=0)
     finally:
         c.close()
-    assert log.retries >= 1 and log.late >= 1
+    assert log.late >= 1 and (log.retries >= 1 or inflight > 1)
     late_tick = log.sent[0]["tick"]
     assert late_tick not in [q["tick"] for q in log.queries]
     assert all(chunk_tick(a, t) != late_tick for t, a in enumerate(robot.sent))
