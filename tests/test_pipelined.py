@@ -185,3 +185,40 @@ def test_server_chains_a_pipelined_robots_prefix_onto_the_chunks_it_sent():
                 assert src >= s["chain"] or given[i, 0] == given[i - 1, 0], (t, i)
                 rewritten += 1
     assert rewritten > 0  # (a chain tick that is not earlier, or without a prefix: tests/test_deploy.py)
+
+
+def test_eval_replays_a_trace_under_another_inflight(tmp_path):
+    # `remac-ft eval delay_model=replay trace=FILE eval.replay_inflight=3`: the recorded delays
+    # under the pipelined schedule (what the robot would have starved with three in flight)
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from remac_ft.config.checks import ConfigError, validate
+    from remac_ft.config.schema import RecipeConfig
+    from remac_ft.execution.evaluate import run_eval
+    from remac_ft.seeds import eval_seeds
+
+    seed = eval_seeds(0, 1)[0]
+    rec = [{"tick": 0, "used": 0, "delay": 0}] + [{"tick": 0, "used": 0, "delay": 5}] * 10
+    est = {"window": 20, "quantile": 0.95, "cold_start": 1, "adaptive": True, "prior": 5, "h": 4}
+    (tmp_path / "trace.json").write_text(json.dumps({"episodes": [{"seed": seed, "trace": rec, "estimator": est}]}))
+    pol = ClockPolicy(8, state_dim=35, action_dim=14, clock=0.0)
+    run = SimpleNamespace(base=(pol, identity_stats(35, 14)), remac=None, q_max=None, data_seeds=[],
+                          task={"name": "transfer_cube", "obs": "state", "cameras": ["top"], "image_size": [120, 160]})
+    starved = {}
+    for inflight in (None, 3):
+        cfg = OmegaConf.structured(RecipeConfig)
+        cfg.out, cfg.ckpt = str(tmp_path / f"ev{inflight}"), "toy"
+        cfg.task.episode_len = 40
+        e = cfg.eval
+        e.methods, e.horizons, e.delay_model, e.trace = ["naive"], [4], "replay", str(tmp_path / "trace.json")
+        e.episodes, e.num_envs, e.workers, e.replay_inflight = 1, 1, 0, inflight
+        res = run_eval(cfg, run=run)
+        assert res["config"]["replay_inflight"] == (inflight or 1)
+        starved[inflight] = res["cells"][0]["starved"]
+    assert starved[None] > 0 and starved[3] == 0, starved
+    cfg = OmegaConf.structured(RecipeConfig)
+    cfg.eval.replay_inflight = 2  # without a replay: refused, naming the key
+    with pytest.raises(ConfigError, match="replay_inflight"):
+        validate(cfg)

@@ -227,6 +227,10 @@ def validate(cfg: DictConfig) -> None:
     if e.delay_model == "replay" and not getattr(e, "trace", None):
         raise ConfigError("eval.delay_model=replay needs trace=FILE: the results file of "
                           "`remac-ft robot ... out=FILE.json` whose measured delays are replayed")
+    inflight = getattr(e, "replay_inflight", None)
+    if inflight is not None and (e.delay_model != "replay" or int(inflight) < 1):
+        raise ConfigError(f"eval.replay_inflight={inflight}: the queries in flight of a replayed trace, >= 1, with "
+                          "eval.delay_model=replay (leave it unset to replay the trace's own)")
     if e.delay_model == "replay":
         from remac_ft.execution.traces import TraceError, load_trace  # a leaf module (numpy, json)
 

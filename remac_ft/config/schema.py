@@ -202,6 +202,8 @@ class EvalConfig:
     horizons: Any = "all"  # "all" or a list of h
     delay_model: str = "fixed"  # fixed | noisy | spiky | window_max | replay
     trace: Optional[str] = None  # replay: a `remac-ft robot out=` file whose measured delays are replayed
+    # replay: queries in flight instead of the trace's (its delays under another schedule; what-if)
+    replay_inflight: Optional[int] = None
     window: int = 5  # window_max: how many measured delays the estimate looks back on
     num_envs: int = 16  # episodes stepped in lockstep
     workers: int = 2  # env worker processes

@@ -17,7 +17,7 @@ plugs in unchanged.
   re-handshakes when the server no longer knows the session (it restarted), and resumes
   with the next chunk that arrives. Each outage is logged: first failed tick, the tick the
   next chunk was used, the ticks held, the seconds to recover.
-* ``inflight`` (default 3): how many queries may be unanswered at once. Above 1 a query
+* ``inflight`` (default 1): how many queries may be unanswered at once. Above 1 a query
   goes out every h_eff ticks whether or not the last was answered, naming the oldest
   unanswered one (``chain_tick``): the server builds its prefix from the chunks it sent
   (``execution.chain``), so two long delays in a row no longer empty the chunk.
@@ -156,7 +156,7 @@ class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 40, quantile: float = 0.95, cold_start: int = 1,
                  rank: str = "predictive", carry: bool = True,
-                 adaptive: bool = True, margin: int = 1, inflight: int = 3,
+                 adaptive: bool = True, margin: int = 1, inflight: int = 1,
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
                  connect_timeout_s: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,

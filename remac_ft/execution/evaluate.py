@@ -197,6 +197,8 @@ def run_eval(cfg, run=None) -> dict:
     if delay_model == "replay":
         # the delays are the trace's (beyond d <= min(h, P - h)); the cell's d is their median
         trace = load_trace(_get(e, "trace", None) or "")
+        if _get(e, "replay_inflight", None) is not None:  # the same delays under another schedule
+            trace.estimator["inflight"] = int(e.replay_inflight)
         hs = _as_list(horizons, int) if horizons != "all" else [int(trace.estimator.get("h") or chunk_size // 2)]
         bad = [h for h in hs if not 1 <= h <= chunk_size]
         if bad:
@@ -239,6 +241,7 @@ def run_eval(cfg, run=None) -> dict:
         "action_noise_std": float(e.action_noise_std), "displace_prob": float(e.displace_prob),
         "displace_max": float(e.displace_max), "stop_on_success": bool(_get(e, "stop_on_success", False)),
         "trace": None if trace is None else trace.path,
+        "replay_inflight": None if trace is None else int(trace.estimator.get("inflight", 1)),
         "num_envs": int(e.num_envs), "workers": int(e.workers), "torch_threads": threads, **skw,
     }
     out_dir = _out_dir(cfg, ckpt)

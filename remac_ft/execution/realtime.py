@@ -16,7 +16,7 @@ measured delay d is the number of ticks from the query to that tick (the action 
 query tick itself comes from the old chunk, so d = ceil(latency / dt) on a loop that keeps
 its schedule). ``injected_latency`` (seconds) delays every reply's availability, to emulate
 a network hop (e.g. 0.075, 0.150): the policy is free for the next query meanwhile, as a
-server is. ``inflight`` (default 3; 1: wait for each reply) is how many queries may be unanswered at once; above 1
+server is. ``inflight`` (default 1) is how many queries may be unanswered at once; above 1
 the schedule is pipelined and each query's prefix chained onto the pending chunks
 (``execution.schedule``, ``execution.chain``). Ticks started more than a period late are
 ``overruns``; ticks on which the chunk had run out (last action held) are ``starved``.
@@ -239,7 +239,7 @@ class _ThreadLink:
 class RealtimeRunner:
     def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 40,
                  quantile: float = 0.95, cold_start: int = 1, rank: str = "predictive", adaptive: bool = True,
-                 margin: int = 1, carry: bool = True, inflight: int = 3,
+                 margin: int = 1, carry: bool = True, inflight: int = 1,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
