@@ -14,8 +14,9 @@ robots out. The policy (documented in docs/design.md and the proto):
 * **Ticks**: a request's tick must be in [0, 2^53] and at most ``max_tick_step`` beyond the
   session's newest (default 100000: over half an hour at 50 Hz). A tick older than the
   newest is answered ``superseded`` (a retried query's first call can arrive late), unless
-  the newest chains onto it (a pipelined robot waits for both); it is not an error. The newest tick and the idle clock change only when a request has passed
-  every check (``admit`` refuses, ``commit`` records), so a refused request changes nothing.
+  the newest chains onto it (a pipelined robot waits for both); it is not an error. The
+  newest tick and the idle clock change only when a request has passed every check
+  (``admit`` refuses, ``commit`` records), so a refused request changes nothing.
 """
 
 from __future__ import annotations
