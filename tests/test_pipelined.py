@@ -103,20 +103,20 @@ def test_a_chained_prefix_is_what_the_robot_executes_while_it_waits(tmp_path):
     delays = [5] * 30
     log, acts, pol = _replay(tmp_path, delays, steps=100, inflight=3)
     assert log.starved == 0
+    arrival = {q: q + d for q, d, _ in log.queries}  # query tick -> the tick its reply was used
     chained = 0
     for call in pol.calls[1:]:
         t = int(call["t"][0])
-        d = int(call["delay"][0]) if np.ndim(call["delay"]) else int(call["delay"])
-        k = next(i for i, q in enumerate(log.queries) if q[0] == t)
-        true = log.queries[k][1]
+        true = arrival[t] - t
         if t + true > len(acts) or call["prefix"] is None:
             continue
         rows = call["prefix"][0, :true, 0].numpy()
         np.testing.assert_array_equal(rows, acts[t:t + true], err_msg=f"query at tick {t}")
-        chained += d > 0 and any((rows[i] - (t + i)) / 99 > (t - P) for i in range(true))
-    assert chained > 5
-    # without the chain the robot's own rows would be stale: a query sent 2 ticks after the
-    # last one, whose reply is not in yet, holds rows of the chunk before it
+        # rows from a chunk whose reply was not in at tick t: (a - tick) / 99 names its query
+        sources = np.round((rows - np.arange(t, t + true)) / 99).astype(int)
+        chained += any(arrival.get(int(q), 0) > t for q in sources)
+    assert chained > 5  # the equality above held for prefixes the robot could not have built itself
+    # the pipelined schedule: a query every <= 3 ticks, though each reply takes 5
     assert max(np.diff([q[0] for q in log.queries[1:]])) <= 3
 
 
