@@ -59,6 +59,8 @@ def _policy_entry(d: Path, run: LoadedRun) -> None:
 def _finetuned(run: LoadedRun, remac_cfg: dict, entry: tuple, q_max: int) -> None:
     if finetune_method(remac_cfg) == "ttrtc":
         run.ttrtc, run.ttrtc_q_max = entry, q_max
+        # remac.state_input: read by the strategies (the state of a query with a held prefix)
+        entry[0].state_input = str(remac_cfg.get("state_input", "measured") or "measured")
     elif finetune_method(remac_cfg) == "vlash":
         run.vlash, run.vlash_q_max = entry, q_max
         entry[0].vlash_state = str(remac_cfg.get("vlash_state", "action"))  # read by the vlash strategy

@@ -24,12 +24,17 @@ finetunes:
   vlash_delta: [remac.method=vlash, remac.vlash_state=delta]
   best_a2c2: [remac.preset=best, remac.anneal_delays=true, remac.a2c2=true]  # the head on REMAC's chunks
   ttrtc_a2c2: [remac.method=ttrtc, remac.preset=paper, remac.a2c2=true]  # the head on ttrtc's chunks
+  # remac-ft's stack of training-time RTC and VLASH's input: the committed prefix held (clean
+  # rows), and for d > 0 the joint position := its last row (remac.state_input; remac_ft/vlash)
+  ttrtc_vlash: [remac.method=ttrtc, remac.preset=paper, remac.state_input=committed]
 row_sets:
   new_peers:
     - {method: a2c2, harness: a2c2, finetune: a2c2, delays: [0, 1, 2, 3, 4]}
     - {method: vlash, harness: vlash, finetune: vlash, delays: [0, 1, 2, 3, 4]}
     - {method: "remac+a2c2", harness: "remac+a2c2", finetune: best_a2c2, sampling: [sampling.init=noise], delays: [0, 1, 2, 3, 4]}
     - {method: "ttrtc+a2c2", harness: "ttrtc+a2c2", finetune: ttrtc_a2c2, delays: [0, 1, 2, 3, 4]}
+  stacks:
+    - {method: "ttrtc+vlash", harness: ttrtc, finetune: ttrtc_vlash, delays: [0, 1, 2, 3, 4]}
 stages:
   # auto's candidates without the head (paper, best, official, ttrtc; +LoRA and the peers cut for
   # the CPU), all on the seed-0 base at the select stage's validation cells; their evaluations on
@@ -66,12 +71,13 @@ stages:
       # VLASH with the measured position kept (remac.vlash_state=delta): a candidate, on
       # validation seeds first (docs/results/peers_a2c2.md)
       - {method: vlash_delta, harness: vlash, finetune: vlash_delta, delays: [0, 1, 2, 3, 4]}
+      - stacks
   flow_peers:
     note: "A2C2, VLASH and the stacks on the calibrated flow variant, training seeds 0-2, test seeds"
     setup: flow
     seeds: [0, 1, 2]
     eval_seed: test
-    rows: [new_peers]
+    rows: [new_peers, stacks]
   diffusion_peers:
     note: "A2C2, VLASH and the stacks on the calibrated variant with the diffusion base, training seeds 0-2, test seeds"
     setup: diffusion

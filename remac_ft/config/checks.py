@@ -41,6 +41,7 @@ DELAY_MODELS = ("fixed", "noisy", "spiky", "window_max", "replay")
 EVAL_METHODS = ("sync", "naive", "te", "bid", "rtc", "remac", "remac+rtc", "remac+bid", "remac+naive", "ttrtc",
                 "a2c2", "remac+a2c2", "ttrtc+a2c2", "vlash")
 VLASH_STATES = ("action", "delta")  # remac_ft.vlash.offsets
+STATE_INPUTS = ("measured", "committed", "delta")  # remac.method=ttrtc remac.state_input
 FINETUNE_METHODS = ("remac", "ttrtc", "a2c2", "vlash")  # a2c2: the correction head (remac_ft.a2c2)
 A2C2_ON = ("base", "remac", "ttrtc")
 AUTO_PRESET = "auto"  # remac.preset=auto: remac_ft.auto chooses among candidate finetunes
@@ -162,6 +163,15 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"remac.a2c2=true trains the A2C2 head after a remac or ttrtc finetune; with "
                           f"remac.method={r.method} drop it (remac.method=a2c2 a2c2.on=... trains a head alone)")
     _one_of("remac.vlash_state", r.vlash_state, VLASH_STATES)
+    _one_of("remac.state_input", r.state_input, STATE_INPUTS)
+    if r.state_input != "measured" and r.method != "ttrtc":
+        raise ConfigError(f"remac.state_input={r.state_input} is training-time RTC's future-state input (the "
+                          f"prefix it holds is the committed actions); with remac.method={r.method} drop it "
+                          f"or use remac.method=ttrtc (VLASH's own offsets: remac.method=vlash)")
+    if r.state_input != "measured" and (is_kinetix_task(cfg.task.name) or cfg.task.obs == "symbolic"):
+        raise ConfigError(
+            f"remac.state_input={r.state_input} needs actions that are absolute joint targets in the state's "
+            "units (ALOHA's qpos); a Kinetix action is a motor command: use remac.state_input=measured")
     if r.method == "vlash" and (is_kinetix_task(cfg.task.name) or cfg.task.obs == "symbolic"):
         raise ConfigError(
             "remac.method=vlash needs actions that are absolute joint targets in the state's units (ALOHA's "

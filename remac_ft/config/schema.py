@@ -121,6 +121,10 @@ class RemacConfig:
     # joint position := the last committed action) or "delta" (remac-ft's: the measured joint
     # position moved by the committed displacement, qpos_t + a_{t+d-1} - a_t; remac_ft/vlash)
     vlash_state: str = "action"
+    # remac.method=ttrtc, the state input of a query with d committed actions: "measured" (the
+    # observation's), "committed" (VLASH's input: the joint position := the prefix's last row,
+    # for d > 0) or "delta" (the measured position moved by the committed displacement)
+    state_input: str = "measured"
     # sigma schedule of the self-conditioned curriculum
     sigma_schedule: str = "piecewise_linear"  # piecewise_linear | linear | cosine | constant
     sigma_warmup: float = 0.2  # piecewise_linear: sigma = 1 until this fraction of training

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from remac_ft.policies.runner import PolicyRunner
-from remac_ft.vlash.offsets import proprio_dims
+from remac_ft.vlash.offsets import committed_state_np, proprio_dims
 
 
 class NotApplicable(Exception):
@@ -109,6 +109,9 @@ class Strategy:
         if prefix is None or self.method == "none":
             return self.runner.predict(obs, None, 0, **kw)
         delays = np.asarray(delays, dtype=np.int64)
+        state_input = getattr(self.runner.policy, "state_input", "measured")
+        if state_input != "measured":  # a finetune trained on the committed prefix's end state
+            obs = {**obs, "state": committed_state_np(obs["state"], prefix, delays, state_input)}
         plen = self.chunk_size - int(horizon)
         if self.method != "rtc":
             return self.runner.predict(obs, prefix, self._delay_arg(delays), prefix_len=plen, **kw)

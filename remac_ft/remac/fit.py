@@ -45,7 +45,8 @@ def run_finetune(cfg, base_dir: Path | None = None) -> Path:
     train_cfg = cfg.remac.train
     dm = make_datamodule(cfg, train_cfg, stats=stats, chunk_size=policy.chunk_size)
     module = RemacModule(policy, cfg.remac, num_steps=int(cfg.sampling.num_steps),
-                         total_steps=int(train_cfg.max_steps), dataset_size=len(dm.train_set))
+                         total_steps=int(train_cfg.max_steps), dataset_size=len(dm.train_set),
+                         stats=stats)
     n_train, n_total = trainable_fraction(module.peft)
     method = str(cfg.remac.method)
     sub = finetune_dir(method)

@@ -41,9 +41,13 @@ def _index(obs: dict, idx: torch.Tensor) -> dict:
 
 class RemacModule(L.LightningModule):
     def __init__(self, policy: ChunkPolicy, remac_cfg, num_steps: int = 10, total_steps: int | None = None,
-                 dataset_size: int | None = None):
+                 dataset_size: int | None = None, stats: dict | None = None):
         super().__init__()
         self.cfg = remac_cfg
+        self.state_input = str(getattr(remac_cfg, "state_input", "measured") or "measured")
+        self.stats = None if stats is None else {k: v.float() for k, v in stats.items()}
+        if self.state_input != "measured" and self.stats is None:
+            raise ValueError("remac.state_input=committed|delta needs the dataset's normalization stats")
         if not 0 <= int(remac_cfg.q_min) <= int(remac_cfg.q_max) < policy.chunk_size:
             raise ValueError(
                 f"need 0 <= remac.q_min <= remac.q_max < chunk_size ({policy.chunk_size}); "
@@ -129,7 +133,8 @@ class RemacModule(L.LightningModule):
         cfg = self.cfg
         if self.method == TTRTC:
             return ttrtc_loss(self.policy, batch, int(cfg.q_min), int(cfg.q_max), float(cfg.lambda_m),
-                              delays=self._delays(len(batch["actions"]), 0.0, False, batch["actions"].device))
+                              delays=self._delays(len(batch["actions"]), 0.0, False, batch["actions"].device),
+                              state_input=self.state_input, stats=self.stats)
         obs, actions, is_pad = batch_obs(batch), batch["actions"], batch["is_pad"]
         B, P, _ = actions.shape
         dev = actions.device

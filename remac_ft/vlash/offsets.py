@@ -20,6 +20,13 @@ o_max + 1 examples that keep the measured position, it meets an input whose mean
 others changed (0.64 at d = 0). The delta input is the measured position at o <= 1, so the
 small-delay cells see what the base saw, and the predicted future position beyond.
 
+``remac.method=ttrtc remac.state_input=committed|delta`` (remac-ft's stack of the two) uses
+the same input in training-time RTC: the chunk starts at t, its first d rows are the held
+committed prefix (clean), and for d > 0 the state input is the one the prefix ends in
+(``future_state`` in training, ``committed_state_np`` at inference). Unlike VLASH's input
+the policy knows d (the clean-time rows), so it can tell a measured qpos (d = 0) from a
+commanded one.
+
 This needs actions that are absolute joint targets in the same units as the state's
 proprioception (ALOHA's 14-D qpos and 14-D action). Kinetix's actions are motor commands:
 there the future state needs a simulator roll-forward (privileged information), which is
@@ -28,6 +35,7 @@ not built; the config check refuses it.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -46,6 +54,43 @@ def action_as_state(action: torch.Tensor, stats: dict) -> torch.Tensor:
     return (raw - stats["state_mean"][:d]) / stats["state_std"][:d]
 
 
+def future_state(state: torch.Tensor, last: torch.Tensor, first: torch.Tensor, shifted: torch.Tensor,
+                 stats: dict, mode: str) -> torch.Tensor:
+    """The normalized state input (B, S) of chunks planned from the committed actions' end:
+    rows where ``shifted`` (B,) get qpos := ``last`` ("action"/"committed") or qpos moved by
+    ``last - first`` ("delta"); ``last``/``first`` (B, D) are normalized actions."""
+    d = last.shape[-1]
+    st = state.clone()
+    if mode == "delta":  # normalized: (raw last - raw first) / state_std
+        moved = (last - first) * stats["action_std"] / stats["state_std"][:d]
+        st[shifted, :d] = st[shifted, :d] + moved[shifted]
+    elif mode in ("action", "committed"):
+        st[shifted, :d] = action_as_state(last[shifted], stats)
+    else:
+        raise ValueError(f"the future-state input must be action (committed) or delta, got {mode!r}")
+    return st
+
+
+def committed_state_np(state, prefix, delays, mode: str):
+    """Inference, raw units: the state (B, S) of queries whose held prefix (B, P, D) has
+    ``delays`` (B,) committed rows; rows with d = 0 keep the measured state."""
+    delays = np.asarray(delays, dtype=np.int64).reshape(-1)
+    if len(delays) == 1 and len(state) > 1:
+        delays = np.repeat(delays, len(state))
+    st = np.array(state, dtype=np.float32, copy=True)
+    k = proprio_dims(st.shape[1], prefix.shape[-1])
+    rows = np.flatnonzero(delays > 0)
+    if len(rows):
+        last = prefix[rows, delays[rows] - 1]
+        if mode == "delta":
+            st[rows, :k] += last - prefix[rows, 0]
+        elif mode in ("action", "committed"):
+            st[rows, :k] = last
+        else:
+            raise ValueError(f"the future-state input must be committed or delta, got {mode!r}")
+    return st
+
+
 def offset_batch(batch: dict, o: torch.Tensor, stats: dict, chunk_size: int, state: str = "action") -> dict:
     """The training batch at offsets ``o`` (B,): ``batch["actions_long"]`` (B, o_max + P, D)
     holds the actions t..t+o_max+P-1 (``is_pad_long`` marks those past the episode end);
@@ -57,15 +102,7 @@ def offset_batch(batch: dict, o: torch.Tensor, stats: dict, chunk_size: int, sta
     out["actions"] = batch["actions_long"][rows, cols]
     out["is_pad"] = batch["is_pad_long"][rows, cols]
     prev = batch["actions_long"][torch.arange(b, device=o.device), (o - 1).clamp(min=0)]
-    d = prev.shape[-1]
-    st = batch["state"].clone()
-    shifted = o > 0
-    if state == "delta":  # normalized: (raw a_{t+o-1} - raw a_t) / state_std
-        moved = (prev - batch["actions_long"][:, 0]) * stats["action_std"] / stats["state_std"][:d]
-        st[shifted, :d] = st[shifted, :d] + moved[shifted]
-    elif state == "action":
-        st[shifted, :d] = action_as_state(prev[shifted], stats)
-    else:
+    if state not in ("action", "delta"):
         raise ValueError(f"remac.vlash_state must be action or delta, got {state!r}")
-    out["state"] = st
+    out["state"] = future_state(batch["state"], prev, batch["actions_long"][:, 0], o > 0, stats, state)
     return out
