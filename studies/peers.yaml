@@ -35,6 +35,9 @@ row_sets:
     - {method: "ttrtc+a2c2", harness: "ttrtc+a2c2", finetune: ttrtc_a2c2, delays: [0, 1, 2, 3, 4]}
   stacks:
     - {method: "ttrtc+vlash", harness: ttrtc, finetune: ttrtc_vlash, delays: [0, 1, 2, 3, 4]}
+  # VLASH's finetune gated on the delay (eval.vlash_from=2): d < 2 answered by the base (naive)
+  gated:
+    - {method: vlash_gated, harness: vlash, finetune: vlash, sampling: [eval.vlash_from=2], delays: [0, 1, 2, 3, 4]}
 stages:
   # auto's candidates without the head (paper, best, official, ttrtc; +LoRA and the peers cut for
   # the CPU), all on the seed-0 base at the select stage's validation cells; their evaluations on
@@ -72,12 +75,13 @@ stages:
       # validation seeds first (docs/results/peers_a2c2.md)
       - {method: vlash_delta, harness: vlash, finetune: vlash_delta, delays: [0, 1, 2, 3, 4]}
       - stacks
+      - gated
   flow_peers:
     note: "A2C2, VLASH and the stacks on the calibrated flow variant, training seeds 0-2, test seeds"
     setup: flow
     seeds: [0, 1, 2]
     eval_seed: test
-    rows: [new_peers, stacks]
+    rows: [new_peers, gated]
   diffusion_peers:
     note: "A2C2, VLASH and the stacks on the calibrated variant with the diffusion base, training seeds 0-2, test seeds"
     setup: diffusion

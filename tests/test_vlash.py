@@ -125,3 +125,34 @@ def test_vlash_is_not_applicable_without_a_joint_position_in_the_state():
     pol = ClockPolicy(P, state_dim=1, action_dim=D)
     with pytest.raises(NotApplicable, match="joint position"):
         make_strategy("vlash", vlash=PolicyRunner(pol, identity_stats(1, D)))
+
+
+def test_gated_vlash_answers_delays_below_the_gate_with_the_base():
+    from remac_ft.execution.strategies import MissingPolicy
+
+    vl = ClockPolicy(P, state_dim=S, action_dim=D)  # chunk entry j = 100 * state[0] + j
+    base = ClockPolicy(P, state_dim=S, action_dim=D)
+    strat = make_strategy("vlash", base=PolicyRunner(base, identity_stats(S, D)),
+                          vlash=PolicyRunner(vl, identity_stats(S, D)), vlash_from=2)
+    obs = {"state": np.full((3, S), 7.0, dtype=np.float32)}
+    prefix = np.random.default_rng(0).normal(size=(3, P, D)).astype(np.float32)
+    out = strat.propose(obs, prefix, np.array([0, 1, 3]), 4)
+    # d = 0, 1 (below the gate): the base's chunk from the measured state, unshifted
+    np.testing.assert_allclose(base.calls[-1]["t"], [7.0, 7.0])
+    np.testing.assert_allclose(out[:2, :, 0], np.tile(700 + np.arange(P), (2, 1)))
+    # d = 3: VLASH's, from the committed state and shifted by d
+    np.testing.assert_allclose(vl.calls[-1]["t"], prefix[2:, 2, 0], rtol=1e-6)
+    np.testing.assert_allclose(out[2, 3:, 0], 100 * prefix[2, 2, 0] + np.arange(P - 3), rtol=1e-5)
+    np.testing.assert_array_equal(out[2, :3], prefix[2, :3])
+    n = len(vl.calls)
+    strat.propose(obs, None, np.array([0, 0, 0]), 4)  # the first chunk is d = 0: the base's
+    assert len(vl.calls) == n
+    with pytest.raises(MissingPolicy, match="base policy"):
+        make_strategy("vlash", vlash=PolicyRunner(vl, identity_stats(S, D)), vlash_from=2)
+
+
+def test_vlash_from_is_checked():
+    from remac_ft.config.loader import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="eval.vlash_from"):
+        load_config(["recipe=flow_transfer_cube", "eval.vlash_from=-1"], command="eval")

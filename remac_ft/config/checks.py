@@ -253,6 +253,9 @@ def validate(cfg: DictConfig) -> None:
     _positive("eval.episodes", e.episodes)
     _positive("eval.num_envs", e.num_envs)
     _positive("eval.window", e.window)
+    if isinstance(e.vlash_from, bool) or not isinstance(e.vlash_from, int) or e.vlash_from < 0:
+        raise ConfigError(f"eval.vlash_from is the smallest delay (ticks) the VLASH finetune answers; below it "
+                          f"the base does (0: VLASH everywhere): an integer >= 0, got {e.vlash_from!r}")
     for d in e.delays:
         if d < 0:
             raise ConfigError(f"eval.delays must be >= 0, got {d}")

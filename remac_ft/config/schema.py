@@ -220,6 +220,9 @@ class EvalConfig:
     bid_samples: int = 16
     bid_rho: float = 0.9  # backward-cost decay
     rtc_beta: float = 5.0
+    # method vlash: queries with a delay below this are answered by the base's naive chunk
+    # (VLASH's input fails at small d; 0: VLASH everywhere, as published)
+    vlash_from: int = 0
     video: bool = False
     offline_samples: int = 4  # `remac-ft score`: samples per query for the spread over sampling noise
 

@@ -321,6 +321,8 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
           "rtc_beta": float(rtc_beta if rtc_beta is not None else (recipe.get("eval") or {}).get("rtc_beta", 5.0))}
     vl = getattr(run, "vlash", None)  # a VLASH finetune (queried from the committed state: server side)
     vlash = PolicyRunner(*vl, device=device) if vl is not None else None
+    # the run's eval.vlash_from (the delay below which VLASH's queries go to the base), as eval uses it
+    kw["vlash_from"] = int((recipe.get("eval") or {}).get("vlash_from", 0) or 0)
     strategy = make_strategy(method, base, remac, ttrtc=ttrtc, vlash=vlash, **kw)
     if strategy.schedule != "async" or strategy.ensemble:
         raise ValueError(f"method {method!r} cannot be served: the robot client executes the latest chunk "

@@ -210,7 +210,7 @@ class VlashStrategy(Strategy):
     for steps t_k + d onwards, so it is shifted right by the estimated delay d (rows < d keep
     the prefix; they are never executed from this chunk)."""
 
-    def __init__(self, name, runner, method="none", **kw):
+    def __init__(self, name, runner, method="none", *, base: PolicyRunner | None = None, vlash_from: int = 0, **kw):
         super().__init__(name, runner, method, **kw)
         sm = runner.policy.shape_meta
         try:
@@ -219,8 +219,42 @@ class VlashStrategy(Strategy):
             raise NotApplicable(f"{name} is not applicable to this policy: {ex}") from None
         # the finetune's remac.vlash_state, set on the policy when the run is loaded (remac_ft.runs)
         self.state_input = getattr(runner.policy, "vlash_state", "action")
+        # eval.vlash_from (remac-ft's gate): queries with d < vlash_from are answered by the base's
+        # naive chunk (the adapter off), where VLASH's input fails (docs/design.md)
+        self.vlash_from = int(vlash_from)
+        if self.vlash_from < 0:
+            raise ValueError(f"eval.vlash_from is the smallest delay the VLASH finetune plans for: >= 0, got {vlash_from}")
+        if self.vlash_from > 0 and base is None:
+            raise MissingPolicy(f"{name} with eval.vlash_from={self.vlash_from} answers delays below it with the "
+                                "base policy, which the run lacks")
+        self.base = Strategy(f"{name}:base", base, "none", **kw) if self.vlash_from > 0 else None
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        if self.base is not None:
+            self.base.reset(seed)
 
     def propose(self, obs, prefix, delays, horizon):
+        delays = np.broadcast_to(np.asarray(delays, dtype=np.int64), (len(obs["state"]),))
+        if self.base is None or prefix is None:
+            gated = np.zeros(len(delays), dtype=bool) if self.base is None else np.ones(len(delays), dtype=bool)
+        else:
+            gated = delays < self.vlash_from
+        if not gated.any():
+            return self._vlash(obs, prefix, delays, horizon)
+        out = None  # below the gate: the base's chunk, as naive async executes it
+        for sel, part in ((np.flatnonzero(gated), True), (np.flatnonzero(~gated), False)):
+            if not len(sel):
+                continue
+            sub = _take(obs, sel)
+            chunk = (self.base.propose(sub, None, delays[sel], horizon) if part else
+                     self._vlash(sub, prefix[sel], delays[sel], horizon))
+            if out is None:
+                out = np.empty((len(delays),) + chunk.shape[1:], dtype=np.float32)
+            out[sel] = chunk
+        return out
+
+    def _vlash(self, obs, prefix, delays, horizon):
         if prefix is None:
             return self._sample(obs, None, delays, horizon)
         delays = np.asarray(delays, dtype=np.int64)
@@ -284,7 +318,7 @@ def strategy_policy(name: str) -> str:
 def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunner | None = None, *,
                   ttrtc: PolicyRunner | None = None, num_steps: int | None = None, init: str = "prefix", te_m: float = 0.01,
                   bid_samples: int = 16, bid_rho: float = 0.9, rtc_beta: float = 5.0,
-                  heads: dict | None = None, vlash: PolicyRunner | None = None) -> Strategy:
+                  heads: dict | None = None, vlash: PolicyRunner | None = None, vlash_from: int = 0) -> Strategy:
     """``heads``: the run's A2C2 heads by the policy they correct ("base", "remac", "ttrtc")."""
     if name in A2C2_METHODS:
         inner_name = A2C2_METHODS[name]
@@ -306,6 +340,8 @@ def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunn
     kw = {"num_steps": num_steps, "init": FIXED_INIT.get(name, init), "rtc_beta": rtc_beta}
     if cls is TemporalEnsemble:
         kw["te_m"] = te_m
+    if cls is VlashStrategy:
+        kw.update(base=base, vlash_from=vlash_from)
     if cls is BidirectionalDecoding:
         kw.update(samples=bid_samples, rho=bid_rho)
         if method == "hold" and init == "prefix":

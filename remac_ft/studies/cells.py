@@ -43,6 +43,20 @@ def _init(row: Row) -> str | None:
     return next((o.split("=", 1)[1] for o in row.sampling if o.startswith("sampling.init=")), None)
 
 
+# evaluation keys whose value changes what a harness method does, with the value an evaluation
+# that did not record them ran at: a row's evaluation must match them both ways (a gated VLASH
+# row must not take the plain VLASH row's cells, nor the other way round)
+STRATEGY_KEYS = {"eval.vlash_from": ("vlash_from", 0)}
+
+
+def _strategy_match(row: Row, config: dict) -> bool:
+    set_ = dict(o.split("=", 1) for o in row.sampling if "=" in o)
+    for key, (name, default) in STRATEGY_KEYS.items():
+        if str(set_.get(key, default)) != str(config.get(name, default)):
+            return False
+    return True
+
+
 def recorded_cells(spec: Spec, root: Path, stage: Stage) -> dict[tuple[str, int, int, int], dict]:
     """(method, training seed, d, h) -> cell, rebuilt from the stage's rows in its results file."""
     path = results_path(spec, root, stage)
@@ -74,6 +88,8 @@ def on_disk(spec: Spec, root: Path, stage: Stage, row: Row, seed: int, d: int, h
                 or abs(float(c["action_noise_std"]) - noise) > 1e-9 or not c.get("stop_on_success")):
             continue
         if _init(row) is not None and c.get("init") != _init(row):
+            continue
+        if not _strategy_match(row, c):
             continue
         for cell in res["cells"]:
             if cell["method"] == row.harness and cell["delay"] == d and cell["horizon"] == h:
