@@ -25,7 +25,7 @@ def test_peers_finetune_jobs_wait_for_what_their_method_writes(tmp_path):
     spec = S.load("peers", ROOT)
     jobs = {j.key: j for j in G.all_jobs(spec) if j.kind == "finetune"}
     want = {"a2c2": ["a2c2/base"], "vlash": ["vlash"], "vlash_delta": ["vlash"], "best_a2c2": ["remac", "a2c2/remac"],
-            "ttrtc_a2c2": ["ttrtc", "a2c2/ttrtc"], "best_anneal": ["remac"],
+            "ttrtc_a2c2": ["ttrtc", "a2c2/ttrtc"], "ttrtc_vlash": ["ttrtc"], "best_anneal": ["remac"],
             "official": ["remac"], "paper": ["remac"], "ttrtc": ["ttrtc"]}  # flow_select's candidates
     seen = set()
     for key, job in jobs.items():
@@ -88,3 +88,14 @@ def test_the_engine_trains_a2c2_heads_and_a_stack(tc_demos, tmp_path):
     assert again.failed == {} and sorted(again.ran) == ["flow_lora_a2c2_s0", "main_remac_a2c2_s0_d0"]
     assert is_head_dir(ft / "lora_a2c2_s0" / "a2c2" / "remac")
     assert (ft / "lora_a2c2_s0" / "remac" / "config.json").stat().st_mtime_ns == adapter
+
+
+def test_a_row_matches_only_evaluations_run_with_its_strategy_keys():
+    """A gated VLASH row (eval.vlash_from=2) must not take the plain VLASH row's cells, nor the
+    plain row the gated one's: both evaluate the harness method ``vlash`` in the same run."""
+    spec = S.load("peers", ROOT)
+    rows = {r.method: r for st in spec.stages.values() for r in st.rows}
+    plain, gated = rows["vlash"], rows["vlash_gated"]
+    old = {"init": "prefix"}  # an evaluation from before the key was recorded: the default, 0
+    assert C._strategy_match(plain, old) and not C._strategy_match(gated, old)
+    assert C._strategy_match(gated, {"vlash_from": 2}) and not C._strategy_match(plain, {"vlash_from": 2})
