@@ -52,10 +52,11 @@ def _cli() -> list[str]:
     return [sys.executable, "-m", "remac_ft.cli"]
 
 
-def start_server(ckpt: str, method: str, port: int, log_path: Path) -> tuple[subprocess.Popen, float]:
-    """Start `remac-ft serve`; returns (process, time.time() of its "listening" line)."""
+def start_server(ckpt: str, method: str, port: int, log_path: Path, extra: tuple = ()) -> tuple[subprocess.Popen, float]:
+    """Start `remac-ft serve` (``extra``: more serve keys); returns (process, time.time() of its
+    "listening" line)."""
     f = open(log_path, "a")
-    proc = subprocess.Popen(_cli() + ["serve", f"ckpt={ckpt}", f"method={method}", f"port={port}"],
+    proc = subprocess.Popen(_cli() + ["serve", f"ckpt={ckpt}", f"method={method}", f"port={port}", *extra],
                             stdout=subprocess.PIPE, stderr=f, text=True, env=_env())
     deadline = time.time() + 180
     while time.time() < deadline:

@@ -110,6 +110,22 @@ def served_method(method: str) -> tuple[str, list[str]]:
     return method, []
 
 
+# `serve` keys that change the method, and the eval key the replay sets to the same value
+SERVE_EVAL_KEYS = {"vlash_from": "eval.vlash_from", "num_steps": "sampling.num_steps"}
+
+
+def serve_as_eval(serve: list[str]) -> list[str]:
+    """The replay's overrides for the ``--serve`` keys (the simulator runs the method the server ran)."""
+    out = []
+    for kv in serve:
+        key, _, value = kv.partition("=")
+        if key not in SERVE_EVAL_KEYS:
+            raise SystemExit(f"--serve {kv}: only {', '.join(SERVE_EVAL_KEYS)} are passed to serve (the replay "
+                             f"must run the same method, so each needs its eval key)")
+        out.append(f"{SERVE_EVAL_KEYS[key]}={value}")
+    return out
+
+
 def _load_ok(args) -> float:
     load = os.getloadavg()[0]
     if load > args.max_load and not args.allow_load:
@@ -128,7 +144,7 @@ def real(args, name: str, ckpt: str, h: int, task: dict, method: str, label: str
     serves, robot_keys = served_method(method)
     if robot_keys:
         robot_keys.append(f"ckpt={ckpt}")
-    proc, _ = start_server(ckpt, serves, port, work / f"serve_{label}.log")
+    proc, _ = start_server(ckpt, serves, port, work / f"serve_{label}.log", tuple(args.serve))
     try:
         for lat in todo:
             out = work / f"real_{label}_{ms(lat)}ms.json"
@@ -163,7 +179,7 @@ def replay(args, name: str, ckpt: str, h: int, task: dict, method: str, label: s
                         f"horizons={h}", f"episodes={args.episodes}", "seed=0", f"out={out}",
                         f"eval.action_noise_std={task['action_noise_std']}",
                         f"task.episode_len={args.episode_len or task['episode_len']}", "workers=0",
-                        f"eval.num_envs={min(args.episodes, 10)}"]
+                        f"eval.num_envs={min(args.episodes, 10)}", *serve_as_eval(args.serve)]
         print(f"[{name}] replay {label} {ms(lat)} ms: " + " ".join(cmd[2:]), flush=True)
         with open(work / f"replay_{label}_{ms(lat)}ms.log", "w") as lf:
             rc = subprocess.call(cmd, stdout=lf, stderr=subprocess.STDOUT, env=_env())
@@ -313,6 +329,8 @@ def main() -> None:
     ap.add_argument("--robot", action="append", default=[], metavar="KEY=VALUE",
                     help="a `remac-ft robot` key for every cell of this run, e.g. inflight=3 (repeatable; give "
                          "the methods their own labels: cells are found by label in --work)")
+    ap.add_argument("--serve", action="append", default=[], metavar="KEY=VALUE",
+                    help="a `remac-ft serve` key for every method (vlash_from, num_steps; the replay sets the same)")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--episode-len", type=int, default=None, help="ticks per episode (default: the run's)")
     ap.add_argument("--work", default="runs/deploy_replay")

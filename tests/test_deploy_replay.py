@@ -77,3 +77,10 @@ def test_markdown_puts_each_robot_cell_beside_its_own_replay(dr):
                         "0.22 [0.12, 0.27] | 14 : 6 (0.12) |")
     assert lines[3].startswith("| remac | 75 ms |") and "3905 / 3904" in lines[3] and lines[3].endswith("|  |")
     assert lines[-1].startswith("dyn: over 2 cells, 14 episodes succeed on the robot only")
+
+
+def test_serve_keys_become_the_replays_eval_keys(dr):
+    # the simulator replaying a trace must run the method the server ran (a gated VLASH)
+    assert dr.serve_as_eval(["vlash_from=2", "num_steps=5"]) == ["eval.vlash_from=2", "sampling.num_steps=5"]
+    with pytest.raises(SystemExit, match="only vlash_from"):
+        dr.serve_as_eval(["max_sessions=2"])

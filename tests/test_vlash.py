@@ -117,6 +117,12 @@ def test_fit_vlash_writes_the_adapter_and_eval_runs_it(tc_demos, tmp_path):
     run = load_run(tmp_path)
     assert run.vlash is not None and run.remac is None and run.vlash_q_max == 3
     assert run.vlash[0].vlash_state == "delta"  # the strategy reads it from the loaded policy
+    from remac_ft.deploy.server import load_served
+
+    # serve's gate: the run's eval.vlash_from (0 here) unless vlash_from= is given
+    assert load_served(str(tmp_path), "vlash").strategy.vlash_from == 0
+    gated = load_served(str(tmp_path), "vlash", vlash_from=2).strategy
+    assert gated.vlash_from == 2 and gated.base is not None
 
 
 def test_vlash_is_not_applicable_without_a_joint_position_in_the_state():

@@ -22,7 +22,7 @@ SERVE_KEYS = {
     "token": (str, None), "device": (str, "cpu"), "num_steps": (int, None), "max_sessions": (int, 4),
     "max_message_bytes": (int, 16 * 1024 * 1024), "threads": (int, 1),
     "session_idle_s": (float, 5.0), "max_tick_step": (int, 100_000),
-    "max_input_z": (float, 1e4), "max_action_z": (float, 100.0),
+    "max_input_z": (float, 1e4), "max_action_z": (float, 100.0), "vlash_from": (int, None),
 }
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
@@ -57,6 +57,8 @@ keys:
   token=SECRET          shared token every call must carry; prefer $REMAC_FT_TOKEN: a token=
                         on the command line is visible to every user of the machine (ps)
   num_steps=N           sampling steps (default: the run's sampling.num_steps)
+  vlash_from=N          method=vlash: queries with a delay below N are answered by the base
+                        (default: the run's eval.vlash_from, else 0: VLASH's finetune everywhere)
   max_sessions=4        robots served at once; more are refused with a clear message
   session_idle_s=5      a session without a query or keepalive this long is closed (its slot freed)
   max_tick_step=100000  a query's tick may be at most this far beyond the session's newest
@@ -197,8 +199,12 @@ def cmd_serve(args: list[str]) -> int:
         raise ConfigError(f"method={cfg['method']!r} is unknown; valid: {', '.join(STRATEGIES)}")
     torch.set_num_threads(max(1, cfg["threads"]))
     try:
+        if cfg["vlash_from"] is not None and cfg["vlash_from"] < 0:
+            raise ConfigError(f"vlash_from={cfg['vlash_from']}: the smallest delay (ticks) VLASH's finetune "
+                              "answers, >= 0")
         served = load_served(cfg["ckpt"], cfg["method"], device=cfg["device"], num_steps=cfg["num_steps"],
-                             max_input_z=cfg["max_input_z"], max_action_z=cfg["max_action_z"] or None)
+                             max_input_z=cfg["max_input_z"], max_action_z=cfg["max_action_z"] or None,
+                             vlash_from=cfg["vlash_from"])
     except (MissingPolicy, NotApplicable) as ex:
         raise DeployError(str(ex)) from None
     try:

@@ -298,7 +298,7 @@ def _bracket(host: str) -> str:
 
 def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_steps: int | None = None,
                 rtc_beta: float | None = None, max_input_z: float | None = DEFAULT_MAX_INPUT_Z,
-                max_action_z: float | None = DEFAULT_MAX_ACTION_Z) -> ServedPolicy:
+                max_action_z: float | None = DEFAULT_MAX_ACTION_Z, vlash_from: int | None = None) -> ServedPolicy:
     """Load ``ckpt`` (anything ``remac_ft.runs.load_run`` accepts) and build ``method``'s strategy
     with the run's sampling settings, as ``remac-ft eval`` does; ``max_input_z`` /
     ``max_action_z`` are the value bounds of ``guard.Bounds``."""
@@ -321,8 +321,8 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
           "rtc_beta": float(rtc_beta if rtc_beta is not None else (recipe.get("eval") or {}).get("rtc_beta", 5.0))}
     vl = getattr(run, "vlash", None)  # a VLASH finetune (queried from the committed state: server side)
     vlash = PolicyRunner(*vl, device=device) if vl is not None else None
-    # the run's eval.vlash_from (the delay below which VLASH's queries go to the base), as eval uses it
-    kw["vlash_from"] = int((recipe.get("eval") or {}).get("vlash_from", 0) or 0)
+    # vlash_from (the delay below which VLASH's queries go to the base): given, else the run's eval.vlash_from
+    kw["vlash_from"] = int(vlash_from if vlash_from is not None else (recipe.get("eval") or {}).get("vlash_from", 0) or 0)
     strategy = make_strategy(method, base, remac, ttrtc=ttrtc, vlash=vlash, **kw)
     if strategy.schedule != "async" or strategy.ensemble:
         raise ValueError(f"method {method!r} cannot be served: the robot client executes the latest chunk "
