@@ -64,6 +64,8 @@ def test_each_candidate_resolves_its_own_preset_over_the_recipe(tmp_path):
     assert best.sampling.init == "noise" and best.remac.prefix_time == "clean" and best.remac.curriculum
     ttrtc = _candidate_cfg(cfg, FINETUNES["ttrtc"], tmp_path / "t")
     assert ttrtc.remac.method == "ttrtc" and ttrtc.remac.prefix_time == "clean"
+    gated = _candidate_cfg(cfg, FINETUNES["vlash_gated"], tmp_path / "v")
+    assert gated.remac.method == "vlash" and gated.eval.vlash_from == 2 and gated.remac.train.max_steps == 7
 
 
 def test_auto_selects_writes_select_json_and_resumes(dyn_demos, tmp_path, capsys):
@@ -72,11 +74,16 @@ def test_auto_selects_writes_select_json_and_resumes(dyn_demos, tmp_path, capsys
 
     args = ["recipe=flow_transfer_cube_dyn", "smoke=true", f"data.dir={dyn_demos}", f"run_dir={tmp_path}",
             "logger=none", "data.episodes=2", "pretrain.max_steps=4", "remac.train.max_steps=3",
-            "a2c2.train.max_steps=3", "remac.preset=auto", "auto.finetunes=base,ttrtc",
+            "a2c2.train.max_steps=3", "remac.preset=auto", "auto.finetunes=base,ttrtc,vlash_gated",
             "eval.delays=0,2", "eval.horizons=4", "task.episode_len=20"]
     run_fit(load_config(args, command="fit"))
     sel = json.loads((tmp_path / "select.json").read_text())
-    assert sel["candidates"] == ["naive", "a2c2", "ttrtc", "ttrtc+a2c2"]
+    assert sel["candidates"] == ["naive", "a2c2", "ttrtc", "ttrtc+a2c2", "vlash_gated"]
+    # VLASH's candidate: its finetune, no head, evaluated with the gate
+    assert (tmp_path / "auto" / "vlash_gated" / "vlash" / "config.json").exists()
+    assert not (tmp_path / "auto" / "vlash_gated" / "a2c2").exists()
+    vres = json.loads((tmp_path / "auto" / "vlash_gated" / "eval_validation" / "results.json").read_text())
+    assert vres["config"]["vlash_from"] == 2
     assert sel["winner"]["candidate"] in sel["candidates"] and sel["validation_seed"] != sel["test_seed"]
     assert sum(r["chosen"] for r in sel["validation"]) == 1
     assert set(sel["test"]["naive"]) == {"0", "2"}

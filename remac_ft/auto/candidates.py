@@ -27,11 +27,12 @@ class Finetune:
     preset: str | None = None  # remac.preset it resolves with
     keys: dict = field(default_factory=dict)  # keys on top of the preset
     note: str = ""
+    eval_keys: dict = field(default_factory=dict)  # how its method is run (validation and test)
 
     @property
     def role(self) -> str:
         """The run role its policy loads as (what its eval method and its head run on)."""
-        return {None: "base", "remac": "remac", "ttrtc": "ttrtc"}[self.method]
+        return {None: "base", "remac": "remac", "ttrtc": "ttrtc", "vlash": "vlash"}[self.method]
 
 
 FINETUNES: dict[str, Finetune] = {f.name: f for f in (
@@ -43,11 +44,16 @@ FINETUNES: dict[str, Finetune] = {f.name: f for f in (
     Finetune("paper", "remac", "paper", note="the paper's REMAC"),
     Finetune("best", "remac", "best", note="remac-ft's tuned REMAC preset"),
     Finetune("official", "remac", "official", note="the official REMAC code's settings"),
+    # VLASH's offset finetune, its queries below d = 2 answered by the base (eval.vlash_from;
+    # ALOHA-like policies whose actions are joint targets; docs/design.md)
+    Finetune("vlash_gated", "vlash", "paper", eval_keys={"eval.vlash_from": 2},
+             note="VLASH's offset finetune gated on the delay (the base below d = 2)"),
 )}
-DEFAULT_FINETUNES = ("base", "lora", "ttrtc", "paper", "best", "official")
+DEFAULT_FINETUNES = ("base", "lora", "ttrtc", "paper", "best", "official", "vlash_gated")
 
-#: role -> (eval method without the head, with it)
-EVAL_METHODS = {"base": ("naive", "a2c2"), "remac": ("remac", "remac+a2c2"), "ttrtc": ("ttrtc", "ttrtc+a2c2")}
+#: role -> (eval method without the head, with it); VLASH has no head stack
+EVAL_METHODS = {"base": ("naive", "a2c2"), "remac": ("remac", "remac+a2c2"), "ttrtc": ("ttrtc", "ttrtc+a2c2"),
+                "vlash": ("vlash",)}
 
 
 def candidate_name(finetune: str, head: bool) -> str:

@@ -44,9 +44,10 @@ def _candidate_cfg(cfg, f, cand_dir: Path):
     c.resume = False
     if f.method is not None:
         c.remac.method = f.method
-        c.remac.preset = f.preset
-        _apply_preset(c, set())  # the candidate's preset decides its keys
-        for k, v in f.keys.items():
+        if f.preset is not None:
+            c.remac.preset = f.preset
+            _apply_preset(c, set())  # the candidate's preset decides its keys
+        for k, v in {**f.keys, **f.eval_keys}.items():
             OmegaConf.update(c, k, v, merge=False)
         _resolve_ttrtc_time(c, set())
         validate(c)
@@ -61,6 +62,11 @@ def _applicable(cfg, f) -> str | None:
         fields = policy_field_defaults(cfg.policy.get("type"))
         if fields is not None and "prefix_time" not in fields:
             return f"training-time RTC needs per-token time, which the {cfg.policy.type} policy does not have"
+    if f.method == "vlash":
+        from remac_ft.kinetix.levels import is_kinetix_task
+
+        if is_kinetix_task(cfg.task.name) or cfg.task.obs == "symbolic":
+            return "VLASH needs actions that are joint targets in the state's units (not Kinetix's motor commands)"
     return None
 
 
@@ -91,9 +97,13 @@ def _train_candidate(cfg, f, cand_dir: Path, heads: bool) -> None:
     from remac_ft.remac.export import finetune_dir, is_remac_dir
     from remac_ft.remac.fit import run_finetune
 
-    if f.method is not None and not is_remac_dir(cand_dir / finetune_dir(f.method)):
+    if f.method == "vlash" and not is_remac_dir(cand_dir / finetune_dir(f.method)):
+        from remac_ft.vlash.train import run_vlash
+
+        run_vlash(cfg, cand_dir / "base")
+    elif f.method is not None and not is_remac_dir(cand_dir / finetune_dir(f.method)):
         run_finetune(cfg, cand_dir / "base")
-    if heads and not is_head_dir(head_dir(cand_dir, f.role)):
+    if heads and len(EVAL_METHODS[f.role]) > 1 and not is_head_dir(head_dir(cand_dir, f.role)):
         hc = cfg.copy()
         OmegaConf.set_struct(hc, False)
         hc.a2c2.on = f.role

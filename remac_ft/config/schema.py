@@ -184,7 +184,8 @@ class AutoConfig:
     """``remac.preset=auto`` (remac_ft.auto): which candidates `fit` trains and how it chooses."""
 
     # the candidate finetunes (remac_ft.auto.candidates.FINETUNES), cheapest first; each also with the A2C2 head
-    finetunes: List[str] = field(default_factory=lambda: ["base", "lora", "ttrtc", "paper", "best", "official"])
+    finetunes: List[str] = field(default_factory=lambda: ["base", "lora", "ttrtc", "paper", "best", "official",
+                                                          "vlash_gated"])
     heads: bool = True  # also every finetune with its A2C2 head
     tolerance: float = 0.02  # never more than this below naive at any d
     validation_seed: int = 1  # eval.seed of the episodes it chooses on (remac_ft.seeds.VALIDATION_EVAL_SEED)
