@@ -214,7 +214,9 @@ def cmd_serve(args: list[str]) -> int:
     except (OSError, RuntimeError) as ex:
         raise DeployError(f"cannot listen on {cfg['host']}:{cfg['port']}: {ex}") from None
     pol = served.strategy.runner.policy
-    print(f"[remac-ft serve] {served.strategy.name} on {pol.policy_type} (P={served.strategy.chunk_size}, "
+    gate = getattr(served.strategy, "vlash_from", 0)
+    print(f"[remac-ft serve] {served.strategy.name}{f' (the base below d = {gate})' if gate else ''} on "
+          f"{pol.policy_type} (P={served.strategy.chunk_size}, "
           f"fingerprint {served.fingerprint}) listening on {server.address}"
           f"{'' if cfg['host'] in LOOPBACK else ' (not loopback: traffic is unencrypted)'}"
           f"{', token required' if _token(cfg['token']) else ''}", flush=True)
