@@ -93,6 +93,6 @@ reports:
   # written to benchmarks/results/peers_select.json by `remac-ft study report peers`
   select: {stages: [flow_select, flow_peers_select]}
   # issue 28: the best method at the largest d >= every peer - 0.01, and >= naive - 0.02 at every d
-  targets: {method: "remac+a2c2", at_d: 4, sync_as: naive,
+  targets: {method: vlash_gated, at_d: 4, sync_as: naive,
             peers: {naive: -0.01, te: -0.01, bid: -0.01, rtc: -0.01, ttrtc: -0.01, a2c2: -0.01, vlash: -0.01},
             every_d: {peer: naive, slack: 0.02}}
