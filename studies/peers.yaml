@@ -87,7 +87,7 @@ stages:
     setup: diffusion
     seeds: [0, 1, 2]
     eval_seed: test
-    rows: [new_peers]
+    rows: [new_peers, gated]
 reports:
   # auto's rule (remac.preset=auto) over both validation stages: its choice at the recipe's scale,
   # written to benchmarks/results/peers_select.json by `remac-ft study report peers`

@@ -162,3 +162,30 @@ def test_vlash_from_is_checked():
 
     with pytest.raises(ConfigError, match="eval.vlash_from"):
         load_config(["recipe=flow_transfer_cube", "eval.vlash_from=-1"], command="eval")
+
+
+def test_below_the_gate_the_chunks_are_naives_draw_for_draw():
+    """A gated VLASH below its gate is the base sampled as naive async samples it: the same
+    noise stream from the same seed, so the same chunks (a stochastic flow policy)."""
+    from remac_ft.policies import FlowConfig, FlowPolicy, ShapeMeta
+
+    def flow(seed):
+        torch.manual_seed(seed)
+        return FlowPolicy(FlowConfig(chunk_size=P, dim=16, num_heads=2, num_layers=1, num_steps=3),
+                          ShapeMeta(state_dim=S, action_dim=D)).eval()
+
+    base, vl = PolicyRunner(flow(0), identity_stats(S, D)), PolicyRunner(flow(1), identity_stats(S, D))
+    naive = make_strategy("naive", base)
+    gated = make_strategy("vlash", base, vlash=vl, vlash_from=2)
+    obs = {"state": np.random.default_rng(1).normal(size=(4, S)).astype(np.float32)}
+    prefix = np.random.default_rng(2).normal(size=(4, P, D)).astype(np.float32)
+    naive.reset(5)
+    gated.reset(5)
+    for prev in (None, prefix, prefix):  # the first chunk, then two queries at d = 1
+        np.testing.assert_array_equal(gated.propose(obs, prev, np.ones(4, dtype=int), 4),
+                                      naive.propose(obs, prev, np.ones(4, dtype=int), 4))
+    ungated = make_strategy("vlash", base, vlash=vl)
+    ungated.reset(5)
+    naive.reset(5)
+    assert not np.allclose(ungated.propose(obs, prefix, np.ones(4, dtype=int), 4)[:, 1:],
+                           naive.propose(obs, prefix, np.ones(4, dtype=int), 4)[:, 1:])

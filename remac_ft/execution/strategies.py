@@ -263,13 +263,9 @@ class VlashStrategy(Strategy):
         for d in np.unique(delays):
             sel = np.flatnonzero(delays == d)
             sub = _take(obs, sel)
-            if d > 0:
-                k = proprio_dims(sub["state"].shape[1], prefix.shape[-1])
-                sub["state"] = np.array(sub["state"], dtype=np.float32, copy=True)
-                if self.state_input == "delta":  # the measured qpos moved by the committed displacement
-                    sub["state"][:, :k] += prefix[sel, d - 1] - prefix[sel, 0]
-                else:  # VLASH's: qpos := the last committed action
-                    sub["state"][:, :k] = prefix[sel, d - 1]
+            # VLASH's qpos := the last committed action (delta: the measured qpos moved by the
+            # committed displacement); d = 0 keeps the measured state
+            sub["state"] = committed_state_np(sub["state"], prefix[sel], delays[sel], self.state_input)
             chunk = self._sample(sub, None, delays[sel], horizon)
             out[sel, d:] = chunk[:, : p - d]
         return out
