@@ -143,6 +143,22 @@ def test_runner_pipelines_and_chains_in_process():
         RealtimeRunner(TickRobot(), _strategy("remac", ClockPolicy(16)), horizon=4, inflight=0)
 
 
+def test_auto_inflight_pipelines_vlash_and_keeps_one_for_the_others():
+    from remac_ft.execution.realtime import RealtimeRunner, resolve_inflight
+    from remac_ft.policies.runner import PolicyRunner as PR
+
+    assert resolve_inflight("auto", "vlash") == 3
+    assert [resolve_inflight("auto", m) for m in ("remac", "ttrtc", "naive", "rtc", "")] == [1] * 5
+    assert resolve_inflight(2, "vlash") == 2  # an explicit count wins
+    for bad in (0, -1, True, 1.5, "3"):
+        with pytest.raises(ValueError, match="inflight"):
+            resolve_inflight(bad, "remac")
+    # the runner's default is auto: a plain method runs one query in flight, a VLASH one three
+    assert RealtimeRunner(TickRobot(), _strategy("remac", ClockPolicy(16)), horizon=4).inflight == 1
+    vl = make_strategy("vlash", vlash=PR(ClockPolicy(16, state_dim=2, action_dim=2), identity_stats(2, 2)))
+    assert RealtimeRunner(TickRobot(), vl, horizon=4).inflight == 3
+
+
 # ------------------------------------------------------------------------------ over gRPC
 
 grpc = pytest.importorskip("grpc")
@@ -165,6 +181,7 @@ def test_server_chains_a_pipelined_robots_prefix_onto_the_chunks_it_sent():
     c = RobotClient(srv.address, spec, horizon=8, injected_latency=0.2, inflight=3, connect_timeout_s=10.0)
     try:
         log = c.run(TickRobot(), 90, seed=0)
+        assert c.inflight == 3 and log.estimator["inflight"] == 3
         got = srv.servicer.received[c.hello.session_id][1:]
     finally:
         c.close()

@@ -28,7 +28,7 @@ ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
     "episodes": (int, 1), "seed": (int, 0), "h": (int, None), "injected_latency": (float, 0.0),
     "window": (int, 40), "quantile": (float, 0.95), "rank": (str, "predictive"), "carry": (bool, True),
-    "cold_start": (int, 1), "adaptive": (bool, True), "margin": (int, 1), "inflight": (int, 1),
+    "cold_start": (int, 1), "adaptive": (bool, True), "margin": (int, 1), "inflight": (str, "auto"),
     "token": (str, None), "out": (str, None),
     "episode_len": (int, 400),
     "retry_after": (float, 0.5), "deadline": (float, 5.0), "connect_timeout": (float, 30.0),
@@ -103,10 +103,11 @@ keys:
   cold_start=1            first measured delays kept out of the estimate (warm-up spikes)
   adaptive=true margin=1  query early enough that the reply is due before the chunk runs out
                           (h shortened to P - recent max delay - margin); false: every h ticks
-  inflight=1              queries unanswered at once; 3: pipelined (the next query goes out on
+  inflight=auto           queries unanswered at once; 3: pipelined (the next query goes out on
                           schedule whatever the last delay, the server chaining its prefix onto
                           the chunks it sent): two long delays in a row no longer empty the
-                          chunk, but a query may then see d > h (docs/results/realtime.md)
+                          chunk, but a query may then see d > h (docs/results/realtime.md);
+                          auto: 3 for a served vlash (measured free), 1 for every other method
   token=SECRET            the server's token; prefer $REMAC_FT_TOKEN (token= shows in ps)
   fingerprint=HEX         refuse a server whose policy fingerprint differs
   episode_len=400         ticks per episode
@@ -381,8 +382,13 @@ def cmd_robot(args: list[str]) -> int:
         raise ConfigError("injected_latency= must be >= 0 (seconds)")
     if cfg["margin"] < 0:
         raise ConfigError("margin= must be >= 0 (ticks)")
-    if cfg["inflight"] < 1:
-        raise ConfigError("inflight= must be >= 1 (queries unanswered at once)")
+    if cfg["inflight"] != "auto":
+        try:
+            cfg["inflight"] = int(cfg["inflight"])
+        except ValueError:
+            cfg["inflight"] = 0
+        if cfg["inflight"] < 1:
+            raise ConfigError("inflight= must be auto or >= 1 (queries unanswered at once)")
     _need_grpc()
     stop = threading.Event()
 

@@ -17,7 +17,9 @@ plugs in unchanged.
   re-handshakes when the server no longer knows the session (it restarted), and resumes
   with the next chunk that arrives. Each outage is logged: first failed tick, the tick the
   next chunk was used, the ticks held, the seconds to recover.
-* ``inflight`` (default 1): how many queries may be unanswered at once. Above 1 a query
+* ``inflight`` (default "auto": 3 for the methods that take pipelining, VLASH's, else 1;
+  ``execution.realtime.AUTO_INFLIGHT``, read from the method the server names in its
+  handshake): how many queries may be unanswered at once. Above 1 a query
   goes out every h_eff ticks whether or not the last was answered, naming the oldest
   unanswered one (``chain_tick``): the server builds its prefix from the chunks it sent
   (``execution.chain``), so two long delays in a row no longer empty the chunk.
@@ -52,7 +54,7 @@ from remac_ft.deploy import policy_pb2_grpc as pb_grpc
 from remac_ft.deploy.server import FAULT_KEY, TOKEN_KEY
 from remac_ft.deploy.wire import DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode
 from remac_ft.execution.estimate import DelayEstimator
-from remac_ft.execution.realtime import RealtimeLog, Robot, run_ticks, start_queue
+from remac_ft.execution.realtime import RealtimeLog, Robot, resolve_inflight, run_ticks, start_queue
 from remac_ft.execution.schedule import ChunkQueue
 
 
@@ -156,7 +158,7 @@ class RobotClient:
     def __init__(self, address: str, spec: pb.RobotSpec, *, token: str | None = None,
                  horizon: int | None = None, window: int = 40, quantile: float = 0.95, cold_start: int = 1,
                  rank: str = "predictive", carry: bool = True,
-                 adaptive: bool = True, margin: int = 1, inflight: int = 1,
+                 adaptive: bool = True, margin: int = 1, inflight: int | str = "auto",
                  injected_latency: float | Callable[[int], float] = 0.0, retry_after_s: float = 0.5,
                  deadline_s: float = 5.0, backoff: tuple[float, float] = (0.05, 0.5), max_outstanding: int = 3,
                  connect_timeout_s: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
@@ -168,9 +170,9 @@ class RobotClient:
                              "rank": str(rank)}
         DelayEstimator(**self.estimator_kw)  # bad settings fail here, before any connection
         self.adaptive, self.margin = bool(adaptive), int(margin)
-        self.inflight = int(inflight)
-        if self.inflight < 1:
-            raise ValueError(f"inflight={inflight}: at least 1 query in flight")
+        resolve_inflight(inflight, "")  # bad settings fail here, before any connection
+        self.inflight_arg = inflight
+        self.inflight = 1  # resolved from the served method at each handshake (run)
         self.carry, self.carried = bool(carry), None  # the last episode's estimator
         self.injected = injected_latency
         self.retry_after, self.deadline = float(retry_after_s), float(deadline_s)
@@ -320,6 +322,7 @@ class RobotClient:
         if self.hello is None or int(seed) != self.seed:
             self.bye()
             self.connect(seed)
+        self.inflight = resolve_inflight(self.inflight_arg, self.hello.method)
         log = self.log = DeployLog()
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
         self.cq = start_queue(log, chunk, latency, self.dt, self.horizon, self.estimator_kw, self.adaptive,

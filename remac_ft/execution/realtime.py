@@ -121,6 +121,23 @@ def first_record(latency_s: float, **extra) -> dict:
             "underestimate": False, "latency_s": float(latency_s), **extra}
 
 
+# inflight=auto: the queries a robot keeps in flight for the method it runs. Pipelining (3)
+# removes the held ticks of delays above P / 2 but replans every h_eff < d ticks: free for a
+# policy that plans from the committed state (VLASH: 0.88 with one and with three in flight at
+# 75 ms, docs/results/realtime.md), costly for the prefix-held finetunes (REMAC best 0.90 ->
+# 0.76, the official preset 0.54 -> 0.22); every other method keeps one.
+AUTO_INFLIGHT = {"vlash": 3}
+
+
+def resolve_inflight(inflight, method: str) -> int:
+    """``inflight`` as a count: an int >= 1 as given, "auto" from the method (AUTO_INFLIGHT)."""
+    if inflight == "auto":
+        return AUTO_INFLIGHT.get(str(method), 1)
+    if isinstance(inflight, bool) or int(inflight) != inflight or int(inflight) < 1:
+        raise ValueError(f"inflight={inflight!r}: at least 1 query in flight, or auto")
+    return int(inflight)
+
+
 def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt: float, horizon: int,
                 estimator_kw: dict, adaptive: bool, margin: int, carried: DelayEstimator | None = None,
                 inflight: int = 1, **record) -> ChunkQueue:
@@ -239,7 +256,7 @@ class _ThreadLink:
 class RealtimeRunner:
     def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 40,
                  quantile: float = 0.95, cold_start: int = 1, rank: str = "predictive", adaptive: bool = True,
-                 margin: int = 1, carry: bool = True, inflight: int = 1,
+                 margin: int = 1, carry: bool = True, inflight: int | str = "auto",
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
@@ -251,7 +268,7 @@ class RealtimeRunner:
         self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start),
                              "rank": str(rank)}
         self.adaptive, self.margin, self.seed = bool(adaptive), int(margin), int(seed)
-        self.inflight = int(inflight)
+        self.inflight = resolve_inflight(inflight, strategy.name)
         ChunkQueue(strategy.chunk_size, self.h, inflight=self.inflight)  # bad settings fail here
         self.carry, self.carried = bool(carry), None  # the last episode's estimator (carry=True)
 
