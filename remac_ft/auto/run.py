@@ -94,15 +94,10 @@ def _evaluate(cand_cfg, ckpt: Path, methods: list[str], seed: int, out: Path) ->
 def _train_candidate(cfg, f, cand_dir: Path, heads: bool) -> None:
     from remac_ft.a2c2.store import head_dir, is_head_dir
     from remac_ft.a2c2.train import run_a2c2
-    from remac_ft.remac.export import finetune_dir, is_remac_dir
-    from remac_ft.remac.fit import run_finetune
+    from remac_ft.remac.fit import train_finetune
 
-    if f.method == "vlash" and not is_remac_dir(cand_dir / finetune_dir(f.method)):
-        from remac_ft.vlash.train import run_vlash
-
-        run_vlash(cfg, cand_dir / "base")
-    elif f.method is not None and not is_remac_dir(cand_dir / finetune_dir(f.method)):
-        run_finetune(cfg, cand_dir / "base")
+    if f.method is not None:  # remac.method's trainer (remac, ttrtc, vlash), skipped when written
+        train_finetune(cfg, cand_dir / "base", skip_done=True)
     if heads and len(EVAL_METHODS[f.role]) > 1 and not is_head_dir(head_dir(cand_dir, f.role)):
         hc = cfg.copy()
         OmegaConf.set_struct(hc, False)

@@ -383,12 +383,9 @@ def cmd_robot(args: list[str]) -> int:
     if cfg["margin"] < 0:
         raise ConfigError("margin= must be >= 0 (ticks)")
     if cfg["inflight"] != "auto":
-        try:
-            cfg["inflight"] = int(cfg["inflight"])
-        except ValueError:
-            cfg["inflight"] = 0
-        if cfg["inflight"] < 1:
+        if not cfg["inflight"].isdigit() or int(cfg["inflight"]) < 1:
             raise ConfigError("inflight= must be auto or >= 1 (queries unanswered at once)")
+        cfg["inflight"] = int(cfg["inflight"])
     _need_grpc()
     stop = threading.Event()
 

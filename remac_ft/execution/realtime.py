@@ -16,7 +16,8 @@ measured delay d is the number of ticks from the query to that tick (the action 
 query tick itself comes from the old chunk, so d = ceil(latency / dt) on a loop that keeps
 its schedule). ``injected_latency`` (seconds) delays every reply's availability, to emulate
 a network hop (e.g. 0.075, 0.150): the policy is free for the next query meanwhile, as a
-server is. ``inflight`` (default 1) is how many queries may be unanswered at once; above 1
+server is. ``inflight`` (default "auto": ``AUTO_INFLIGHT`` by the method, else 1) is how many
+queries may be unanswered at once; above 1
 the schedule is pipelined and each query's prefix chained onto the pending chunks
 (``execution.schedule``, ``execution.chain``). Ticks started more than a period late are
 ``overruns``; ticks on which the chunk had run out (last action held) are ``starved``.
@@ -133,7 +134,7 @@ def resolve_inflight(inflight, method: str) -> int:
     """``inflight`` as a count: an int >= 1 as given, "auto" from the method (AUTO_INFLIGHT)."""
     if inflight == "auto":
         return AUTO_INFLIGHT.get(str(method), 1)
-    if isinstance(inflight, bool) or int(inflight) != inflight or int(inflight) < 1:
+    if isinstance(inflight, bool) or not isinstance(inflight, int) or inflight < 1:
         raise ValueError(f"inflight={inflight!r}: at least 1 query in flight, or auto")
     return int(inflight)
 

@@ -236,10 +236,10 @@ class VlashStrategy(Strategy):
 
     def propose(self, obs, prefix, delays, horizon):
         delays = np.broadcast_to(np.asarray(delays, dtype=np.int64), (len(obs["state"]),))
-        if self.base is None or prefix is None:
-            gated = np.zeros(len(delays), dtype=bool) if self.base is None else np.ones(len(delays), dtype=bool)
-        else:
-            gated = delays < self.vlash_from
+        if self.base is None:  # no gate: VLASH's finetune answers every query
+            return self._vlash(obs, prefix, delays, horizon)
+        # the first chunk (no prefix) is d = 0: below any gate
+        gated = np.ones(len(delays), dtype=bool) if prefix is None else delays < self.vlash_from
         if not gated.any():
             return self._vlash(obs, prefix, delays, horizon)
         out = None  # below the gate: the base's chunk, as naive async executes it
