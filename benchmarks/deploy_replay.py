@@ -215,6 +215,28 @@ def paired(real_episodes: list[dict], replay_jsonl: Path) -> dict | None:
     return {"pairs": len(both), "real_only": b, "replay_only": c, "p_sign": sign_test(b, c)}
 
 
+def compare(a: Path, b: Path) -> str:
+    """Two evaluations of one method on the same seeds (what-if replays): each one's success
+    [95 % interval] and starved ticks, and episode by episode A only : B only with the sign test."""
+    cells = []
+    for d in (a, b):
+        res = d / "results.json"
+        if not res.exists() or not (d / "episodes.jsonl").exists():
+            raise SystemExit(f"--compare: {d} is not a `remac-ft eval` output (needs results.json and episodes.jsonl)")
+        found = json.loads(res.read_text())["cells"]
+        if len(found) != 1:
+            raise SystemExit(f"--compare: {d} has {len(found)} cells; compare evaluations of one method, d and h")
+        cells.append(found[0])
+    eps_a = [json.loads(line) for line in (a / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    pr = paired(eps_a, b / "episodes.jsonl")
+    if not pr["pairs"]:
+        raise SystemExit(f"--compare: {a} and {b} share no episode seeds")
+    side = [f"{d.name}: {c['success_rate']:.2f} [{c['success_ci'][0]:.2f}, {c['success_ci'][1]:.2f}], "
+            f"{c.get('starved', 0)} starved" for d, c in zip((a, b), cells)]
+    return (f"{side[0]} | {side[1]} | paired over {pr['pairs']} episodes: "
+            f"{pr['real_only']} : {pr['replay_only']} (p {pr['p_sign']:.2f})")
+
+
 def rows_of(args, name: str, h: int) -> list[dict]:
     work, rows = Path(args.work) / name, []
     for f in sorted(work.glob("real_*ms.json")):
@@ -339,9 +361,15 @@ def main() -> None:
     ap.add_argument("--allow-load", action="store_true")
     ap.add_argument("--report-only", action="store_true")
     ap.add_argument("--markdown", metavar="FILE", help="print a results file (--out) as the docs' table and exit")
+    ap.add_argument("--compare", nargs=2, metavar=("EVAL_A", "EVAL_B"),
+                    help="two `remac-ft eval` outputs on the same seeds (e.g. one trace replayed with two "
+                         "eval.replay_inflight): each one's success and starved ticks, and the paired sign test; exit")
     args = ap.parse_args()
     if args.markdown:
         print(markdown(json.loads(Path(args.markdown).read_text())))
+        return
+    if args.compare:
+        print(compare(*map(Path, args.compare)))
         return
     args.lat = [float(v) for v in args.latencies.split(",") if v.strip()]
     variants = [parse_variant(v) for v in (args.variant or DEFAULT_VARIANTS)]

@@ -8,6 +8,7 @@
 #   remac-ft study run act_preset stage=a2c2_select       # A2C2 with training noise on its state input
 #   remac-ft study run act_preset stage=a2c2_noise_test   #   (validation), the chosen one on test seeds
 #   remac-ft study run act_preset stage=test              # naive, paper and the chosen preset, test seeds
+#   remac-ft study run act_preset stage=gated_test        # VLASH gated on the delay (issue 28)
 #   remac-ft study report act_preset
 #
 # Cells: the recipe's (h = 12, d = 0, 2, 4, 6, 8) and h = 4 (d = 0, 2, 4), where naive breaks.
@@ -184,6 +185,45 @@ stages:
     eval_seed: test
     episodes: 100
     evals:
+      - {run: act, method: te, delay: 0, horizons: [12]}
+      - {run: act, method: te, delay: 2, horizons: [12]}
+      - {run: act, method: te, delay: 4, horizons: [12]}
+      - {run: act, method: te, delay: 6, horizons: [12]}
+      - {run: act, method: te, delay: 8, horizons: [12]}
+      - {run: act, method: te, delay: 0, horizons: [4]}
+      - {run: act, method: te, delay: 2, horizons: [4]}
+      - {run: act, method: te, delay: 4, horizons: [4]}
+      - {run: act_vlash, method: vlash, delay: 0, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 2, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 4, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 6, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 8, horizons: [12]}
+      - {run: act_vlash, method: vlash, delay: 0, horizons: [4]}
+      - {run: act_vlash, method: vlash, delay: 2, horizons: [4]}
+      - {run: act_vlash, method: vlash, delay: 4, horizons: [4]}
+  gated_test:
+    # the base and VLASH's finetune rebuilt in the twenty-first session (the earlier runs were not in
+    # that checkout; same recipe and seed, not bit-identical): naive, te and VLASH re-measured on them
+    note: "issue 28: VLASH's finetune gated on the delay (eval.vlash_from=2: d < 2 answered by the base's naive chunk) beside naive, te and ungated VLASH, all on the rebuilt base, test seeds, 100 episodes"
+    eval_seed: test
+    episodes: 100
+    evals:
+      - {run: act_vlash, method: vlash, delay: 0, horizons: [12], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act_vlash, method: vlash, delay: 2, horizons: [12], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act_vlash, method: vlash, delay: 4, horizons: [12], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act_vlash, method: vlash, delay: 6, horizons: [12], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act_vlash, method: vlash, delay: 8, horizons: [12], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act_vlash, method: vlash, delay: 0, horizons: [4], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act_vlash, method: vlash, delay: 2, horizons: [4], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act_vlash, method: vlash, delay: 4, horizons: [4], overrides: [eval.vlash_from=2], tag: gated}
+      - {run: act, method: naive, delay: 0, horizons: [12]}
+      - {run: act, method: naive, delay: 2, horizons: [12]}
+      - {run: act, method: naive, delay: 4, horizons: [12]}
+      - {run: act, method: naive, delay: 6, horizons: [12]}
+      - {run: act, method: naive, delay: 8, horizons: [12]}
+      - {run: act, method: naive, delay: 0, horizons: [4]}
+      - {run: act, method: naive, delay: 2, horizons: [4]}
+      - {run: act, method: naive, delay: 4, horizons: [4]}
       - {run: act, method: te, delay: 0, horizons: [12]}
       - {run: act, method: te, delay: 2, horizons: [12]}
       - {run: act, method: te, delay: 4, horizons: [12]}

@@ -38,6 +38,11 @@ row_sets:
   # VLASH's finetune gated on the delay (eval.vlash_from=2): d < 2 answered by the base (naive)
   gated:
     - {method: vlash_gated, harness: vlash, finetune: vlash, sampling: [eval.vlash_from=2], delays: [0, 1, 2, 3, 4]}
+  # `remac.preset=auto`'s choice on this variant (`reports.select` over the validation stages,
+  # benchmarks/results/peers_select.json: vlash_gated), reported under its own name: the same
+  # finetune and keys, so the same cells on disk (no evaluation of its own)
+  auto:
+    - {method: auto, harness: vlash, finetune: vlash, sampling: [eval.vlash_from=2], delays: [0, 1, 2, 3, 4]}
 stages:
   # auto's candidates without the head (paper, best, official, ttrtc; +LoRA and the peers cut for
   # the CPU), all on the seed-0 base at the select stage's validation cells; their evaluations on
@@ -81,7 +86,7 @@ stages:
     setup: flow
     seeds: [0, 1, 2]
     eval_seed: test
-    rows: [new_peers, gated]
+    rows: [new_peers, gated, auto]
   diffusion_peers:
     note: "A2C2, VLASH and the stacks on the calibrated variant with the diffusion base, training seeds 0-2, test seeds"
     setup: diffusion

@@ -57,6 +57,28 @@ def test_paired_counts_discordant_episodes_by_seed(dr, tmp_path):
     assert dr.paired(real, tmp_path / "missing.jsonl") is None
 
 
+def _eval_out(d: Path, outcomes: dict[int, bool], starved: int) -> Path:
+    d.mkdir()
+    rate = sum(outcomes.values()) / len(outcomes)
+    (d / "results.json").write_text(json.dumps({"cells": [
+        {"method": "rtc", "success_rate": rate, "success_ci": [rate - 0.1, rate + 0.1], "starved": starved}]}))
+    (d / "episodes.jsonl").write_text("".join(json.dumps({"seed": s, "success": ok}) + "\n" for s, ok in outcomes.items()))
+    return d
+
+
+def test_compare_pairs_two_replays_episode_by_episode(dr, tmp_path):
+    a = _eval_out(tmp_path / "one", {0: True, 1: True, 2: False, 3: False}, starved=32)
+    b = _eval_out(tmp_path / "three", {0: True, 1: False, 2: True, 3: True}, starved=1)
+    out = dr.compare(a, b)
+    assert "one: 0.50" in out and "32 starved" in out and "three: 0.75" in out and "1 starved" in out
+    assert "paired over 4 episodes: 1 : 2 (p 1.00)" in out
+    with pytest.raises(SystemExit, match="not a `remac-ft eval` output"):
+        dr.compare(a, tmp_path)
+    c = _eval_out(tmp_path / "other_seeds", {7: True}, starved=0)
+    with pytest.raises(SystemExit, match="share no episode seeds"):
+        dr.compare(a, c)
+
+
 def test_markdown_puts_each_robot_cell_beside_its_own_replay(dr):
     def row(variant, method, inj, success, starved, **kw):
         return {"variant": variant, "method": method, "injected_ms": inj, "success": success, "ci_low": success - 0.1,

@@ -40,6 +40,7 @@ def test_rule_best_at_the_largest_d_never_0_02_below_naive(mt):
             + _rows("steady", {0: 0.89, 2: 0.6, 4: 0.5})   # within 0.02 everywhere
             + _rows("late", {4: 0.95})                     # only measured at d = 4: not a candidate
             + _rows("sync", {0: 0.9, 2: 0.9, 4: 0.9})      # waits for every chunk: not a candidate
+            + _rows("auto", {0: 0.9, 2: 0.9, 4: 0.9})      # another method's rows under auto's name: not one
             + [{"policy": "p", "task": "t", "variant": "v", "method": "steady", "d": 4, "h": "mean",
                 "success": 0.0}])                          # pooled rows are derived, ignored
     res = mt.pick(mt.settings(rows)[("p", "t", "v")])

@@ -143,12 +143,13 @@ def test_runner_pipelines_and_chains_in_process():
         RealtimeRunner(TickRobot(), _strategy("remac", ClockPolicy(16)), horizon=4, inflight=0)
 
 
-def test_auto_inflight_pipelines_vlash_and_keeps_one_for_the_others():
+def test_auto_inflight_pipelines_vlash_and_rtc_and_keeps_one_for_the_others():
     from remac_ft.execution.realtime import RealtimeRunner, resolve_inflight
     from remac_ft.policies.runner import PolicyRunner as PR
 
     assert resolve_inflight("auto", "vlash") == 3
-    assert [resolve_inflight("auto", m) for m in ("remac", "ttrtc", "naive", "rtc", "")] == [1] * 5
+    assert resolve_inflight("auto", "rtc") == 3
+    assert [resolve_inflight("auto", m) for m in ("remac", "ttrtc", "naive", "a2c2", "")] == [1] * 5
     assert resolve_inflight(2, "vlash") == 2  # an explicit count wins
     for bad in (0, -1, True, 1.5, "3"):
         with pytest.raises(ValueError, match="inflight"):

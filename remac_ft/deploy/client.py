@@ -17,7 +17,7 @@ plugs in unchanged.
   re-handshakes when the server no longer knows the session (it restarted), and resumes
   with the next chunk that arrives. Each outage is logged: first failed tick, the tick the
   next chunk was used, the ticks held, the seconds to recover.
-* ``inflight`` (default "auto": 3 for the methods that take pipelining, VLASH's, else 1;
+* ``inflight`` (default "auto": 3 for the methods that take pipelining, VLASH's and RTC, else 1;
   ``execution.realtime.AUTO_INFLIGHT``, read from the method the server names in its
   handshake): how many queries may be unanswered at once. Above 1 a query
   goes out every h_eff ticks whether or not the last was answered, naming the oldest

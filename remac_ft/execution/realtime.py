@@ -125,9 +125,11 @@ def first_record(latency_s: float, **extra) -> dict:
 # inflight=auto: the queries a robot keeps in flight for the method it runs. Pipelining (3)
 # removes the held ticks of delays above P / 2 but replans every h_eff < d ticks: free for a
 # policy that plans from the committed state (VLASH: 0.88 with one and with three in flight at
-# 75 ms, docs/results/realtime.md), costly for the prefix-held finetunes (REMAC best 0.90 ->
-# 0.76, the official preset 0.54 -> 0.22); every other method keeps one.
-AUTO_INFLIGHT = {"vlash": 3}
+# 75 ms) and for RTC, whose guidance follows the chained prefix (four paired comparisons on the
+# same delays, 11 : 26 episodes for three in flight, p = 0.02); costly for the prefix-held
+# finetunes (REMAC best 0.90 -> 0.76, the official preset 0.54 -> 0.22, ttrtc 19 : 8 paired
+# for one in flight), which keep one, as does every method not measured (docs/results/realtime.md).
+AUTO_INFLIGHT = {"vlash": 3, "rtc": 3}
 
 
 def resolve_inflight(inflight, method: str) -> int:
