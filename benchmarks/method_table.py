@@ -12,8 +12,9 @@ was measured at every d naive was and is never more than ``TOLERANCE`` below nai
 them; the pick is the eligible method with the highest success at the setting's largest d
 (ties: the higher mean over d, then the name). Naive is always eligible, so the pick never loses to doing nothing.
 ``sync`` (the robot waits for every chunk), ``auto`` (the rows of the method auto chose,
-under its name) and settings without naive or without a d > 0 are not candidates. The rows are test-seed evaluations: the pick summarises them, it is not
-a validated choice (``remac.preset=auto`` chooses on validation episodes).
+under its name) and settings without naive or without a d > 0 are not candidates. The rows
+are test-seed evaluations: the pick summarises them, it is not a validated choice
+(``remac.preset=auto`` chooses on validation episodes).
 """
 
 from __future__ import annotations

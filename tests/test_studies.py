@@ -224,6 +224,11 @@ def test_every_committed_spec_loads_and_uses_merges_the_shared_sections(tmp_path
     peers, mc = S.load("peers", ROOT), S.load("method_comparison", ROOT)
     assert peers.setups == mc.setups and peers.bases == mc.bases  # taken from the spec it uses
     assert peers.finetunes["lora"] == mc.finetunes["lora"] and "a2c2" in peers.finetunes
+    # the `auto` row is auto's recorded choice under its own name: the same keys as that row
+    choice = json.loads((ROOT / "benchmarks/results/peers_select.json").read_text())["choice"]
+    rows = {r.method: r for r in peers.stages["flow_peers"].rows}
+    keys = lambda r: (r.harness, r.finetune, r.sampling, r.delays)  # noqa: E731
+    assert keys(rows["auto"]) == keys(rows[choice]), f"peers.yaml's auto row is not {choice}'s"
     (tmp_path / "studies").mkdir()
     (tmp_path / "studies" / "a.yaml").write_text("uses: b\nstages: {}\n")
     (tmp_path / "studies" / "b.yaml").write_text("uses: a\nstages: {}\n")
