@@ -16,7 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import sys
+import time
 
 import torch
 from omegaconf import OmegaConf
@@ -30,11 +32,21 @@ from remac_ft.remac.fused import fuse_gated
 from remac_ft.remac.gate import merge_ungated
 from remac_ft.remac.module import RemacModule
 
-from policy_speed import median_time  # noqa: E402  (benchmarks/, the script's own folder)
 
 
-def median_ms(fn, repeats: int = 30) -> float:
-    return 1000 * median_time(fn, repeats, warmup=3)
+def interleaved_ms(fns, repeats: int = 30, block: int = 5) -> list[float]:
+    """The median ms of each of ``fns``, timed in rounds of ``block`` calls of each (the first
+    of a block not counted: it runs with the last model's weights in the cache): the machine's
+    speed drifts between seconds, and a server runs one model at a time."""
+    times = [[] for _ in fns]
+    for _ in range(max(1, -(-repeats // (block - 1)))):
+        for fn, ts in zip(fns, times):
+            for k in range(block):
+                t = time.perf_counter()
+                fn()
+                if k:
+                    ts.append(time.perf_counter() - t)
+    return [1000 * statistics.median(ts) for ts in times]
 
 
 @torch.no_grad()
@@ -56,13 +68,12 @@ def measure(recipe: str, repeats: int) -> dict:
     prefix = torch.randn(1, base.chunk_size, base.action_dim)
     n = int(cfg.sampling.num_steps)
     run = lambda p: (lambda: p.predict_chunk(obs, prefix, 2, method="hold", num_steps=n))  # noqa: E731
-    t_base = median_ms(run(base), repeats)
-    t_gated = median_ms(run(gated), repeats)
     other = adapted()
     fused = fuse_gated(other.peft, other.gate)
-    t_fused = median_ms(run(fused), repeats)
-    merged = merge_ungated(module.peft, module.gate).eval()
-    t_merged = median_ms(run(merged), repeats)
+    third = adapted()  # merge_ungated and fuse_gated consume the module they fold
+    merged = merge_ungated(third.peft, third.gate).eval()
+    # interleaved, one call of each per round: this machine's speed drifts between seconds
+    t_base, t_gated, t_fused, t_merged = interleaved_ms([run(base), run(gated), run(fused), run(merged)], repeats)
     return {"recipe": recipe, "policy": cfg.policy.type, "base_ms": round(t_base, 3), "gated_ms": round(t_gated, 3),
             "fused_ms": round(t_fused, 3), "merged_ungated_ms": round(t_merged, 3),
             "gated_over_base": round(t_gated / t_base, 3), "fused_over_base": round(t_fused / t_base, 3),

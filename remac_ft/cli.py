@@ -250,6 +250,7 @@ main keys:
   remac.preset=auto         (train every candidate of auto.finetunes, with and without the A2C2
                              head, choose on validation seeds -> RUN/select.json)
   remac.prefix_time=chunk|clean  (clean: held prefix rows carry tau = 1; flow, diffusion)
+  eval.after_fit=false      (train only: skip the naive vs finetune evaluation)
 
 {COMMON_KEYS}
 

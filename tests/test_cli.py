@@ -139,3 +139,13 @@ def test_fit_smoke_end_to_end_prints_table(tmp_path, capsys):
     assert "success rate" in out and "| naive |" in out and "| remac |" in out
     for sub in ("base/model.safetensors", "remac/adapter/adapter_config.json", "eval_fit/results.json"):
         assert (tmp_path / "run" / sub).exists(), sub
+    # eval.after_fit=false: the finetune retrained (the base kept), no evaluation written
+    import shutil
+    for sub in ("remac", "eval_fit"):
+        shutil.rmtree(tmp_path / "run" / sub)
+    rc = main(["fit", "recipe=act_transfer_cube", "smoke=true", f"run_dir={tmp_path / 'run'}",
+               f"data.dir={tmp_path / 'data'}", "logger=none", "remac.train.max_steps=4", "eval.after_fit=false"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "eval.after_fit=false: not evaluated" in out and "success rate" not in out
+    assert (tmp_path / "run" / "remac" / "adapter" / "adapter_config.json").exists()
+    assert not (tmp_path / "run" / "eval_fit").exists()

@@ -301,7 +301,8 @@ def test_fused_gated_adapter_gives_the_hooked_outputs_and_keeps_the_fingerprint(
     policy = module.policy.eval()
     obs, prefix = {"state": torch.randn(2, S)}, torch.randn(2, P, D)
     g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
-    calls = [(prefix, 3), (prefix, torch.tensor([0, 5])), (None, 0)]
+    # one delay for the batch (the held block), per-sample delays (per token), none held, no prefix
+    calls = [(prefix, 3), (prefix, torch.tensor([2, 2])), (prefix, torch.tensor([0, 5])), (prefix, 0), (None, 0)]
 
     def chunks(pol):
         with torch.no_grad():
@@ -319,6 +320,22 @@ def test_fused_gated_adapter_gives_the_hooked_outputs_and_keeps_the_fingerprint(
     if kind != "act":
         assert torch.equal(want[0][:, :3], prefix[:, :3])  # the held rows stay the prefix
     assert policy_fingerprint(fused) == fp != weights_fingerprint(fused.state_dict())
+
+
+def test_row_mask_names_one_held_block_only_when_the_batch_shares_its_delay():
+    """gate.RowMask.held_span: the fused layers' fast path (one block of held tokens) is taken
+    for one delay across the batch, in both layouts, and refused for per-sample delays."""
+    from remac_ft.policies.base import delay_mask
+    from remac_ft.remac.gate import RowMask
+
+    holder, x_rows, x_tail = RowMask(P), torch.zeros(2, P, 4), torch.zeros(2, P + 3, 4)
+    for d, rows, tail in [(3, (0, 3), (3, 6)), (0, (0, 0), (3, 3)), (torch.tensor([2, 2]), (0, 2), (3, 5)),
+                          (torch.tensor([0, 5]), None, None)]:
+        with holder.rows(delay_mask(d, P, 2)):
+            assert holder.held_span(x_rows, "rows") == rows and holder.held_span(x_tail, "tail") == tail
+    with holder.rows(torch.tensor([[1.0, 0.0] + [1.0] * (P - 2)] * 2)):  # held, but not the leading rows
+        assert holder.held_span(x_rows, "rows") is None
+    assert holder.held_span(x_rows, "rows") is None  # no mask: nothing held, the layer's plain path
 
 
 def test_mixer_backbone_is_the_released_network_behind_the_same_contract():

@@ -225,6 +225,7 @@ class EvalConfig:
     # (VLASH's input fails at small d; 0: VLASH everywhere, as published)
     vlash_from: int = 0
     video: bool = False
+    after_fit: bool = True  # `remac-ft fit` evaluates naive vs the finetune when it is done (false: skip)
     offline_samples: int = 4  # `remac-ft score`: samples per query for the spread over sampling noise
 
 

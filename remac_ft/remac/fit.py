@@ -125,6 +125,10 @@ def run_fit(cfg) -> dict:
     result = {"run_dir": str(run_dir), "base": str(base), "remac": str(remac_dir)}
     if rank_zero_only.rank != 0:  # DDP: the other ranks re-run this script; only rank 0 evaluates
         return result
+    if not bool(cfg.eval.get("after_fit", True)):  # eval.after_fit=false: the finetune only
+        print("[remac-ft] eval.after_fit=false: not evaluated; written:\n"
+              + "\n".join(f"  {k:6s} {result[k]}" for k in ("base", "remac")))
+        return result
     from remac_ft.tasks import is_simulated
 
     if is_simulated(cfg.task.name):

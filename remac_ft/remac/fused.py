@@ -11,8 +11,10 @@ Per row the gated layer is one of two affine maps (gate.py's formula with m in {
     m = 0 (a held prefix row):  y = W x + b
     m = 1:                      y = (W + s B A) x + b + s B A mask_proj(1)
 
-so ``fuse_gated`` folds each gated layer into a ``RowGatedLinear`` holding both and choosing
-per token by the call's row mask (two matmuls, one ``where``; one matmul when no row is held),
+so ``fuse_gated`` folds each gated layer into a ``RowGatedLinear`` holding both: the adapted
+map on every token, then the base's on the held block only when the batch shares one delay
+(``RowMask.held_span``: the d held rows are one run of tokens; one matmul when no row is
+held), else both maps chosen per token by the row mask (per-sample delays),
 merges the ungated LoRA layers into plain weights, and drops peft and the hooks. Dropout
 is off at inference, so this is exact up to float rounding (tests/test_official_remac.py).
 Training keeps the hooked form: its gradient needs A and B.
@@ -54,7 +56,13 @@ class RowGatedLinear(nn.Linear):
         on = F.linear(x, self.weight_on, self.bias_on)
         if self.holder.mask is None:  # no held row in this call
             return on
-        return torch.where(self.holder.on(x, self.kind), on, F.linear(x, self.weight, self.bias))
+        span = self.holder.held_span(x, self.kind)
+        if span is None:  # rows held differently across the batch: both maps, chosen per token
+            return torch.where(self.holder.on(x, self.kind), on, F.linear(x, self.weight, self.bias))
+        a, b = span  # one delay for the whole batch: only the held block takes the base's map
+        if b > a:
+            on[:, a:b] = F.linear(x[:, a:b], self.weight, self.bias)
+        return on
 
     def extra_repr(self) -> str:
         return super().extra_repr() + f", gated={self.kind}"

@@ -92,6 +92,23 @@ class RowMask:
             hit = self._cache[key] = self.tokens(x, kind) > 0.5
         return hit
 
+    def held_span(self, x: torch.Tensor, kind: str) -> tuple[int, int] | None:
+        """The tokens of ``x`` whose adapter is off as one range ``(a, b)`` when every batch
+        row holds the same leading rows (``delay_mask`` of one delay; ``(a, a)``: none held),
+        else None (rows held differently across the batch: use ``on``)."""
+        key = ("span", kind, x.shape[1])
+        if key in self._cache:
+            return self._cache[key]
+        span = None
+        if self.mask is not None:
+            on = self.mask > 0.5
+            d = int((~on[0]).sum())
+            if bool((on == (torch.arange(on.shape[-1], device=on.device) >= d)).all()):
+                a = 0 if kind == "rows" else int(x.shape[1]) - self.chunk_size
+                span = (a, a + d)
+        self._cache[key] = span
+        return span
+
     @contextlib.contextmanager
     def rows(self, mask: torch.Tensor | None):
         prev, prev_cache = self.mask, self._cache
