@@ -126,6 +126,14 @@ def test_a_trace_records_and_replays_its_inflight(tmp_path):
     with pytest.raises(TraceError, match="inflight"):
         _trace(tmp_path, [3, 3], inflight="2")
     assert _trace(tmp_path, [3, 3], inflight=2).estimator["inflight"] == 2
+    for bad in (-1, "4", True):
+        with pytest.raises(TraceError, match="within"):
+            _trace(tmp_path, [3, 3], inflight=2, within=bad)
+    # the replay follows a recorded within: past it (delay 5 > 4) one in flight, as recorded
+    held, _, _ = _replay(tmp_path, [5] * 20, inflight=2, within=4)
+    piped, _, _ = _replay(tmp_path, [5] * 20, inflight=2)
+    single, _, _ = _replay(tmp_path, [5] * 20)
+    assert held.starved == single.starved > 0 and piped.starved == 0
 
 
 def test_runner_pipelines_and_chains_in_process():
@@ -143,21 +151,65 @@ def test_runner_pipelines_and_chains_in_process():
         RealtimeRunner(TickRobot(), _strategy("remac", ClockPolicy(16)), horizon=4, inflight=0)
 
 
-def test_auto_inflight_pipelines_vlash_and_rtc_and_keeps_one_for_the_others():
-    from remac_ft.execution.realtime import RealtimeRunner, resolve_inflight
+def test_auto_inflight_pipelines_vlash_and_rtc_and_the_finetunes_within_their_trained_delays():
+    from remac_ft.execution.realtime import RealtimeRunner, resolve_inflight, resolve_within
     from remac_ft.policies.runner import PolicyRunner as PR
 
     assert resolve_inflight("auto", "vlash") == 3
     assert resolve_inflight("auto", "rtc") == 3
+    # the prefix-held finetunes: two, within the q_max the handshake names; one when it is unknown
+    assert [resolve_inflight("auto", m, 4) for m in ("remac", "ttrtc")] == [2, 2]
+    assert [resolve_within("auto", m, 4) for m in ("remac", "ttrtc")] == [4, 4]
     assert [resolve_inflight("auto", m) for m in ("remac", "ttrtc", "naive", "a2c2", "")] == [1] * 5
-    assert resolve_inflight(2, "vlash") == 2  # an explicit count wins
+    assert [resolve_within("auto", m, 4) for m in ("rtc", "vlash", "naive")] == [None] * 3
+    assert resolve_within("auto", "remac", 0) is None
+    assert resolve_inflight(2, "vlash") == 2 and resolve_within(2, "remac", 4) is None  # an explicit count wins
     for bad in (0, -1, True, 1.5, "3"):
         with pytest.raises(ValueError, match="inflight"):
             resolve_inflight(bad, "remac")
-    # the runner's default is auto: a plain method runs one query in flight, a VLASH one three
+    # the runner's default is auto: remac without a q_max one in flight, with one two within it
     assert RealtimeRunner(TickRobot(), _strategy("remac", ClockPolicy(16)), horizon=4).inflight == 1
+    r = RealtimeRunner(TickRobot(), _strategy("remac", ClockPolicy(16)), horizon=4, q_max=4)
+    assert (r.inflight, r.within) == (2, 4)
     vl = make_strategy("vlash", vlash=PR(ClockPolicy(16, state_dim=2, action_dim=2), identity_stats(2, 2)))
     assert RealtimeRunner(TickRobot(), vl, horizon=4).inflight == 3
+
+
+def _queue_run(delays, steps=200, **kw):
+    """A ChunkQueue driven tick by tick on a synthetic delay sequence (the k-th query's reply
+    arrives delays[k] ticks after it): (starved ticks, query ticks, most unanswered at once)."""
+    cq = ChunkQueue(P, 4, **kw)
+    cq.start(np.zeros((P, 1)), prior=delays[0])
+    due, sent, most = {}, [], 0
+    for t in range(steps):
+        for q in [q for q, at in due.items() if at == t]:
+            del due[q]
+            cq.arrive(t, q, np.zeros((P, 1)))
+        if cq.scheduled(t) and cq.can_pipeline:
+            cq.query(t)
+            due[t] = t + delays[len(sent) % len(delays)]
+            sent.append(t)
+        most = max(most, cq.pending)
+        cq.action(t)
+    return cq.starved, sent, most
+
+
+def test_within_pipelines_while_the_delay_is_trained_and_holds_one_past_it():
+    # delays 3-4 and a rare 5 on P = 8 (the slow machine's 40 ms): one in flight starves on every
+    # 4 followed by a 5; within q_max = 4 (the estimate, p95 of 40, stays 4) two go out, spaced
+    # P - recent max: only the first 5, above the recent max, starves (a tick), after it h_eff = 3
+    mixed = ([3, 4, 3, 3, 4, 4, 3, 4, 4, 3] * 4)[:-1] + [5]
+    one, _, _ = _queue_run(mixed, steps=500)
+    starved, sent, most = _queue_run(mixed, steps=500, inflight=2, within=4)
+    assert one == 3 and starved == 1 and most == 2, (one, starved)
+    assert min(np.diff(sent)) >= 3  # no margin: never the halved interval of 2
+    _, sent_max, _ = _queue_run(mixed, steps=500, inflight=2)  # the margin on the max (RTC's, VLASH's rule)
+    assert min(np.diff(sent_max)) == 2
+    # a delay of 5 every query (past q_max = 4): exactly one in flight's schedule, holds included
+    assert _queue_run([5] * 20, inflight=2, within=4) == _queue_run([5] * 20)
+    assert _queue_run([5] * 20, inflight=2)[0] == 0  # (unlimited pipelining would not hold)
+    with pytest.raises(ValueError, match="within"):
+        ChunkQueue(P, 4, inflight=2, within=P)
 
 
 # ------------------------------------------------------------------------------ over gRPC
@@ -203,6 +255,28 @@ def test_server_chains_a_pipelined_robots_prefix_onto_the_chunks_it_sent():
                 assert src >= s["chain"] or given[i, 0] == given[i - 1, 0], (t, i)
                 rewritten += 1
     assert rewritten > 0  # (a chain tick that is not earlier, or without a prefix: tests/test_deploy.py)
+
+
+def test_auto_robot_pipelines_a_served_finetune_within_the_q_max_of_the_handshake():
+    from remac_ft.checkpoint import weights_fingerprint
+    from remac_ft.deploy import policy_pb2 as pb
+    from remac_ft.deploy.client import RobotClient
+    from remac_ft.deploy.server import PolicyServer, ServedPolicy
+
+    pol = ClockPolicy(P, state_dim=1, action_dim=2)
+    runner = PolicyRunner(pol, identity_stats(1, 2))
+    sp = ServedPolicy(make_strategy("remac", runner, runner), "toy:clock(1)", 0.02,
+                      weights_fingerprint(pol.state_dict()), q_max=3, max_input_z=None, max_action_z=None)
+    srv = PolicyServer(sp, "127.0.0.1", 0, log=lambda m: None)
+    spec = pb.RobotSpec(action_dim=2, state_dim=1, state_layout="toy:clock(1)", control_period_s=0.02)
+    c = RobotClient(srv.address, spec, horizon=4, injected_latency=0.05, connect_timeout_s=10.0)  # inflight=auto
+    try:
+        log = c.run(TickRobot(), 30, seed=0)
+    finally:
+        c.close()
+        srv.stop(None)
+    assert (c.inflight, c.within) == (2, 3)
+    assert log.estimator["inflight"] == 2 and log.estimator["within"] == 3  # recorded: the replay follows it
 
 
 def test_eval_replays_a_trace_under_another_inflight(tmp_path):

@@ -241,6 +241,10 @@ def validate(cfg: DictConfig) -> None:
     if inflight is not None and (e.delay_model != "replay" or int(inflight) < 1):
         raise ConfigError(f"eval.replay_inflight={inflight}: the queries in flight of a replayed trace, >= 1, with "
                           "eval.delay_model=replay (leave it unset to replay the trace's own)")
+    within = getattr(e, "replay_within", None)
+    if within is not None and (e.delay_model != "replay" or int(within) < 0):
+        raise ConfigError(f"eval.replay_within={within}: the delay estimate up to which a replayed trace's queries "
+                          "are pipelined (a finetune's q_max), >= 0, with eval.delay_model=replay")
     if e.delay_model == "replay":
         from remac_ft.execution.traces import TraceError, load_trace  # a leaf module (numpy, json)
 

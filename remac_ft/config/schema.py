@@ -209,6 +209,8 @@ class EvalConfig:
     trace: Optional[str] = None  # replay: a `remac-ft robot out=` file whose measured delays are replayed
     # replay: queries in flight instead of the trace's (its delays under another schedule; what-if)
     replay_inflight: Optional[int] = None
+    # replay: pipelined only while the delay estimate is <= this (a finetune's q_max; what-if)
+    replay_within: Optional[int] = None
     window: int = 5  # window_max: how many measured delays the estimate looks back on
     num_envs: int = 16  # episodes stepped in lockstep
     workers: int = 2  # env worker processes

@@ -107,7 +107,10 @@ keys:
                           schedule whatever the last delay, the server chaining its prefix onto
                           the chunks it sent): two long delays in a row no longer empty the
                           chunk, but a query may then see d > h (docs/results/realtime.md);
-                          auto: 3 for a served vlash or rtc (measured free), 1 for every other method
+                          auto: 3 for a served vlash or rtc (measured free); 2 for remac or ttrtc
+                          while the delay estimate is within the finetune's trained q_max (the
+                          handshake's), spaced P - recent max, else one (they lose where the
+                          delay passes q_max or the interval shortens); 1 for every other method
   token=SECRET            the server's token; prefer $REMAC_FT_TOKEN (token= shows in ps)
   fingerprint=HEX         refuse a server whose policy fingerprint differs
   episode_len=400         ticks per episode

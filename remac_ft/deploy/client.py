@@ -17,9 +17,10 @@ plugs in unchanged.
   re-handshakes when the server no longer knows the session (it restarted), and resumes
   with the next chunk that arrives. Each outage is logged: first failed tick, the tick the
   next chunk was used, the ticks held, the seconds to recover.
-* ``inflight`` (default "auto": 3 for the methods that take pipelining, VLASH's and RTC, else 1;
-  ``execution.realtime.AUTO_INFLIGHT``, read from the method the server names in its
-  handshake): how many queries may be unanswered at once. Above 1 a query
+* ``inflight`` (default "auto": 3 for the methods that take pipelining, VLASH's and RTC; 2
+  for the prefix-held finetunes, remac and ttrtc, while the delay estimate is within the
+  q_max the handshake names (``ChunkQueue.within``); else 1; ``execution.realtime.AUTO_INFLIGHT``,
+  read from the method the server names in its handshake): how many queries may be unanswered at once. Above 1 a query
   goes out every h_eff ticks whether or not the last was answered, naming the oldest
   unanswered one (``chain_tick``): the server builds its prefix from the chunks it sent
   (``execution.chain``), so two long delays in a row no longer empty the chunk.
@@ -54,7 +55,8 @@ from remac_ft.deploy import policy_pb2_grpc as pb_grpc
 from remac_ft.deploy.server import FAULT_KEY, TOKEN_KEY
 from remac_ft.deploy.wire import DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode
 from remac_ft.execution.estimate import DelayEstimator
-from remac_ft.execution.realtime import RealtimeLog, Robot, resolve_inflight, run_ticks, start_queue
+from remac_ft.execution.realtime import (RealtimeLog, Robot, resolve_inflight, resolve_within, run_ticks,
+                                         start_queue)
 from remac_ft.execution.schedule import ChunkQueue
 
 
@@ -172,7 +174,7 @@ class RobotClient:
         self.adaptive, self.margin = bool(adaptive), int(margin)
         resolve_inflight(inflight, "")  # bad settings fail here, before any connection
         self.inflight_arg = inflight
-        self.inflight = 1  # resolved from the served method at each handshake (run)
+        self.inflight, self.within = 1, None  # resolved from the served method at each handshake (run)
         self.carry, self.carried = bool(carry), None  # the last episode's estimator
         self.injected = injected_latency
         self.retry_after, self.deadline = float(retry_after_s), float(deadline_s)
@@ -322,11 +324,14 @@ class RobotClient:
         if self.hello is None or int(seed) != self.seed:
             self.bye()
             self.connect(seed)
-        self.inflight = resolve_inflight(self.inflight_arg, self.hello.method)
+        q_max = int(getattr(self.hello, "q_max", 0) or 0)  # the served finetune's trained delays
+        self.inflight = resolve_inflight(self.inflight_arg, self.hello.method, q_max)
+        self.within = resolve_within(self.inflight_arg, self.hello.method, q_max)
         log = self.log = DeployLog()
         chunk, latency, compute = self._first_chunk(robot.get_observation(), log)
         self.cq = start_queue(log, chunk, latency, self.dt, self.horizon, self.estimator_kw, self.adaptive,
                               self.margin, carried=self.carried, inflight=min(self.inflight, self.chunk_size),
+                              within=self.within,
                               compute_s=compute)
         self.carried = self.cq.estimator if self.carry else None  # the next episode continues from its delays
         self._calls: list[dict] = []   # open calls, oldest first

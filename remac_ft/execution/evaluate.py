@@ -199,6 +199,9 @@ def run_eval(cfg, run=None) -> dict:
         trace = load_trace(_get(e, "trace", None) or "")
         if _get(e, "replay_inflight", None) is not None:  # the same delays under another schedule
             trace.estimator["inflight"] = int(e.replay_inflight)
+            trace.estimator.pop("within", None)  # an explicit count: no limit, as on the robot
+        if _get(e, "replay_within", None) is not None:  # pipelined only while the estimate <= it
+            trace.estimator["within"] = int(e.replay_within)
         hs = _as_list(horizons, int) if horizons != "all" else [int(trace.estimator.get("h") or chunk_size // 2)]
         bad = [h for h in hs if not 1 <= h <= chunk_size]
         if bad:
@@ -242,6 +245,7 @@ def run_eval(cfg, run=None) -> dict:
         "displace_max": float(e.displace_max), "stop_on_success": bool(_get(e, "stop_on_success", False)),
         "trace": None if trace is None else trace.path,
         "replay_inflight": None if trace is None else int(trace.estimator.get("inflight", 1)),
+        "replay_within": None if trace is None else trace.estimator.get("within"),
         "num_envs": int(e.num_envs), "workers": int(e.workers), "torch_threads": threads, **skw,
     }
     out_dir = _out_dir(cfg, ckpt)

@@ -251,7 +251,8 @@ def _replay_queries(strategy: Strategy, tracks: list[_Track], active, obs: dict,
             tr = tracks[i]
             est = DelayEstimator.recorded(settings, tr.replay.carried)  # carried: the robot's earlier episodes
             tr.cq = ChunkQueue(p, h, est, adaptive=bool(settings.get("adaptive", True)),
-                               margin=int(settings.get("margin", 1)), inflight=int(settings.get("inflight", 1)))
+                               margin=int(settings.get("margin", 1)), inflight=int(settings.get("inflight", 1)),
+                               within=settings.get("within"))
             tr.cq.start(chunks[row], prior=tr.replay.prior)
             tr.plan = PlanChain()
             tr.log.queries.append((0, 0, 0))

@@ -126,24 +126,38 @@ def first_record(latency_s: float, **extra) -> dict:
 # removes the held ticks of delays above P / 2 but replans every h_eff < d ticks: free for a
 # policy that plans from the committed state (VLASH: 0.88 with one and with three in flight at
 # 75 ms) and for RTC, whose guidance follows the chained prefix (four paired comparisons on the
-# same delays, 11 : 26 episodes for three in flight, p = 0.02); costly for the prefix-held
-# finetunes (REMAC best 0.90 -> 0.76, the official preset 0.54 -> 0.22, ttrtc 19 : 8 paired
-# for one in flight), which keep one, as does every method not measured (docs/results/realtime.md).
-AUTO_INFLIGHT = {"vlash": 3, "rtc": 3}
+# same delays, 11 : 26 episodes for three in flight, p = 0.02). The prefix-held finetunes lose
+# to it where the delay passes their trained q_max or the interval halves (REMAC best 0.93 ->
+# 0.78 at d = 5, the official preset 0.73 -> 0.06), so they pipeline two *within* the trained
+# delays (``ChunkQueue(within=q_max)``; measured in docs/results/realtime.md); every method
+# not measured keeps one.
+AUTO_INFLIGHT = {"vlash": 3, "rtc": 3, "remac": 2, "ttrtc": 2}
+WITHIN_TRAINED = ("remac", "ttrtc")  # the prefix-held finetunes: auto pipelines them within q_max
 
 
-def resolve_inflight(inflight, method: str) -> int:
-    """``inflight`` as a count: an int >= 1 as given, "auto" from the method (AUTO_INFLIGHT)."""
+def resolve_inflight(inflight, method: str, q_max: int = 0) -> int:
+    """``inflight`` as a count: an int >= 1 as given, "auto" from the method (AUTO_INFLIGHT;
+    a prefix-held finetune only when its trained ``q_max`` is known, else 1)."""
     if inflight == "auto":
+        if str(method) in WITHIN_TRAINED and int(q_max or 0) <= 0:
+            return 1
         return AUTO_INFLIGHT.get(str(method), 1)
     if isinstance(inflight, bool) or not isinstance(inflight, int) or inflight < 1:
         raise ValueError(f"inflight={inflight!r}: at least 1 query in flight, or auto")
     return int(inflight)
 
 
+def resolve_within(inflight, method: str, q_max: int = 0) -> int | None:
+    """The delay estimate up to which queries are pipelined (``ChunkQueue.within``): the
+    finetune's trained q_max under inflight=auto, else None (no limit; an explicit count)."""
+    if inflight == "auto" and str(method) in WITHIN_TRAINED and int(q_max or 0) > 0:
+        return int(q_max)
+    return None
+
+
 def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt: float, horizon: int,
                 estimator_kw: dict, adaptive: bool, margin: int, carried: DelayEstimator | None = None,
-                inflight: int = 1, **record) -> ChunkQueue:
+                inflight: int = 1, within: int | None = None, **record) -> ChunkQueue:
     """The episode's queue from its first chunk (computed before the clock; its latency in
     ticks is the estimator's prior), with the first record and the settings in ``log``;
     ``carried``: the previous episode's estimator, whose measured delays this one continues
@@ -151,10 +165,13 @@ def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt:
     estimator = DelayEstimator(**estimator_kw)
     if carried is not None:
         estimator.load(carried.state())
-    cq = ChunkQueue(len(first_chunk), horizon, estimator, adaptive=adaptive, margin=margin, inflight=inflight)
+    cq = ChunkQueue(len(first_chunk), horizon, estimator, adaptive=adaptive, margin=margin, inflight=inflight,
+                    within=within)
     cq.start(first_chunk, prior=math.ceil(latency_s / dt))
     log.estimator = {**estimator.settings(), "prior": estimator.prior, "adaptive": bool(adaptive),
                      "margin": int(margin), "h": int(horizon), "inflight": int(inflight)}
+    if within is not None:
+        log.estimator["within"] = int(within)
     if carried is not None:
         log.estimator["carried"] = estimator.state()
     log.queries.append(first_record(latency_s, **record))
@@ -259,7 +276,7 @@ class _ThreadLink:
 class RealtimeRunner:
     def __init__(self, robot: Robot, strategy: Strategy, horizon: int, *, dt: float = 0.02, window: int = 40,
                  quantile: float = 0.95, cold_start: int = 1, rank: str = "predictive", adaptive: bool = True,
-                 margin: int = 1, carry: bool = True, inflight: int | str = "auto",
+                 margin: int = 1, carry: bool = True, inflight: int | str = "auto", q_max: int = 0,
                  injected_latency: float = 0.0, seed: int = 0, timeout_s: float = 60.0):
         if strategy.schedule != "async" or strategy.ensemble:
             raise ValueError(
@@ -271,8 +288,10 @@ class RealtimeRunner:
         self.estimator_kw = {"window": int(window), "quantile": float(quantile), "cold_start": int(cold_start),
                              "rank": str(rank)}
         self.adaptive, self.margin, self.seed = bool(adaptive), int(margin), int(seed)
-        self.inflight = resolve_inflight(inflight, strategy.name)
-        ChunkQueue(strategy.chunk_size, self.h, inflight=self.inflight)  # bad settings fail here
+        # q_max: the finetune's trained delays (the server's handshake sends its run's)
+        self.inflight = resolve_inflight(inflight, strategy.name, q_max)
+        self.within = resolve_within(inflight, strategy.name, q_max)
+        ChunkQueue(strategy.chunk_size, self.h, inflight=self.inflight, within=self.within)  # bad settings fail here
         self.carry, self.carried = bool(carry), None  # the last episode's estimator (carry=True)
 
     def _infer(self, requests: queue.Queue, results: queue.Queue) -> None:
@@ -313,7 +332,7 @@ class RealtimeRunner:
                 raise RuntimeError(f"policy inference failed: {item!r}") from item
             _, actions, latency, _ = item
             cq = start_queue(log, actions, latency, self.dt, self.h, self.estimator_kw, self.adaptive, self.margin,
-                             carried=self.carried, inflight=self.inflight)
+                             carried=self.carried, inflight=self.inflight, within=self.within)
             self.carried = cq.estimator if self.carry else None
             run_ticks(self.robot, steps, cq, _ThreadLink(requests, results), self.dt, log,
                       correct=getattr(self.strategy, "correct", None))

@@ -42,6 +42,15 @@ in-process ``RealtimeRunner`` and the networked ``RobotClient``, both through
   ceil(d / h_eff) queries may be in flight. It needs a policy side that answers queries in
   order faster than one per h_eff ticks (compute < h_eff ticks); the delay it removes is
   the transport's (network, queueing), not a model slower than the query rate.
+* **Pipelined within the trained delays (``within`` = q_max).** A prefix-held finetune
+  continues a held prefix of at most its trained q_max rows. Past that a pipelined query
+  asks it to continue from row d > q_max, where one query in flight holds instead and
+  splices at the consumption point (the continuation stays inside the trained range).
+  So with ``within`` set, queries are pipelined only while the delay estimate e <= within
+  (past it, one in flight and its schedule), and spaced h_eff = clip(P - d_up, 1, h), without the margin:
+  these policies lose where the interval shortens (the official preset 0.62 -> 0.24 at
+  h_eff 3 instead of 4 on P = 8), and a late reply is what the second query in flight is
+  for. A delay above the recent max can still run the chunk out (counted).
 """
 
 from __future__ import annotations
@@ -80,7 +89,7 @@ def held_prefix(chunk: np.ndarray, s: int) -> tuple[np.ndarray | None, int]:
 
 class ChunkQueue:
     def __init__(self, chunk_size: int, horizon: int, estimator: DelayEstimator | None = None, *,
-                 adaptive: bool = True, margin: int = 1, inflight: int = 1):
+                 adaptive: bool = True, margin: int = 1, inflight: int = 1, within: int | None = None):
         if not 1 <= int(horizon) <= int(chunk_size):
             raise ValueError(f"horizon must be in [1, P={chunk_size}], got {horizon}")
         self.p, self.h = int(chunk_size), int(horizon)
@@ -91,6 +100,9 @@ class ChunkQueue:
         self.inflight = int(inflight)
         if not 1 <= self.inflight <= self.p:
             raise ValueError(f"inflight must be in [1, P={self.p}] queries, got {inflight}")
+        if within is not None and not 0 <= int(within) < self.p:
+            raise ValueError(f"within (the policy's trained q_max) must be in [0, P={self.p}), got {within}")
+        self.within = None if within is None else int(within)
         self.in_flight: dict[int, Query] = {}
         self.cur: np.ndarray | None = None
         self.cur_tick = self.offset = self.cur_id = 0
@@ -112,6 +124,8 @@ class ChunkQueue:
     def effective_horizon(self) -> int:
         if not self.adaptive:
             return self.h
+        if self._pipelined_within():  # no margin: the second query in flight is the margin (module docstring)
+            return int(np.clip(self.p - self.estimator.upper(), 1, self.h))
         return int(np.clip(self.p - self.estimator.upper() - self.margin, 1, self.h))
 
     @property
@@ -126,7 +140,12 @@ class ChunkQueue:
     @property
     def can_pipeline(self) -> bool:
         """Whether another query may go out on schedule while some are unanswered."""
+        if self.within is not None and not self._pipelined_within():
+            return self.pending < 1  # past the trained delays: one in flight, its schedule
         return self.pending < self.inflight
+
+    def _pipelined_within(self) -> bool:
+        return self.within is not None and self.estimator.estimate() <= self.within
 
     # ------------------------------------------------------------------ the three events
     def query(self, t: int) -> Query:

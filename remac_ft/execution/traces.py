@@ -102,6 +102,10 @@ def load_trace(path) -> Trace:
         if isinstance(inflight, bool) or not isinstance(inflight, int) or inflight < 1:
             raise TraceError(f"trace={path}: episode {i}'s estimator 'inflight' is {inflight!r}, not a number of "
                              f"queries >= 1; {how}")
+        within = e.get("within")
+        if within is not None and (isinstance(within, bool) or not isinstance(within, int) or within < 0):
+            raise TraceError(f"trace={path}: episode {i}'s estimator 'within' is {within!r}, not a delay >= 0 "
+                             f"(the trained q_max pipelining stops at); {how}")
         out.append(TraceEpisode(None if seed is None else int(seed), delays, int(e.get("prior", delays[0])),
                                 carried))
     return Trace(str(p), out, dict(est))
