@@ -47,10 +47,10 @@ in-process ``RealtimeRunner`` and the networked ``RobotClient``, both through
   asks it to continue from row d > q_max, where one query in flight holds instead and
   splices at the consumption point (the continuation stays inside the trained range).
   So with ``within`` set, queries are pipelined only while the delay estimate e <= within
-  (past it, one in flight and its schedule), and spaced h_eff = clip(P - d_up, 1, h), without the margin:
-  these policies lose where the interval shortens (the official preset 0.62 -> 0.24 at
-  h_eff 3 instead of 4 on P = 8), and a late reply is what the second query in flight is
-  for. A delay above the recent max can still run the chunk out (counted).
+  (past it, one in flight and its schedule), spaced h_eff = clip(P - d_up, 1, h) without
+  the margin: these policies lose where the interval shortens (the official preset 0.62 ->
+  0.24 at h_eff 3 instead of 4 on P = 8), and a late reply is what the second query in
+  flight is for. A delay above the recent max can still run the chunk out (counted).
 """
 
 from __future__ import annotations

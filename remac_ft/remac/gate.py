@@ -101,6 +101,7 @@ class RowMask:
             return self._cache[key]
         span = None
         if self.mask is not None:
+            self.tokens(x, kind)  # the layout's token count checked, as the hooks do
             on = self.mask > 0.5
             d = int((~on[0]).sum())
             if bool((on == (torch.arange(on.shape[-1], device=on.device) >= d)).all()):
