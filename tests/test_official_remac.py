@@ -336,6 +336,8 @@ def test_row_mask_names_one_held_block_only_when_the_batch_shares_its_delay():
     with holder.rows(torch.tensor([[1.0, 0.0] + [1.0] * (P - 2)] * 2)):  # held, but not the leading rows
         assert holder.held_span(x_rows, "rows") is None
     assert holder.held_span(x_rows, "rows") is None  # no mask: nothing held, the layer's plain path
+    with holder.rows(delay_mask(3, P, 2)), pytest.raises(ValueError, match="tail"):
+        holder.held_span(torch.zeros(2, P - 1, 4), "tail")  # fewer tokens than rows: refused, not sliced
 
 
 def test_mixer_backbone_is_the_released_network_behind_the_same_contract():
