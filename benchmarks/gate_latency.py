@@ -33,7 +33,6 @@ from remac_ft.remac.gate import merge_ungated
 from remac_ft.remac.module import RemacModule
 
 
-
 def interleaved_ms(fns, repeats: int = 30, block: int = 5) -> list[float]:
     """The median ms of each of ``fns``, timed in rounds of ``block`` calls of each (the first
     of a block not counted: it runs with the last model's weights in the cache): the machine's
@@ -72,7 +71,7 @@ def measure(recipe: str, repeats: int) -> dict:
     fused = fuse_gated(other.peft, other.gate)
     third = adapted()  # merge_ungated and fuse_gated consume the module they fold
     merged = merge_ungated(third.peft, third.gate).eval()
-    # interleaved, one call of each per round: this machine's speed drifts between seconds
+    # interleaved in blocks (interleaved_ms): this machine's speed drifts between seconds
     t_base, t_gated, t_fused, t_merged = interleaved_ms([run(base), run(gated), run(fused), run(merged)], repeats)
     return {"recipe": recipe, "policy": cfg.policy.type, "base_ms": round(t_base, 3), "gated_ms": round(t_gated, 3),
             "fused_ms": round(t_fused, 3), "merged_ungated_ms": round(t_merged, 3),

@@ -19,8 +19,8 @@ plugs in unchanged.
   next chunk was used, the ticks held, the seconds to recover.
 * ``inflight`` (default "auto": 3 for the methods that take pipelining, VLASH's and RTC; 2
   for the prefix-held finetunes, remac and ttrtc, while the delay estimate is within the
-  q_max the handshake names (``ChunkQueue.within``); else 1;
-  ``execution.realtime.AUTO_INFLIGHT``, read from the method the server names in its
+  q_max the handshake names (``ChunkQueue.within``); else 1; ``execution.realtime``'s
+  ``AUTO_INFLIGHT`` and ``AUTO_WITHIN``, read from the method the server names in its
   handshake): how many queries may be unanswered at once. Above 1 a query goes out every
   h_eff ticks whether or not the last was answered, naming the oldest unanswered one
   (``chain_tick``): the server builds its prefix from the chunks it sent

@@ -16,7 +16,8 @@ measured delay d is the number of ticks from the query to that tick (the action 
 query tick itself comes from the old chunk, so d = ceil(latency / dt) on a loop that keeps
 its schedule). ``injected_latency`` (seconds) delays every reply's availability, to emulate
 a network hop (e.g. 0.075, 0.150): the policy is free for the next query meanwhile, as a
-server is. ``inflight`` (default "auto": ``AUTO_INFLIGHT`` by the method, else 1) is how many
+server is. ``inflight`` (default "auto": ``AUTO_INFLIGHT`` by the method, ``AUTO_WITHIN`` for a finetune
+whose trained q_max is known, else 1) is how many
 queries may be unanswered at once; above 1
 the schedule is pipelined and each query's prefix chained onto the pending chunks
 (``execution.schedule``, ``execution.chain``). Ticks started more than a period late are
@@ -131,17 +132,24 @@ def first_record(latency_s: float, **extra) -> dict:
 # 0.78 at d = 5, the official preset 0.73 -> 0.06), so they pipeline two *within* the trained
 # delays (``ChunkQueue(within=q_max)``; measured in docs/results/realtime.md); every method
 # not measured keeps one.
-AUTO_INFLIGHT = {"vlash": 3, "rtc": 3, "remac": 2, "ttrtc": 2}
-WITHIN_TRAINED = ("remac", "ttrtc")  # the prefix-held finetunes: auto pipelines them within q_max
+AUTO_INFLIGHT = {"vlash": 3, "rtc": 3}
+# the prefix-held finetunes: that many, within the trained q_max the handshake names (else 1)
+AUTO_WITHIN = {"remac": 2, "ttrtc": 2}
+
+
+def _auto(method: str, q_max: int) -> tuple[int, int | None]:
+    """inflight=auto's (queries in flight, within) for ``method``."""
+    m, q = str(method), int(q_max or 0)
+    if m in AUTO_WITHIN and q > 0:
+        return AUTO_WITHIN[m], q
+    return AUTO_INFLIGHT.get(m, 1), None
 
 
 def resolve_inflight(inflight, method: str, q_max: int = 0) -> int:
     """``inflight`` as a count: an int >= 1 as given, "auto" from the method (AUTO_INFLIGHT;
-    a prefix-held finetune only when its trained ``q_max`` is known, else 1)."""
+    AUTO_WITHIN when the finetune's trained ``q_max`` is known)."""
     if inflight == "auto":
-        if str(method) in WITHIN_TRAINED and int(q_max or 0) <= 0:
-            return 1
-        return AUTO_INFLIGHT.get(str(method), 1)
+        return _auto(method, q_max)[0]
     if isinstance(inflight, bool) or not isinstance(inflight, int) or inflight < 1:
         raise ValueError(f"inflight={inflight!r}: at least 1 query in flight, or auto")
     return int(inflight)
@@ -150,9 +158,7 @@ def resolve_inflight(inflight, method: str, q_max: int = 0) -> int:
 def resolve_within(inflight, method: str, q_max: int = 0) -> int | None:
     """The delay estimate up to which queries are pipelined (``ChunkQueue.within``): the
     finetune's trained q_max under inflight=auto, else None (no limit; an explicit count)."""
-    if inflight == "auto" and str(method) in WITHIN_TRAINED and int(q_max or 0) > 0:
-        return int(q_max)
-    return None
+    return _auto(method, q_max)[1] if inflight == "auto" else None
 
 
 def start_queue(log: RealtimeLog, first_chunk: np.ndarray, latency_s: float, dt: float, horizon: int,
