@@ -299,18 +299,23 @@ def test_eval_replays_a_trace_under_another_inflight(tmp_path):
     run = SimpleNamespace(base=(pol, identity_stats(35, 14)), remac=None, q_max=None, data_seeds=[],
                           task={"name": "transfer_cube", "obs": "state", "cameras": ["top"], "image_size": [120, 160]})
     starved = {}
-    for inflight in (None, 3):
+    for inflight, within in ((None, None), (3, None), (3, 4)):  # (3, 4): eval.replay_within=4, delays of 5
         cfg = OmegaConf.structured(RecipeConfig)
-        cfg.out, cfg.ckpt = str(tmp_path / f"ev{inflight}"), "toy"
+        cfg.out, cfg.ckpt = str(tmp_path / f"ev{inflight}_{within}"), "toy"
         cfg.task.episode_len = 40
         e = cfg.eval
         e.methods, e.horizons, e.delay_model, e.trace = ["naive"], [4], "replay", str(tmp_path / "trace.json")
-        e.episodes, e.num_envs, e.workers, e.replay_inflight = 1, 1, 0, inflight
+        e.episodes, e.num_envs, e.workers, e.replay_inflight, e.replay_within = 1, 1, 0, inflight, within
         res = run_eval(cfg, run=run)
-        assert res["config"]["replay_inflight"] == (inflight or 1)
-        starved[inflight] = res["cells"][0]["starved"]
-    assert starved[None] > 0 and starved[3] == 0, starved
+        assert res["config"]["replay_inflight"] == (inflight or 1) and res["config"]["replay_within"] == within
+        starved[inflight, within] = res["cells"][0]["starved"]
+    assert starved[None, None] > 0 and starved[3, None] == 0, starved
+    assert starved[3, 4] == starved[None, None]  # past the within delay: one in flight's schedule
     cfg = OmegaConf.structured(RecipeConfig)
     cfg.eval.replay_inflight = 2  # without a replay: refused, naming the key
     with pytest.raises(ConfigError, match="replay_inflight"):
+        validate(cfg)
+    cfg = OmegaConf.structured(RecipeConfig)
+    cfg.eval.replay_within = 4
+    with pytest.raises(ConfigError, match="replay_within"):
         validate(cfg)
