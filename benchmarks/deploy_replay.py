@@ -111,7 +111,7 @@ def served_method(method: str) -> tuple[str, list[str]]:
 
 
 # `serve` keys that change the method, and the eval key the replay sets to the same value
-SERVE_EVAL_KEYS = {"vlash_from": "eval.vlash_from", "num_steps": "sampling.num_steps"}
+SERVE_EVAL_KEYS = {"vlash_from": "eval.vlash_from", "min_delay": "eval.min_delay", "num_steps": "sampling.num_steps"}
 
 
 def serve_as_eval(serve: list[str]) -> list[str]:

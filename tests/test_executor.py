@@ -189,3 +189,54 @@ def test_stop_on_success(stop):
         assert all(m is None for m in masks[:6]) and all(m.tolist() == [False, True] for m in masks[6:])
     else:
         assert len(logs[0].rewards) == 12 and all(m is None for _, m in env.steps)
+
+
+class _HoldingClock(ClockPolicy):
+    """ClockPolicy whose "hold" chunks keep the prefix's first ``delay`` rows (REMAC's sampling)."""
+
+    def predict_chunk(self, obs, prefix=None, delay=0, *, method="hold", **kw):
+        out = super().predict_chunk(obs, prefix, delay, method=method, **kw)
+        if prefix is not None and method == "hold":
+            d = int(delay) if not torch.is_tensor(delay) else int(delay.max())
+            out[:, :d] = prefix[:, :d]
+        return out
+
+
+def test_min_delay_tells_the_floor_and_runs_as_if_the_reply_came_there():
+    """eval.min_delay: a query at d = 3 is told 4; the chunk is spliced at 3, and its row 3 is
+    the held prefix, so the robot executes exactly what a fixed d = 4 executes."""
+    h = 4
+    runs = {}
+    for d, floor in [(3, 4), (4, 0), (3, 0)]:
+        pol, env = _HoldingClock(P), ClockEnv()
+        run_episodes(env, make_strategy("remac", remac=runner(pol), min_delay=floor), [5], horizon=h, delay=d,
+                     episode_len=T)
+        runs[(d, floor)] = (env.actions[:, 0, 0].copy(), [c["delay"] for c in pol.calls[1:]])
+    assert runs[(3, 4)][1] == [4] * len(runs[(3, 4)][1])  # told the floor
+    assert runs[(3, 0)][1] == [3] * len(runs[(3, 0)][1])
+    np.testing.assert_array_equal(runs[(3, 4)][0], runs[(4, 0)][0])
+    assert not np.array_equal(runs[(3, 0)][0], runs[(4, 0)][0])
+
+
+def test_min_delay_stays_within_the_held_rows_and_leaves_naive_alone():
+    pol = ClockPolicy(P)
+    strat = make_strategy("remac", remac=runner(pol), min_delay=4)
+    obs = {"state": np.zeros((2, 1), dtype=np.float32)}
+    prefix = np.zeros((2, P, 2), dtype=np.float32)
+    strat.propose(obs, prefix, np.array([1, 5]), 2)  # P - h = 6 rows held: the floor 4 fits
+    assert pol.calls[-1]["delay"].tolist() == [4, 5]
+    strat.propose(obs, prefix, np.array([0, 1]), 6)  # 2 rows held: told 2, never a row it lacks
+    assert pol.calls[-1]["delay"] == 2
+    naive = ClockPolicy(P)
+    make_strategy("naive", runner(naive), min_delay=4).propose(obs, prefix, np.array([1, 1]), 2)
+    assert naive.calls[-1]["prefix"] is None  # the prefix (and its delay) unused
+    with pytest.raises(ValueError, match="min_delay"):
+        make_strategy("remac", remac=runner(ClockPolicy(P)), min_delay=-1)
+
+
+def test_min_delay_is_checked():
+    from remac_ft.config.loader import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="eval.min_delay"):
+        load_config(["recipe=flow_transfer_cube", "eval.min_delay=-1"], command="eval")
+    assert load_config(["recipe=flow_transfer_cube", "eval.min_delay=4"], command="eval").eval.min_delay == 4

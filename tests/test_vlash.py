@@ -108,7 +108,7 @@ def test_fit_vlash_writes_the_adapter_and_eval_runs_it(tc_demos, tmp_path):
     args = ["recipe=flow_transfer_cube", "smoke=true", f"data.dir={tc_demos}", f"run_dir={tmp_path}",
             "logger=none", "data.episodes=2", "pretrain.max_steps=4", "remac.train.max_steps=4",
             "remac.method=vlash", "remac.vlash_state=delta", "remac.q_max=3", "eval.delays=2", "eval.horizons=4",
-            "task.episode_len=30"]
+            "task.episode_len=30", "eval.min_delay=1"]
     res = run_fit(load_config(args, command="fit"))
     saved = json.loads((tmp_path / "vlash" / "config.json").read_text())
     assert saved["remac"]["method"] == "vlash" and saved["metrics"]["steps"] == 4
@@ -123,6 +123,9 @@ def test_fit_vlash_writes_the_adapter_and_eval_runs_it(tc_demos, tmp_path):
     assert load_served(str(tmp_path), "vlash").strategy.vlash_from == 0
     gated = load_served(str(tmp_path), "vlash", vlash_from=2).strategy
     assert gated.vlash_from == 2 and gated.base is not None
+    # serve's floor on the told delay: the run's eval.min_delay (1, saved in its recipe) unless min_delay= is given
+    assert load_served(str(tmp_path), "naive").strategy.min_delay == 1
+    assert load_served(str(tmp_path), "naive", min_delay=0).strategy.min_delay == 0
 
 
 def test_vlash_is_not_applicable_without_a_joint_position_in_the_state():

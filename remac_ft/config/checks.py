@@ -257,6 +257,10 @@ def validate(cfg: DictConfig) -> None:
     _positive("eval.episodes", e.episodes)
     _positive("eval.num_envs", e.num_envs)
     _positive("eval.window", e.window)
+    floor = getattr(e, "min_delay", 0)
+    if isinstance(floor, bool) or not isinstance(floor, int) or floor < 0:
+        raise ConfigError(f"eval.min_delay is the smallest delay (ticks) a query with a prefix is told (0: the "
+                          f"estimate as it is): an integer >= 0, got {floor!r}")
     if isinstance(e.vlash_from, bool) or not isinstance(e.vlash_from, int) or e.vlash_from < 0:
         raise ConfigError(f"eval.vlash_from is the smallest delay (ticks) the VLASH finetune answers; below it "
                           f"the base does (0: VLASH everywhere): an integer >= 0, got {e.vlash_from!r}")

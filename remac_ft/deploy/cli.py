@@ -23,6 +23,7 @@ SERVE_KEYS = {
     "max_message_bytes": (int, 16 * 1024 * 1024), "threads": (int, 1),
     "session_idle_s": (float, 5.0), "max_tick_step": (int, 100_000),
     "max_input_z": (float, 1e4), "max_action_z": (float, 100.0), "vlash_from": (int, None),
+    "min_delay": (int, None),
 }
 ROBOT_KEYS = {
     "server": (str, "127.0.0.1:50051"), "task": (str, "transfer_cube"), "obs": (str, "state"),
@@ -59,6 +60,9 @@ keys:
   num_steps=N           sampling steps (default: the run's sampling.num_steps)
   vlash_from=N          method=vlash: queries with a delay below N are answered by the base
                         (default: the run's eval.vlash_from, else 0: VLASH's finetune everywhere)
+  min_delay=N           a query with a prefix is told at least delay N (the robot still splices at
+                        the measured delay: an early reply runs as if it came at N; for a finetune
+                        that plans best for one delay; default: the run's eval.min_delay, else 0)
   max_sessions=4        robots served at once; more are refused with a clear message
   session_idle_s=5      a session without a query or keepalive this long is closed (its slot freed)
   max_tick_step=100000  a query's tick may be at most this far beyond the session's newest
@@ -190,6 +194,7 @@ def cmd_serve(args: list[str]) -> int:
     _need_grpc()
     import torch
 
+    from remac_ft.deploy.pauses import freeze_heap
     from remac_ft.deploy.server import LOOPBACK, PolicyServer, load_served
     from remac_ft.execution.strategies import A2C2_METHODS, STRATEGIES, MissingPolicy, NotApplicable
 
@@ -206,9 +211,11 @@ def cmd_serve(args: list[str]) -> int:
         if cfg["vlash_from"] is not None and cfg["vlash_from"] < 0:
             raise ConfigError(f"vlash_from={cfg['vlash_from']}: the smallest delay (ticks) VLASH's finetune "
                               "answers, >= 0")
+        if cfg["min_delay"] is not None and cfg["min_delay"] < 0:
+            raise ConfigError(f"min_delay={cfg['min_delay']}: the smallest delay (ticks) a query is told, >= 0")
         served = load_served(cfg["ckpt"], cfg["method"], device=cfg["device"], num_steps=cfg["num_steps"],
                              max_input_z=cfg["max_input_z"], max_action_z=cfg["max_action_z"] or None,
-                             vlash_from=cfg["vlash_from"])
+                             vlash_from=cfg["vlash_from"], min_delay=cfg["min_delay"])
     except (MissingPolicy, NotApplicable) as ex:
         raise DeployError(str(ex)) from None
     try:
@@ -217,9 +224,14 @@ def cmd_serve(args: list[str]) -> int:
                               session_idle_s=cfg["session_idle_s"], max_tick_step=cfg["max_tick_step"])
     except (OSError, RuntimeError) as ex:
         raise DeployError(f"cannot listen on {cfg['host']}:{cfg['port']}: {ex}") from None
+    # the loaded heap out of the collector's scans: a full collection of it is 13 ticks (deploy.pauses)
+    frozen = freeze_heap()
+    server.servicer.gc_pauses.reset()  # the serving's collections, not the freeze's own
     pol = served.strategy.runner.policy
     gate = getattr(served.strategy, "vlash_from", 0)
-    print(f"[remac-ft serve] {served.strategy.name}{f' (the base below d = {gate})' if gate else ''} on "
+    floor = getattr(served.strategy, "min_delay", 0)
+    print(f"[remac-ft serve] {served.strategy.name}{f' (the base below d = {gate})' if gate else ''}"
+          f"{f' (told d >= {floor})' if floor else ''} on "
           f"{pol.policy_type} (P={served.strategy.chunk_size}, "
           f"fingerprint {served.fingerprint}) listening on {server.address}"
           f"{'' if cfg['host'] in LOOPBACK else ' (not loopback: traffic is unencrypted)'}"
@@ -237,9 +249,11 @@ def cmd_serve(args: list[str]) -> int:
         pass
     server.stop(grace=1.0)
     sv = server.servicer
+    gcp = sv.gc_pauses
     print(f"[remac-ft serve] stopped ({sv.requests} requests, {sv.errors} errors, {sv.refused_chunks} chunks "
-          f"refused, {server.gate.refused} unauthenticated calls, {sv.sessions.expired} idle sessions closed)",
-          flush=True)
+          f"refused, {server.gate.refused} unauthenticated calls, {sv.sessions.expired} idle sessions closed; "
+          f"{sv.slow.summary()}; {gcp.count} collections, the longest {1000 * gcp.longest_s:.1f} ms, "
+          f"{frozen} objects frozen)", flush=True)
     return 0
 
 
@@ -276,6 +290,7 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
     (also written to ``cfg["out"]``). ``stop`` set (Ctrl-C): the running episode ends at its
     next tick, is left out of the results (it is incomplete), and the file is written."""
     from remac_ft.deploy.client import Refused, RobotClient, ServerUnavailable, robot_spec
+    from remac_ft.deploy.pauses import freeze_heap
     from remac_ft.envs.aloha import AlohaEnv
     from remac_ft.execution.metrics import wilson_interval
     from remac_ft.execution.realtime import SimRobot
@@ -301,6 +316,7 @@ def run_robot(cfg: dict, argv: list[str] | None = None, log=print, stop: threadi
         raise ConfigError(f"{ex} (see `remac-ft robot --help`)") from None
     seeds = eval_seeds(cfg["seed"], cfg["episodes"])
     env = AlohaEnv(cfg["task"], cfg["obs"], cameras=cams or ("top",), image_size=tuple(size))
+    freeze_heap()  # the simulator's and the head's heap out of the collector's scans (deploy.pauses)
     episodes, interrupted = [], False
 
     def result() -> dict:

@@ -49,6 +49,7 @@ from remac_ft.deploy import policy_pb2 as pb
 from remac_ft.deploy import policy_pb2_grpc as pb_grpc
 from remac_ft.deploy.auth import TOKEN_KEY, RequestGate
 from remac_ft.deploy.guard import DEFAULT_MAX_ACTION_Z, DEFAULT_MAX_INPUT_Z, Bounds, ValueRefused
+from remac_ft.deploy.pauses import GcPauses, SlowCalls
 from remac_ft.deploy.sessions import DEFAULT_IDLE_S, DEFAULT_MAX_TICK_STEP, Busy, Session, SessionTable
 from remac_ft.deploy.wire import (
     DEFAULT_MAX_MESSAGE_BYTES, PROTOCOL, WireError, decode, encode, printable, spec_errors, spec_mismatches,
@@ -102,6 +103,9 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         self.errors = 0
         self.requests = 0
         self.refused_chunks = 0
+        # slow model calls, with their cause (gc / cpu / sched: deploy.pauses); `remove` on stop
+        self.gc_pauses = GcPauses().install()
+        self.slow = SlowCalls(self.log)
         # what the policy was last given, per session (the tests compare it with what was sent)
         self.received: dict[str, list[dict]] = {}
         self.record = False
@@ -220,7 +224,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             if self.sessions.superseded(session, int(request.tick)):  # a newer observation is waiting
                 return pb.ChunkReply(tick=request.tick, superseded=True, delay=delay,
                                      prefix_len=request.prefix_len)
-            t0 = time.perf_counter()
+            t0, cpu0, gc0 = time.perf_counter(), time.thread_time(), self.gc_pauses.total_s
             # a pipelined robot's prefix: the rows of the chunks this session was sent and the robot
             # is still waiting for replace its own (execution.chain)
             prefix = session.plan.prefix(int(request.tick), int(request.chain_tick), prefix)
@@ -234,6 +238,8 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
                 self.log(f"inference failed: {ex!r}")
                 self._refuse(context, grpc.StatusCode.INTERNAL, "chunk", f"inference failed: {ex!r}")
             compute = time.perf_counter() - t0
+            self.slow.record(compute, time.thread_time() - cpu0, self.gc_pauses.total_s - gc0,
+                             f"session {request.session_id[:8]} tick {request.tick}")
             problem = self.bounds.chunk_problem(chunk)
             if problem is not None:  # never sent to a robot
                 self.refused_chunks += 1
@@ -287,6 +293,7 @@ class PolicyServer:
 
     def stop(self, grace: float | None = 1.0) -> None:
         self.server.stop(grace).wait()
+        self.servicer.gc_pauses.remove()
 
     def wait(self) -> None:
         self.server.wait_for_termination()
@@ -298,7 +305,8 @@ def _bracket(host: str) -> str:
 
 def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_steps: int | None = None,
                 rtc_beta: float | None = None, max_input_z: float | None = DEFAULT_MAX_INPUT_Z,
-                max_action_z: float | None = DEFAULT_MAX_ACTION_Z, vlash_from: int | None = None) -> ServedPolicy:
+                max_action_z: float | None = DEFAULT_MAX_ACTION_Z, vlash_from: int | None = None,
+                min_delay: int | None = None) -> ServedPolicy:
     """Load ``ckpt`` (anything ``remac_ft.runs.load_run`` accepts) and build ``method``'s strategy
     with the run's sampling settings, as ``remac-ft eval`` does; ``max_input_z`` /
     ``max_action_z`` are the value bounds of ``guard.Bounds``."""
@@ -323,6 +331,8 @@ def load_served(ckpt: str, method: str = "remac", *, device: str = "cpu", num_st
     vlash = PolicyRunner(*vl, device=device) if vl is not None else None
     # vlash_from (the delay below which VLASH's queries go to the base): given, else the run's eval.vlash_from
     kw["vlash_from"] = int(vlash_from if vlash_from is not None else (recipe.get("eval") or {}).get("vlash_from", 0) or 0)
+    # min_delay (the smallest delay a query is told): given, else the run's eval.min_delay
+    kw["min_delay"] = int(min_delay if min_delay is not None else (recipe.get("eval") or {}).get("min_delay", 0) or 0)
     strategy = make_strategy(method, base, remac, ttrtc=ttrtc, vlash=vlash, **kw)
     if strategy.schedule != "async" or strategy.ensemble:
         raise ValueError(f"method {method!r} cannot be served: the robot client executes the latest chunk "

@@ -220,7 +220,8 @@ def run_eval(cfg, run=None) -> dict:
                      "vlash": getattr(run, "vlash_q_max", None)}
     skw = {"num_steps": _get(cfg.sampling, "num_steps", None), "init": _get(cfg.sampling, "init", "prefix"),
            "te_m": float(e.te_m), "bid_samples": int(e.bid_samples), "bid_rho": float(e.bid_rho),
-           "rtc_beta": float(e.rtc_beta), "vlash_from": int(_get(e, "vlash_from", 0))}
+           "rtc_beta": float(e.rtc_beta), "vlash_from": int(_get(e, "vlash_from", 0)),
+           "min_delay": int(_get(e, "min_delay", 0))}
     strategies, not_applicable = {}, {}
     for m in methods:
         try:

@@ -71,19 +71,29 @@ class Strategy:
     """Latest-chunk async execution with one sampling method of the policy.
 
     ``method`` is the policy's: "none" (ignore the prefix: naive async), "hold"
-    (prefix-preserved sampling, REMAC) or "rtc" (guided inpainting)."""
+    (prefix-preserved sampling, REMAC) or "rtc" (guided inpainting).
+
+    ``min_delay`` (``eval.min_delay``): a query with a prefix is told at least this delay
+    (at most the P - horizon rows it holds). The executor still splices the chunk at the
+    measured delay d; its rows d .. min_delay - 1 are the held prefix, the actions the robot
+    was executing, so an early reply runs as if it came at min_delay. For a finetune that
+    plans best for one delay (docs/design.md: the official preset)."""
 
     schedule = "async"
     ensemble = False
 
     def __init__(self, name: str, runner: PolicyRunner, method: str = "none", *,
-                 num_steps: int | None = None, init: str = "prefix", rtc_beta: float = 5.0):
+                 num_steps: int | None = None, init: str = "prefix", rtc_beta: float = 5.0, min_delay: int = 0):
         self.name = name
         self.runner = runner
         self.method = method
         self.num_steps = num_steps
         self.init = init
         self.rtc_beta = float(rtc_beta)
+        if isinstance(min_delay, bool) or int(min_delay) != min_delay or min_delay < 0:
+            raise ValueError(f"min_delay is the smallest delay a query is told (ticks): an integer >= 0, "
+                             f"got {min_delay!r}")
+        self.min_delay = int(min_delay)
         self.generator: torch.Generator | None = None
         if method not in runner.policy.supported_methods:
             kind = runner.policy.policy_type or type(runner.policy).__name__
@@ -109,6 +119,8 @@ class Strategy:
         if prefix is None or self.method == "none":
             return self.runner.predict(obs, None, 0, **kw)
         delays = np.asarray(delays, dtype=np.int64)
+        if self.min_delay:  # the floor, within the rows the prefix holds (the class docstring)
+            delays = np.maximum(delays, min(self.min_delay, self.chunk_size - int(horizon)))
         state_input = getattr(self.runner.policy, "state_input", "measured")
         if state_input != "measured":  # a finetune trained on the committed prefix's end state
             obs = {**obs, "state": committed_state_np(obs["state"], prefix, delays, state_input)}
@@ -314,12 +326,13 @@ def strategy_policy(name: str) -> str:
 def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunner | None = None, *,
                   ttrtc: PolicyRunner | None = None, num_steps: int | None = None, init: str = "prefix", te_m: float = 0.01,
                   bid_samples: int = 16, bid_rho: float = 0.9, rtc_beta: float = 5.0,
-                  heads: dict | None = None, vlash: PolicyRunner | None = None, vlash_from: int = 0) -> Strategy:
+                  heads: dict | None = None, vlash: PolicyRunner | None = None, vlash_from: int = 0,
+                  min_delay: int = 0) -> Strategy:
     """``heads``: the run's A2C2 heads by the policy they correct ("base", "remac", "ttrtc")."""
     if name in A2C2_METHODS:
         inner_name = A2C2_METHODS[name]
         inner = make_strategy(inner_name, base, remac, ttrtc=ttrtc, num_steps=num_steps, init=init,
-                              rtc_beta=rtc_beta)
+                              rtc_beta=rtc_beta, min_delay=min_delay)
         role = strategy_policy(inner_name)
         head = (heads or {}).get(role)
         if head is None:
@@ -333,7 +346,7 @@ def make_strategy(name: str, base: PolicyRunner | None = None, remac: PolicyRunn
     runner = {"base": base, "remac": remac, "ttrtc": ttrtc, "vlash": vlash}[role]
     if runner is None:
         raise MissingPolicy(f"method {name!r} needs a {ROLE_NAMES[role]} policy")
-    kw = {"num_steps": num_steps, "init": FIXED_INIT.get(name, init), "rtc_beta": rtc_beta}
+    kw = {"num_steps": num_steps, "init": FIXED_INIT.get(name, init), "rtc_beta": rtc_beta, "min_delay": min_delay}
     if cls is TemporalEnsemble:
         kw["te_m"] = te_m
     if cls is VlashStrategy:

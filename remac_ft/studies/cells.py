@@ -46,7 +46,7 @@ def _init(row: Row) -> str | None:
 # evaluation keys whose value changes what a harness method does, with the value an evaluation
 # that did not record them ran at: a row's evaluation must match them both ways (a gated VLASH
 # row must not take the plain VLASH row's cells, nor the other way round)
-STRATEGY_KEYS = {"eval.vlash_from": ("vlash_from", 0)}
+STRATEGY_KEYS = {"eval.vlash_from": ("vlash_from", 0), "eval.min_delay": ("min_delay", 0)}
 
 
 def _strategy_match(row: Row, config: dict) -> bool:
