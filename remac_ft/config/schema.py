@@ -226,8 +226,8 @@ class EvalConfig:
     # method vlash: queries with a delay below this are answered by the base's naive chunk
     # (VLASH's input fails at small d; 0: VLASH everywhere, as published)
     vlash_from: int = 0
-    # a query with a prefix is told at least this delay (the chunk still spliced at the measured
-    # one): for a finetune that plans best for one delay (the official preset: its q_max)
+    # a query with a prefix is told at least this delay, at most the P - h rows it holds (the chunk
+    # still spliced at the measured one); the official preset: >= P - 1, the whole overlap held
     min_delay: int = 0
     video: bool = False
     after_fit: bool = True  # `remac-ft fit` evaluates naive vs the finetune when it is done (false: skip)

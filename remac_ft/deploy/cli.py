@@ -60,9 +60,10 @@ keys:
   num_steps=N           sampling steps (default: the run's sampling.num_steps)
   vlash_from=N          method=vlash: queries with a delay below N are answered by the base
                         (default: the run's eval.vlash_from, else 0: VLASH's finetune everywhere)
-  min_delay=N           a query with a prefix is told at least delay N (the robot still splices at
-                        the measured delay: an early reply runs as if it came at N; for a finetune
-                        that plans best for one delay; default: the run's eval.min_delay, else 0)
+  min_delay=N           a query with a prefix is told at least delay N, at most the rows it holds
+                        (the robot still splices at the measured delay: an early reply runs as if
+                        it came at N); the official preset: min_delay=7, the whole overlap held
+                        (default: the run's eval.min_delay, else 0)
   max_sessions=4        robots served at once; more are refused with a clear message
   session_idle_s=5      a session without a query or keepalive this long is closed (its slot freed)
   max_tick_step=100000  a query's tick may be at most this far beyond the session's newest

@@ -4,7 +4,7 @@ A served model's process holds a large heap (torch, the policy, gRPC: about 445 
 for the flow policies here); one full collection of it took 265 ms on the 2-core machine,
 13 control ticks at 50 Hz. ``freeze_heap`` (CPython's ``gc.freeze``, called once the model
 is loaded) moves those objects out of every later scan, so the collections a control loop
-meets touch only what its requests allocated (measured: docs/realtime.md).
+meets touch only what its requests allocated (measured: docs/design.md, "Why a reply was slow").
 
 ``SlowCalls`` times each model call's wall clock, its thread's CPU time and the collector's
 pauses inside it (``gc.callbacks``); a call far above the running median is counted, and

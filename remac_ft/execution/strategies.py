@@ -77,7 +77,8 @@ class Strategy:
     (at most the P - horizon rows it holds). The executor still splices the chunk at the
     measured delay d; its rows d .. min_delay - 1 are the held prefix, the actions the robot
     was executing, so an early reply runs as if it came at min_delay. For a finetune that
-    plans best for one delay (docs/design.md: the official preset)."""
+    plans well only with more of its prefix held (docs/design.md: the official preset, whose
+    released start leaves the overlap's free rows on the old plan; P - 1 holds them all)."""
 
     schedule = "async"
     ensemble = False
