@@ -218,7 +218,7 @@ def test_min_delay_tells_the_floor_and_runs_as_if_the_reply_came_there():
     assert not np.array_equal(runs[(3, 0)][0], runs[(4, 0)][0])
 
 
-def test_min_delay_stays_within_the_held_rows_and_leaves_naive_alone():
+def test_min_delay_stays_within_the_held_rows_and_reaches_rtc():
     pol = ClockPolicy(P)
     strat = make_strategy("remac", remac=runner(pol), min_delay=4)
     obs = {"state": np.zeros((2, 1), dtype=np.float32)}
@@ -227,9 +227,9 @@ def test_min_delay_stays_within_the_held_rows_and_leaves_naive_alone():
     assert pol.calls[-1]["delay"].tolist() == [4, 5]
     strat.propose(obs, prefix, np.array([0, 1]), 6)  # 2 rows held: told 2, never a row it lacks
     assert pol.calls[-1]["delay"] == 2
-    naive = ClockPolicy(P)
-    make_strategy("naive", runner(naive), min_delay=4).propose(obs, prefix, np.array([1, 1]), 2)
-    assert naive.calls[-1]["prefix"] is None  # the prefix (and its delay) unused
+    rtc = ClockPolicy(P)  # RTC is told the floor too: its weights are built for it
+    make_strategy("rtc", runner(rtc), min_delay=4).propose(obs, prefix, np.array([1, 1]), 2)
+    assert rtc.calls[-1]["method"] == "rtc" and rtc.calls[-1]["delay"] == 4
     with pytest.raises(ValueError, match="min_delay"):
         make_strategy("remac", remac=runner(ClockPolicy(P)), min_delay=-1)
 

@@ -49,8 +49,8 @@ in-process ``RealtimeRunner`` and the networked ``RobotClient``, both through
   So with ``within`` set, queries are pipelined only while the delay estimate e <= within
   (past it, one in flight and its schedule), spaced h_eff = clip(P - d_up, 1, h) without
   the margin: these policies lose where the interval shortens (the official preset 0.62 ->
-  0.24 at h_eff 3 instead of 4 on P = 8), and a late reply is what the second query in
-  flight is for. A delay above the recent max can still run the chunk out (counted).
+  0.24 at h_eff 3 instead of 4 on P = 8; 0.08-0.13 with its overlap held, ``eval.min_delay``),
+  and a late reply is what the second query in flight is for. A delay above the recent max can still run the chunk out (counted).
 """
 
 from __future__ import annotations
